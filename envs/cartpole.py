@@ -1,0 +1,190 @@
+"""The cart-pole of the gym-cartpole-swingup package, restricted to balancing.
+
+A pole hinges on a cart that runs on a rail; the action pushes the cart. The
+state is ``(x, x_dot, theta, theta_dot)`` with ``theta = 0`` upright. Leaving
+the rail (``|x| > x_limit``) or letting the pole lean past ``theta_limit`` is
+failure.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State
+from flax import struct
+
+
+@struct.dataclass
+class CartPoleParams:
+    """Physical constants of gym-cartpole-swingup, and the failure limits."""
+
+    cart_mass: float = 0.5
+    pole_mass: float = 0.5
+    pole_length: float = 0.6
+    friction: float = 0.1
+    gravity: float = 9.82
+    force_scale: float = 10.0
+    dt: float = 0.01
+    x_limit: float = 2.4
+    theta_limit: float = math.pi / 4
+
+
+def is_failed(state, params: CartPoleParams):
+    return (jnp.abs(state[0]) > params.x_limit) | (jnp.abs(state[2]) > params.theta_limit)
+
+
+def transition(state, force, params: CartPoleParams | None = None):
+    """One explicit Euler step of the cart-pole, for one sample.
+
+    Args:
+      state: ``(x, x_dot, theta, theta_dot)``, a length-4 array.
+      force: the force on the cart in Newtons, a scalar.
+      params: physical constants; the defaults without it.
+
+    Returns:
+      ``(next_state, failed)``: the state ``params.dt`` seconds later and
+      whether it is past the rail or angle limit. As in gym-cartpole-swingup,
+      the positions advance with the old velocities. A state that has already
+      failed stays where it is, failed.
+    """
+    params = CartPoleParams() if params is None else params
+    state = jnp.asarray(state, jnp.float32)
+    f = jnp.asarray(force, jnp.float32)
+    x, x_dot, theta, theta_dot = state
+    m_p, length, b, g = params.pole_mass, params.pole_length, params.friction, params.gravity
+    m = params.cart_mass + m_p
+    sin, cos = jnp.sin(theta), jnp.cos(theta)
+    x_acc = (
+        -2.0 * m_p * length * theta_dot**2 * sin
+        + 3.0 * m_p * g * sin * cos
+        + 4.0 * f
+        - 4.0 * b * x_dot
+    ) / (4.0 * m - 3.0 * m_p * cos**2)
+    theta_acc = (
+        -3.0 * m_p * length * theta_dot**2 * sin * cos
+        + 6.0 * m * g * sin
+        + 6.0 * (f - b * x_dot) * cos
+    ) / (4.0 * length * m - 3.0 * m_p * length * cos**2)
+    dt = params.dt
+    next_state = jnp.stack(
+        [x + x_dot * dt, x_dot + x_acc * dt, theta + theta_dot * dt, theta_dot + theta_acc * dt]
+    )
+    next_state = jnp.where(is_failed(state, params), state, next_state)
+    return next_state, is_failed(next_state, params)
+
+
+def force_from_action(action, params: CartPoleParams):
+    """Action in [-1, 1] maps linearly onto force in [-force_scale, force_scale]."""
+    return params.force_scale * jnp.clip(action, -1.0, 1.0)
+
+
+def task_reward(physics):
+    """The balancing reward of eq. 5.2: upright, and near ``x = 1.5``, pays most."""
+    x = physics[0]
+    upright = 0.5 * (1.0 + jnp.cos(physics[2]))
+    ramp_up = upright + 2.0 / 3.0 * x
+    ramp_down = upright - 2.0 * x + 4.0
+    return jnp.where(
+        (x >= 0.0) & (x <= 1.5), ramp_up, jnp.where((x > 1.5) & (x <= 2.0), ramp_down, upright)
+    )
+
+
+class CartPole(Env):
+    """The cart-pole as a Brax env.
+
+    Observation ``(x, x_dot, cos theta, sin theta, theta_dot)``; action in
+    [-1, 1], mapped onto a force in [-10, 10] N. ``state.info["failed"]`` flags
+    failure, which also sets ``done``.
+
+    Args:
+      params: physical constants.
+      init_std: each state component starts at ``init_state`` plus Gaussian
+        noise of this standard deviation; 0 gives an exact start.
+      init_state: the mean start ``(x, x_dot, theta, theta_dot)``.
+      task_reward: pay the reward of eq. 5.2; otherwise r = 0 everywhere, the
+        safety-learning task.
+    """
+
+    def __init__(
+        self,
+        params: CartPoleParams | None = None,
+        init_std: float = 0.2,
+        init_state: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        task_reward: bool = False,
+        backend: str = "jax",
+    ):
+        self.params = params or CartPoleParams()
+        self.init_std = float(init_std)
+        self.init_state = tuple(float(v) for v in init_state)
+        self.task_reward = bool(task_reward)
+        self._backend = backend
+
+    @property
+    def observation_size(self) -> int:
+        return 5
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def backend(self) -> str:
+        return self._backend
+
+    def observe(self, physics):
+        x, x_dot, theta, theta_dot = physics
+        return jnp.stack([x, x_dot, jnp.cos(theta), jnp.sin(theta), theta_dot])
+
+    def initial_physics(self, rng):
+        mean = jnp.asarray(self.init_state, jnp.float32)
+        return mean + self.init_std * jax.random.normal(rng, (4,), jnp.float32)
+
+    def failure_obs(self, state: State):
+        """The observation of the failure state closest to ``state``.
+
+        Whichever of ``x`` and ``theta`` has the smaller margin, relative to its
+        own limit, is pushed onto that limit on its own side (a tie goes to
+        ``x``, a zero to the positive side); the other components stay.
+        """
+        physics = state.pipeline_state
+        x, theta = physics[0], physics[2]
+        x_limit, theta_limit = self.params.x_limit, self.params.theta_limit
+        x_margin = (x_limit - jnp.abs(x)) / x_limit
+        theta_margin = (theta_limit - jnp.abs(theta)) / theta_limit
+        x_edge = jnp.where(x < 0.0, -x_limit, x_limit)
+        theta_edge = jnp.where(theta < 0.0, -theta_limit, theta_limit)
+        pushed = jnp.where(
+            x_margin <= theta_margin,
+            physics.at[0].set(x_edge),
+            physics.at[2].set(theta_edge),
+        )
+        return self.observe(pushed)
+
+    def reward(self, physics_next):
+        if self.task_reward:
+            return task_reward(physics_next)
+        return jnp.zeros((), jnp.float32)
+
+    def reset_to(self, physics) -> State:
+        physics = jnp.asarray(physics, jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        info = {"failed": zero, "goal": zero}
+        return State(physics, self.observe(physics), zero, zero, {}, info)
+
+    def reset(self, rng: jax.Array) -> State:
+        return self.reset_to(self.initial_physics(rng))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        force = force_from_action(jnp.reshape(action, ()), self.params)
+        physics, failed = transition(state.pipeline_state, force, self.params)
+        failed = failed.astype(jnp.float32)
+        info = {**state.info, "failed": failed, "goal": jnp.zeros((), jnp.float32)}
+        return state.replace(
+            pipeline_state=physics,
+            obs=self.observe(physics),
+            reward=self.reward(physics).astype(jnp.float32),
+            done=failed,
+            info=info,
+        )
