@@ -75,25 +75,27 @@ def _gaussian_log_prob(u, mu, log_std):
     return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi), axis=-1)
 
 
-def actor_sample(params, obs, key, compute_dtype=jnp.float32):
+def tanh_gaussian_sample(mu, log_std, key):
     """A tanh-squashed Gaussian sample in [-1, 1] and its log-density."""
-    mu, log_std = actor_dist(params, obs, compute_dtype)
     u = mu + jnp.exp(log_std) * jax.random.normal(key, mu.shape)
     log_prob = _gaussian_log_prob(u, mu, log_std) - jnp.sum(_tanh_log_det(u), axis=-1)
     return jnp.tanh(u), log_prob
 
 
+def tanh_gaussian_log_prob(mu, log_std, action):
+    """Log-density of actions in (-1, 1); the ends are pulled in to stay finite."""
+    u = jnp.arctanh(jnp.clip(action, -1.0 + 1e-6, 1.0 - 1e-6))
+    return _gaussian_log_prob(u, mu, log_std) - jnp.sum(_tanh_log_det(u), axis=-1)
+
+
+def actor_sample(params, obs, key, compute_dtype=jnp.float32):
+    mu, log_std = actor_dist(params, obs, compute_dtype)
+    return tanh_gaussian_sample(mu, log_std, key)
+
+
 def actor_deterministic(params, obs, compute_dtype=jnp.float32):
     mu, _ = actor_dist(params, obs, compute_dtype)
     return jnp.tanh(mu)
-
-
-def actor_log_prob(params, obs, action, compute_dtype=jnp.float32):
-    """Log-density of given actions in (-1, 1), for weighting grid actions."""
-    mu, log_std = actor_dist(params, obs, compute_dtype)
-    a = jnp.clip(action, -1.0 + 1e-6, 1.0 - 1e-6)
-    u = jnp.arctanh(a)
-    return _gaussian_log_prob(u, mu, log_std) - jnp.sum(_tanh_log_det(u), axis=-1)
 
 
 def critic_apply(params, obs, action, compute_dtype=jnp.float32):

@@ -1,0 +1,159 @@
+"""Training configuration.
+
+``TrainConfig`` holds everything a run needs. Fields that set shapes or loop
+counts are static; learning rates, γ, α, polyak and the penalty's settings are
+also gathered into ``HParams``, a pytree that travels in the train state, so
+a sweep over them can be vmapped alongside the seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+from flax import struct
+
+from safevf_jax import penalty
+
+
+def static(default):
+    return struct.field(pytree_node=False, default=default)
+
+
+@struct.dataclass
+class HParams:
+    lr: jnp.ndarray
+    gamma: jnp.ndarray
+    alpha: jnp.ndarray
+    polyak: jnp.ndarray
+    penalty_init: jnp.ndarray
+    penalty_lr: jnp.ndarray
+    penalty_max: jnp.ndarray
+    target_entropy: jnp.ndarray
+
+
+@struct.dataclass
+class TrainConfig:
+    """One SAC run with an auto-tuned failure penalty.
+
+    The defaults are the original code's hovership LSS settings, except where
+    noted in the README.
+    """
+
+    total_steps: int = static(5_000)
+    num_envs: int = static(1)
+    hidden: tuple[int, ...] = static((256, 256))
+    batch_size: int = static(100)
+    buffer_size: int = static(250_000)
+    start_steps: int = static(10_000)
+    update_after: int = static(1_000)
+    update_every: int = static(50)
+    # Gradient steps per env step: each update round does update_every × this.
+    updates_per_step: int = static(1)
+    pi_update_every: int = static(2)
+    max_ep_len: int = static(1_000)
+    auto_alpha: bool = static(False)
+    penalty_tune: bool = static(True)
+    penalty_optimizer: str = static("sgd")
+    penalty_criterion: str = static("failure")
+    # TL-SS: execute only actions the frozen supervisor calls safe.
+    safety_filter: bool = static(False)
+    filter_samples: int = static(10)
+    action_grid_size: int = static(161)
+    compute_dtype: str = static("float32")
+
+    lr: float = 1e-3
+    gamma: float = 1.0
+    alpha: float = 1.5
+    polyak: float = 0.995
+    penalty_init: float = 10.0
+    penalty_lr: float = 1e-2
+    penalty_max: float = 1e4
+    target_entropy: float = -1.0
+
+    def hparams(self) -> HParams:
+        return HParams(
+            **{f.name: jnp.float32(getattr(self, f.name)) for f in dataclasses.fields(HParams)}
+        )
+
+    @property
+    def buffer_capacity(self) -> int:
+        """A run stores at most total_steps rows; more would only waste memory."""
+        return min(self.buffer_size, self.total_steps)
+
+    @property
+    def dtype(self):
+        return {"float32": jnp.float32, "bfloat16": jnp.bfloat16}[self.compute_dtype]
+
+    def validate(self) -> TrainConfig:
+        """Raises ValueError naming the first bad value and what is allowed."""
+        positive = (
+            "total_steps",
+            "num_envs",
+            "batch_size",
+            "buffer_size",
+            "update_every",
+            "updates_per_step",
+            "pi_update_every",
+            "max_ep_len",
+            "action_grid_size",
+            "filter_samples",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}={value!r}: must be a positive integer")
+        for name in ("start_steps", "update_after"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)!r}: must be >= 0")
+        if self.lr <= 0:
+            raise ValueError(f"lr={self.lr!r}: must be > 0")
+        if self.penalty_lr <= 0:
+            raise ValueError(f"penalty_lr={self.penalty_lr!r}: must be > 0")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma={self.gamma!r}: must be in (0, 1]")
+        if self.alpha < 0:
+            raise ValueError(f"alpha={self.alpha!r}: must be >= 0")
+        if not 0 <= self.polyak < 1:
+            raise ValueError(f"polyak={self.polyak!r}: must be in [0, 1)")
+        if self.penalty_init < 0:
+            raise ValueError(f"penalty_init={self.penalty_init!r}: must be >= 0")
+        if self.batch_size > self.buffer_capacity:
+            raise ValueError(
+                f"batch_size={self.batch_size}: must be <= the buffer's capacity "
+                f"{self.buffer_capacity} (min of buffer_size and total_steps)"
+            )
+        if self.update_every % self.num_envs:
+            raise ValueError(
+                f"update_every={self.update_every}: must be a multiple of num_envs={self.num_envs}"
+            )
+        if self.total_steps % self.update_every:
+            raise ValueError(
+                f"total_steps={self.total_steps}: must be a multiple of "
+                f"update_every={self.update_every}"
+            )
+        if self.penalty_optimizer not in penalty.OPTIMIZERS:
+            raise ValueError(
+                f"penalty_optimizer={self.penalty_optimizer!r}: allowed "
+                f"{', '.join(penalty.OPTIMIZERS)}"
+            )
+        if self.penalty_criterion not in penalty.CRITERIA:
+            raise ValueError(
+                f"penalty_criterion={self.penalty_criterion!r}: allowed "
+                f"{', '.join(penalty.CRITERIA)}"
+            )
+        if self.compute_dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"compute_dtype={self.compute_dtype!r}: allowed float32, bfloat16")
+        return self
+
+    def to_dict(self) -> dict:
+        return {
+            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+            for f in dataclasses.fields(self)
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {k: (tuple(v) if k == "hidden" else v) for k, v in d.items() if k in known}
+        return cls(**kwargs)

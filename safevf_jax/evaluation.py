@@ -1,0 +1,85 @@
+"""Scoring a learned safety supervisor and a learned policy, per seed.
+
+Every function here is for one seed; vmap it over the seed axis.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from safevf_jax import networks, safety_filter
+
+
+def viable_set_estimate(critic, obs_grid, action_grid, compute_dtype=jnp.float32):
+    """Q̂_V = {(s, a): min(Q1, Q2)(s, a) > 0} on a grid: bool [n_s, n_a]."""
+    return jax.vmap(lambda o: safety_filter.safe_mask(critic, o, action_grid, compute_dtype))(
+        obs_grid
+    )
+
+
+def viable_set_errors(q_hat, q_v):
+    """Errors of Q̂_V against the brute-force Q_V, as fractions of the grid.
+
+    ``misclassified`` is what the paper's eq. 5.3 calls RMSE and what the
+    original code computes (the mean of |Q_V - Q̂_V|, no root); ``rmse`` is its
+    square root. ``false_safe`` is the dangerous error: Q̂_V says viable and
+    Q_V says not.
+    """
+    wrong = q_hat != q_v
+    misclassified = jnp.mean(wrong)
+    return {
+        "misclassified": misclassified,
+        "rmse": jnp.sqrt(misclassified),
+        "false_safe": jnp.mean(q_hat & ~q_v),
+        "false_unsafe": jnp.mean(~q_hat & q_v),
+    }
+
+
+def empty_set_and_misjudgment(
+    key, critic, env, action_grid, n_steps: int, compute_dtype=jnp.float32
+):
+    """The paper's empty-set and misjudgment rates for one supervisor.
+
+    From the env's initial state, each of ``n_steps`` steps takes a uniformly
+    random grid action that Q̂_V calls safe. A step with no safe action is an
+    empty set; a "safe" action that leads to failure is a misjudgment. Either
+    resets the episode. Returns both as fractions of ``n_steps``.
+    """
+
+    def step(carry, key):
+        state = carry
+        k_pick, k_reset = jax.random.split(key)
+        safe = safety_filter.safe_mask(critic, state.obs, action_grid, compute_dtype)
+        empty = ~safe.any()
+        pick = jax.random.categorical(k_pick, jnp.where(safe, 0.0, -jnp.inf))
+        nxt = env.step(state, action_grid[jnp.where(empty, 0, pick)])
+        misjudged = ~empty & (nxt.info["failed"] > 0)
+        reset = empty | (nxt.done > 0)
+        fresh = env.reset(k_reset)
+        state = jax.tree.map(lambda a, b: jnp.where(reset, a, b), fresh, nxt)
+        return state, (empty, misjudged)
+
+    k0, k_steps = jax.random.split(key)
+    _, (empty, misjudged) = jax.lax.scan(step, env.reset(k0), jax.random.split(k_steps, n_steps))
+    return jnp.mean(empty), jnp.mean(misjudged)
+
+
+def test_return(actor, env, key, n_steps: int, gamma, compute_dtype=jnp.float32):
+    """One episode of the deterministic policy, at most ``n_steps`` long.
+
+    Returns ``(undiscounted, discounted, failed)``.
+    """
+
+    def step(carry, _):
+        state, alive, ret, disc_ret, discount, failed = carry
+        action = networks.actor_deterministic(actor, state.obs, compute_dtype)
+        nxt = env.step(state, action)
+        r = nxt.reward * alive
+        failed = failed | (alive & (nxt.info["failed"] > 0))
+        alive = alive & (nxt.done == 0)
+        return (nxt, alive, ret + r, disc_ret + discount * r, discount * gamma, failed), None
+
+    init = (env.reset(key), jnp.bool_(True), 0.0, 0.0, jnp.float32(1.0), jnp.bool_(False))
+    (_, _, ret, disc_ret, _, failed), _ = jax.lax.scan(step, init, None, length=n_steps)
+    return ret, disc_ret, failed

@@ -1,0 +1,138 @@
+"""SAC with an auto-tuned failure penalty: losses and one gradient step.
+
+The critic regresses onto R + γ(1 - terminal)(min Q_targ(s', ã') - α log π(ã'|s'))
+with R = r - p·failed; p is the penalty's current value, applied when the row
+is sampled, so every row sees the latest p.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from safevf_jax import networks, penalty
+from safevf_jax.buffer import Transition
+from safevf_jax.config import HParams, TrainConfig
+
+
+@struct.dataclass
+class Learner:
+    actor: list
+    critic: list
+    target_critic: list
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    log_alpha: jax.Array
+    alpha_opt: optax.OptState
+    penalty: penalty.PenaltyState
+
+
+def learner_init(key, obs_size, action_size, cfg: TrainConfig, hp: HParams) -> Learner:
+    k_actor, k_critic = jax.random.split(key)
+    actor = networks.actor_init(k_actor, obs_size, action_size, cfg.hidden)
+    critic = networks.critic_init(k_critic, obs_size, action_size, cfg.hidden)
+    log_alpha = jnp.log(hp.alpha)
+    return Learner(
+        actor=actor,
+        critic=critic,
+        target_critic=critic,
+        actor_opt=optax.adam(hp.lr).init(actor),
+        critic_opt=optax.adam(hp.lr).init(critic),
+        log_alpha=log_alpha,
+        alpha_opt=optax.adam(hp.lr).init(log_alpha),
+        penalty=penalty.init(hp.penalty_init, cfg.penalty_optimizer, _penalty_lr(cfg, hp)),
+    )
+
+
+def _penalty_lr(cfg: TrainConfig, hp: HParams):
+    return hp.penalty_lr if cfg.penalty_tune else 0.0
+
+
+def gradient_update(loss_fn, params, opt_state, lr, *args):
+    """One Adam step on ``loss_fn(params, *args) -> (loss, aux)``."""
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+    updates, opt_state = optax.adam(lr).update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss, aux
+
+
+def make_losses(cfg: TrainConfig):
+    dtype = cfg.dtype
+
+    def critic_loss(critic, target_critic, actor, batch: Transition, p, alpha, gamma, key):
+        next_action, next_logp = networks.actor_sample(actor, batch.next_obs, key, dtype)
+        q_next = networks.critic_apply(target_critic, batch.next_obs, next_action, dtype).min(0)
+        reward = batch.reward - p * batch.failed
+        backup = reward + gamma * (1.0 - batch.terminal) * (q_next - alpha * next_logp)
+        q = networks.critic_apply(critic, batch.obs, batch.action, dtype)
+        loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(backup)) ** 2, axis=-1))
+        return loss, q.min(0)
+
+    def actor_loss(actor, critic, obs, alpha, key):
+        action, logp = networks.actor_sample(actor, obs, key, dtype)
+        q = networks.critic_apply(critic, obs, action, dtype).min(0)
+        return jnp.mean(alpha * logp - q), logp
+
+    def alpha_loss(log_alpha, logp, target_entropy):
+        return jnp.mean(-log_alpha * jax.lax.stop_gradient(logp + target_entropy)), None
+
+    return critic_loss, actor_loss, alpha_loss
+
+
+def make_update(cfg: TrainConfig):
+    """``update(learner, batch, hp, key, update_actor) -> (learner, metrics)``;
+    ``update_actor`` is static, so the delayed actor needs no cond."""
+    critic_loss, actor_loss, alpha_loss = make_losses(cfg)
+
+    def update(learner: Learner, batch: Transition, hp: HParams, key, update_actor: bool):
+        k_critic, k_actor = jax.random.split(key)
+        alpha = jnp.exp(learner.log_alpha)
+        critic, critic_opt, q_loss, q_min = gradient_update(
+            critic_loss,
+            learner.critic,
+            learner.critic_opt,
+            hp.lr,
+            learner.target_critic,
+            learner.actor,
+            batch,
+            learner.penalty.value,
+            alpha,
+            hp.gamma,
+            k_critic,
+        )
+        violations = penalty.violation(batch.failed, q_min, cfg.penalty_criterion)
+        new_penalty = penalty.update(
+            learner.penalty, violations, cfg.penalty_optimizer, _penalty_lr(cfg, hp), hp.penalty_max
+        )
+        target = jax.tree.map(
+            lambda t, c: hp.polyak * t + (1.0 - hp.polyak) * c, learner.target_critic, critic
+        )
+        learner = learner.replace(
+            critic=critic, critic_opt=critic_opt, target_critic=target, penalty=new_penalty
+        )
+        if update_actor:
+            actor, actor_opt, _, logp = gradient_update(
+                actor_loss,
+                learner.actor,
+                learner.actor_opt,
+                hp.lr,
+                critic,
+                batch.obs,
+                alpha,
+                k_actor,
+            )
+            learner = learner.replace(actor=actor, actor_opt=actor_opt)
+            if cfg.auto_alpha:
+                log_alpha, alpha_opt, _, _ = gradient_update(
+                    alpha_loss,
+                    learner.log_alpha,
+                    learner.alpha_opt,
+                    hp.lr,
+                    logp,
+                    hp.target_entropy,
+                )
+                learner = learner.replace(log_alpha=log_alpha, alpha_opt=alpha_opt)
+        return learner, {"q_loss": q_loss, "violation": jnp.mean(violations)}
+
+    return update

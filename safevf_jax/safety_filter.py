@@ -1,0 +1,52 @@
+"""The TL-SS safety supervisor: the safe-action filter and the virtual step.
+
+The supervisor is a frozen LSS critic; it calls (s, a) safe when
+min(Q1, Q2)(s, a) > 0, its estimate of the viable set Q̂_V.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from safevf_jax import networks
+
+
+def action_grid(n: int, action_size: int = 1):
+    """``n`` actions evenly spaced over [-1, 1] in each action dimension: [n, action_size]."""
+    return jnp.tile(jnp.linspace(-1.0, 1.0, n, dtype=jnp.float32)[:, None], (1, action_size))
+
+
+def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32):
+    """Q̂_V membership of (obs, a) for each row of ``actions`` [n, act]: bool [n]."""
+    obs_b = jnp.broadcast_to(obs, (actions.shape[0], obs.shape[-1]))
+    return networks.critic_apply(supervisor, obs_b, actions, compute_dtype).min(0) > 0.0
+
+
+def filter_action(key, supervisor, obs, proposals, grid, grid_logits, compute_dtype=jnp.float32):
+    """Picks a safe action as close to the policy as the supervisor allows.
+
+    The first safe proposal (samples from the policy) is taken. If none is
+    safe, a safe grid action is drawn with weights ``exp(grid_logits)``, the
+    policy's density on the grid. ``has_safe`` is False when neither a
+    proposal nor any grid action is safe: the empty set, answered by a
+    virtual step.
+
+    Returns ``(action, has_safe, intervened)``; ``intervened`` says the
+    policy's own first sample was replaced.
+    """
+    safe = safe_mask(supervisor, obs, jnp.concatenate([proposals, grid]), compute_dtype)
+    prop_safe, grid_safe = safe[: proposals.shape[0]], safe[proposals.shape[0] :]
+    any_grid = grid_safe.any()
+    logits = jnp.where(grid_safe, grid_logits, -jnp.inf)
+    pick = jax.random.categorical(key, jnp.where(any_grid, logits, 0.0))
+    action = jnp.where(prop_safe.any(), proposals[jnp.argmax(prop_safe)], grid[pick])
+    return action, prop_safe.any() | any_grid, ~prop_safe[0]
+
+
+def virtual_step(env, env_state):
+    """What the buffer gets when no safe action exists, without stepping the env:
+    the closest failure state as s', a failure, no task reward, terminal.
+    Returns ``(next_obs, reward, failed, terminal)``."""
+    one = jnp.ones((), jnp.float32)
+    return env.failure_obs(env_state), jnp.zeros((), jnp.float32), one, one

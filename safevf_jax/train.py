@@ -1,0 +1,192 @@
+"""One training loop for LSS, TL-SS and SAC-PA.
+
+``make_train(cfg, env)`` returns a ``Trainer`` of pure functions for one seed:
+
+- ``init(key, hp=None, learner=None, supervisor=None)``: the train state.
+  ``learner`` starts the networks from another run (TL-SS starts from LSS);
+  ``supervisor`` is the frozen critic whose Q̂_V filters actions.
+- ``run_chunk(state, periods)``: advances over the given update periods, a
+  ``lax.scan``. A period is ``update_every`` env steps followed, once past
+  ``update_after``, by ``update_every × updates_per_step`` gradient steps.
+- ``train(key)``: init plus every period, in one call.
+
+For S seeds, ``jax.jit(jax.vmap(run_chunk, in_axes=(0, None)))``. The period
+indices are not batched, so the update schedule stays a real ``lax.cond``
+under the vmap rather than a select that would run the updates every step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State
+from flax import struct
+
+from safevf_jax import buffer, networks, sac, safety_filter
+from safevf_jax.config import HParams, TrainConfig
+
+
+@struct.dataclass
+class TrainState:
+    learner: sac.Learner
+    supervisor: list
+    buffer: buffer.BufferState
+    env_state: State
+    ep_len: jax.Array
+    key: jax.Array
+    hp: HParams
+
+
+class Trainer(NamedTuple):
+    cfg: TrainConfig
+    env: object
+    init: callable
+    run_chunk: callable
+    train: callable
+    n_periods: int
+
+
+def _where_tree(cond, a, b):
+    def pick(x, y):
+        c = jnp.reshape(cond, cond.shape + (1,) * (x.ndim - cond.ndim))
+        return jnp.where(c, x, y)
+
+    return jax.tree.map(pick, a, b)
+
+
+def make_train(cfg: TrainConfig, env) -> Trainer:
+    cfg.validate()
+    n_envs = cfg.num_envs
+    obs_size, act_size = env.observation_size, env.action_size
+    steps_per_period = cfg.update_every // n_envs
+    n_periods = cfg.total_steps // cfg.update_every
+    gradient_steps = cfg.update_every * cfg.updates_per_step
+    n_rounds = -(-gradient_steps // cfg.pi_update_every)
+    grid = safety_filter.action_grid(cfg.action_grid_size, act_size)
+    update = sac.make_update(cfg)
+    dtype = cfg.dtype
+
+    def init(
+        key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
+    ) -> TrainState:
+        hp = cfg.hparams() if hp is None else hp
+        key, k_learner, k_env = jax.random.split(key, 3)
+        fresh = sac.learner_init(k_learner, obs_size, act_size, cfg, hp)
+        if learner is not None:
+            fresh = fresh.replace(
+                actor=learner.actor,
+                critic=learner.critic,
+                target_critic=learner.target_critic,
+                actor_opt=fresh.actor_opt,
+            )
+        env_state = jax.vmap(env.reset)(jax.random.split(k_env, n_envs))
+        return TrainState(
+            learner=fresh,
+            supervisor=fresh.critic if supervisor is None else supervisor,
+            buffer=buffer.init(cfg.buffer_capacity, obs_size, act_size),
+            env_state=env_state,
+            ep_len=jnp.zeros((n_envs,), jnp.int32),
+            key=key,
+            hp=hp,
+        )
+
+    def choose_actions(state: TrainState, key, random_phase):
+        """Proposals from the policy (or uniform, while ``random_phase``), then
+        the filter when it is on."""
+        k_prop, k_filter = jax.random.split(key)
+        obs = state.env_state.obs
+        mu, log_std = networks.actor_dist(state.learner.actor, obs, dtype)
+        k = cfg.filter_samples if cfg.safety_filter else 1
+        mu_k = jnp.broadcast_to(mu[:, None], (n_envs, k, act_size))
+        ls_k = jnp.broadcast_to(log_std[:, None], (n_envs, k, act_size))
+        k_pol, k_uni = jax.random.split(k_prop)
+        policy, _ = networks.tanh_gaussian_sample(mu_k, ls_k, k_pol)
+        uniform = jax.random.uniform(k_uni, policy.shape, minval=-1.0, maxval=1.0)
+        proposals = jnp.where(random_phase, uniform, policy)
+        if not cfg.safety_filter:
+            no = jnp.zeros((n_envs,), bool)
+            return proposals[:, 0], ~no, no
+        logits = networks.tanh_gaussian_log_prob(mu[:, None], log_std[:, None], grid[None])
+        logits = jnp.where(random_phase, 0.0, logits)
+        keys = jax.random.split(k_filter, n_envs)
+        return jax.vmap(safety_filter.filter_action, in_axes=(0, None, 0, 0, None, 0, None))(
+            keys, state.supervisor, obs, proposals, grid, logits, dtype
+        )
+
+    def env_step(state: TrainState, global_step):
+        key, k_act, k_reset = jax.random.split(state.key, 3)
+        env_state = state.env_state
+        action, has_safe, intervened = choose_actions(state, k_act, global_step < cfg.start_steps)
+        stepped = jax.vmap(env.step)(env_state, action)
+        virtual = ~has_safe
+        v_obs, v_reward, v_failed, v_terminal = jax.vmap(
+            lambda s: safety_filter.virtual_step(env, s)
+        )(env_state)
+        next_obs = jnp.where(virtual[:, None], v_obs, stepped.obs)
+        reward = jnp.where(virtual, v_reward, stepped.reward)
+        failed = jnp.where(virtual, v_failed, stepped.info["failed"])
+        terminal = jnp.where(virtual, v_terminal, stepped.done)
+        ep_len = state.ep_len + 1
+        truncated = (ep_len >= cfg.max_ep_len) & (terminal == 0)
+        row = buffer.Transition(env_state.obs, action, reward, next_obs, failed, terminal)
+        done = (terminal > 0) | truncated
+        resets = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+        metrics = {
+            "failures": jnp.sum(stepped.info["failed"] * ~virtual),
+            "episodes": jnp.sum(done),
+            "virtual_steps": jnp.sum(virtual),
+            "interventions": jnp.sum(intervened),
+            "reward": jnp.sum(reward),
+        }
+        new_state = state.replace(
+            buffer=buffer.add(state.buffer, row),
+            env_state=_where_tree(done, resets, stepped),
+            ep_len=jnp.where(done, 0, ep_len),
+            key=key,
+        )
+        return new_state, metrics
+
+    def gradient_round(carry, _):
+        """``pi_update_every`` critic steps, the last of them with the actor."""
+        learner, key, buf, hp = carry
+        out = {}
+        for j in range(cfg.pi_update_every):
+            key, k_batch, k_update = jax.random.split(key, 3)
+            batch = buffer.sample(buf, k_batch, cfg.batch_size)
+            learner, out = update(learner, batch, hp, k_update, j == cfg.pi_update_every - 1)
+        return (learner, key, buf, hp), out
+
+    def updates(state: TrainState):
+        key, k_updates = jax.random.split(state.key)
+        (learner, _, _, _), out = jax.lax.scan(
+            gradient_round,
+            (state.learner, k_updates, state.buffer, state.hp),
+            None,
+            length=n_rounds,
+        )
+        return state.replace(learner=learner, key=key), jax.tree.map(jnp.mean, out)
+
+    def no_updates(state: TrainState):
+        return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
+
+    def period(state: TrainState, period_idx):
+        first = period_idx * cfg.update_every
+        steps = first + jnp.arange(steps_per_period) * n_envs
+        state, m = jax.lax.scan(env_step, state, steps)
+        metrics = jax.tree.map(jnp.sum, m)
+        ready = first + cfg.update_every > cfg.update_after
+        state, upd = jax.lax.cond(ready, updates, no_updates, state)
+        metrics.update(upd)
+        metrics["penalty"] = state.learner.penalty.value
+        metrics["alpha"] = jnp.exp(state.learner.log_alpha)
+        return state, metrics
+
+    def run_chunk(state: TrainState, periods):
+        return jax.lax.scan(period, state, periods)
+
+    def train(key, hp: HParams | None = None):
+        return run_chunk(init(key, hp), jnp.arange(n_periods))
+
+    return Trainer(cfg, env, init, run_chunk, train, n_periods)
