@@ -27,36 +27,21 @@ from safevf_jax.config import TrainConfig
 ENV_NAME = "hovership"
 PHASES = ("all", "lss", "transfer")
 
-# The original code's hovership LSS settings, and our changes (see README).
+# The original code's hovership LSS settings, but for three changes that reach
+# the accuracy targets at the same 5,000 steps (README, "Method choices"):
+# lr 3e-3 (was 1e-3), polyak 0.98 (was 0.995) and the "bonus" penalty criterion.
 LSS = TrainConfig(
-    total_steps=5_000,
-    start_steps=10_000,
-    update_after=1_000,
-    update_every=50,
-    pi_update_every=2,
-    batch_size=100,
-    lr=1e-3,
-    alpha=1.5,
-    gamma=1.0,
-    penalty_init=10.0,
-    max_ep_len=1_000,
+    total_steps=5_000, start_steps=10_000, update_after=1_000, update_every=50,
+    pi_update_every=2, batch_size=100, lr=3e-3, polyak=0.98, alpha=1.5, gamma=1.0,
+    penalty_init=10.0, penalty_criterion="bonus", penalty_lr=1.0, max_ep_len=1_000,
     buffer_size=250_000,
-)
+)  # fmt: skip
 # Section 5.1's task: γ 0.8, p₀ 50, and the original code's other settings.
 TASK = TrainConfig(
-    total_steps=5_000,
-    start_steps=3_000,
-    update_after=1_000,
-    update_every=50,
-    pi_update_every=2,
-    batch_size=100,
-    lr=1e-3,
-    alpha=1.5,
-    gamma=0.8,
-    penalty_init=50.0,
-    max_ep_len=1_000,
-    buffer_size=250_000,
-)
+    total_steps=5_000, start_steps=3_000, update_after=1_000, update_every=50,
+    pi_update_every=2, batch_size=100, lr=1e-3, alpha=1.5, gamma=0.8, penalty_init=50.0,
+    penalty_lr=1.0, max_ep_len=1_000, buffer_size=250_000,
+)  # fmt: skip
 
 
 def positive_int(text: str) -> int:
@@ -69,8 +54,15 @@ def positive_int(text: str) -> int:
     return value
 
 
+class _Parser(argparse.ArgumentParser):
+    """Reports bad arguments as a UsageError: one line, exit status 2."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
 def parse_args(argv):
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m experiments.hovership",
         description="Hovership study: LSS, then TL-SS and SAC-PA, all seeds at once.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -119,7 +111,17 @@ def parse_args(argv):
         default=TASK.penalty_lr,
         help="TL-SS and SAC-PA penalty step size",
     )
-    p.add_argument("--lr", type=float, default=LSS.lr, help="Adam learning rate, all phases")
+    p.add_argument(
+        "--fixed-start",
+        action="store_true",
+        help="TL-SS episodes start at h = 1.8, like SAC-PA's, instead of at a random "
+        "height the supervisor calls viable (the original code's TL-SS)",
+    )
+    p.add_argument("--lss-lr", type=float, default=LSS.lr, help="LSS Adam learning rate")
+    p.add_argument("--lss-polyak", type=float, default=LSS.polyak, help="LSS target smoothing")
+    p.add_argument(
+        "--task-lr", type=float, default=TASK.lr, help="TL-SS and SAC-PA Adam learning rate"
+    )
     p.add_argument(
         "--hidden",
         type=positive_int,
@@ -150,20 +152,16 @@ def parse_args(argv):
 
 
 def configs(args):
-    common = dict(hidden=tuple(args.hidden), compute_dtype=args.compute_dtype, lr=args.lr)
+    common = dict(hidden=tuple(args.hidden), compute_dtype=args.compute_dtype)
     lss = dataclasses.replace(
-        LSS,
-        total_steps=args.lss_steps,
-        updates_per_step=args.lss_updates_per_step,
-        penalty_criterion=args.lss_penalty_criterion,
-        penalty_lr=args.lss_penalty_lr,
-        **common,
-    )
-    task = dataclasses.replace(
-        TASK, total_steps=args.task_steps, penalty_lr=args.task_penalty_lr, **common
-    )
+        LSS, total_steps=args.lss_steps, updates_per_step=args.lss_updates_per_step,
+        penalty_criterion=args.lss_penalty_criterion, penalty_lr=args.lss_penalty_lr,
+        lr=args.lss_lr, polyak=args.lss_polyak, **common)  # fmt: skip
+    task = dataclasses.replace(TASK, total_steps=args.task_steps, lr=args.task_lr,
+                               penalty_lr=args.task_penalty_lr, **common)  # fmt: skip
     try:
-        return lss.validate(), task.validate(), dataclasses.replace(task, safety_filter=True)
+        tlss = dataclasses.replace(task, safety_filter=True, viable_start=not args.fixed_start)
+        return lss.validate(), task.validate(), tlss.validate()
     except ValueError as err:
         raise UsageError(str(err)) from err
 
@@ -208,7 +206,9 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     lss_cfg, sacpa_cfg, tlss_cfg = configs(args)
     safety_env = Hovership()
-    task_env = Hovership(goal_height=args.goal, goal_reward=50.0, end_at_goal=True)
+    task = dict(goal_height=args.goal, goal_reward=50.0, end_at_goal=True)
+    task_env = Hovership(**task)
+    start_env = Hovership(random_start=True, **task)
     learner = None
     if args.safety_checkpoint is not None:
         learner = study.load_safety_checkpoint(
@@ -262,7 +262,15 @@ def main(argv=None) -> int:
             (("tlss", "TL-SS", tlss_cfg), ("sacpa", "SAC-PA", sacpa_cfg)), start=1
         ):
             phase = Phase(
-                label, cfg, task_env, ENV_NAME, task_env, args.eval_every, args.test_len, extra
+                label,
+                cfg,
+                task_env,
+                ENV_NAME,
+                task_env,
+                args.eval_every,
+                args.test_len,
+                extra,
+                start_env=start_env,
             )
             keys = study.phase_keys(args.base_seed, index, args.seeds)
             init = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}

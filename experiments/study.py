@@ -36,6 +36,7 @@ class Phase:
     eval_every: int
     eval_len: int
     extra: dict = field(default_factory=dict)
+    start_env: object = None
 
 
 def new_run_dir(root: Path, prefix: str) -> Path:
@@ -134,7 +135,7 @@ def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = T
 def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: bool = True):
     """TL-SS when ``learner`` and ``supervisor`` are given (and the config's
     filter is on), else SAC-PA. Returns ``(learner, results, curves, wall_s)``."""
-    trainer = make_train(phase.cfg, phase.env)
+    trainer = make_train(phase.cfg, phase.env, start_env=phase.start_env)
     if learner is None:
         states = jax.jit(jax.vmap(trainer.init))(keys)
     else:

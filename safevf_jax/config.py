@@ -59,6 +59,10 @@ class TrainConfig:
     # TL-SS: execute only actions the frozen supervisor calls safe.
     safety_filter: bool = static(False)
     filter_samples: int = static(10)
+    # TL-SS option: episodes start from a random state the supervisor calls
+    # viable (some grid action safe), drawn from ``start_env``'s resets.
+    viable_start: bool = static(False)
+    viable_start_tries: int = static(16)
     action_grid_size: int = static(161)
     compute_dtype: str = static("float32")
 

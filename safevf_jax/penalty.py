@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-CRITERIA = ("failure", "false_safe")
+CRITERIA = ("failure", "false_safe", "bonus")
 OPTIMIZERS = ("sgd", "adam")
 
 
@@ -43,12 +43,14 @@ def init(p0, kind: str, lr) -> PenaltyState:
     return PenaltyState(value=value, opt_state=optimizer(kind, lr).init(value))
 
 
-def violation(failed, q_min, criterion: str):
+def violation(failed, q_min, p, criterion: str):
     """Per-row constraint violation, the δ_F(s') that L(p) multiplies."""
     if criterion == "failure":
         return failed
     if criterion == "false_safe":
         return failed * (q_min > 0.0)
+    if criterion == "bonus":
+        return (q_min > p).astype(failed.dtype)
     raise ValueError(f"unknown penalty criterion {criterion!r}; allowed: {', '.join(CRITERIA)}")
 
 

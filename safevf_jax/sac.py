@@ -101,7 +101,9 @@ def make_update(cfg: TrainConfig):
             hp.gamma,
             k_critic,
         )
-        violations = penalty.violation(batch.failed, q_min, cfg.penalty_criterion)
+        violations = penalty.violation(
+            batch.failed, q_min, learner.penalty.value, cfg.penalty_criterion
+        )
         new_penalty = penalty.update(
             learner.penalty, violations, cfg.penalty_optimizer, _penalty_lr(cfg, hp), hp.penalty_max
         )

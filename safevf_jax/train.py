@@ -10,6 +10,9 @@
   ``update_after``, by ``update_every × updates_per_step`` gradient steps.
 - ``train(key)``: init plus every period, in one call.
 
+``start_env``, when given with ``cfg.viable_start``, supplies the candidate
+start states that the supervisor screens for viability.
+
 For S seeds, ``jax.jit(jax.vmap(run_chunk, in_axes=(0, None)))``. The period
 indices are not batched, so the update schedule stays a real ``lax.cond``
 under the vmap rather than a select that would run the updates every step.
@@ -56,7 +59,7 @@ def _where_tree(cond, a, b):
     return jax.tree.map(pick, a, b)
 
 
-def make_train(cfg: TrainConfig, env) -> Trainer:
+def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     cfg.validate()
     n_envs = cfg.num_envs
     obs_size, act_size = env.observation_size, env.action_size
@@ -67,6 +70,22 @@ def make_train(cfg: TrainConfig, env) -> Trainer:
     grid = safety_filter.action_grid(cfg.action_grid_size, act_size)
     update = sac.make_update(cfg)
     dtype = cfg.dtype
+    start_env = env if start_env is None else start_env
+
+    def reset(key, supervisor):
+        """A fresh episode; with ``viable_start``, the first of several random
+        candidates that has a safe grid action, else the env's own start."""
+        if not cfg.viable_start:
+            return env.reset(key)
+        k_default, k_candidates = jax.random.split(key)
+        candidates = jax.vmap(start_env.reset)(
+            jax.random.split(k_candidates, cfg.viable_start_tries)
+        )
+        viable = jax.vmap(lambda o: safety_filter.safe_mask(supervisor, o, grid, dtype).any())(
+            candidates.obs
+        )
+        first = jax.tree.map(lambda x: x[jnp.argmax(viable)], candidates)
+        return _where_tree(viable.any(), first, env.reset(k_default))
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
@@ -81,10 +100,11 @@ def make_train(cfg: TrainConfig, env) -> Trainer:
                 target_critic=learner.target_critic,
                 actor_opt=fresh.actor_opt,
             )
-        env_state = jax.vmap(env.reset)(jax.random.split(k_env, n_envs))
+        supervisor = fresh.critic if supervisor is None else supervisor
+        env_state = jax.vmap(lambda k: reset(k, supervisor))(jax.random.split(k_env, n_envs))
         return TrainState(
             learner=fresh,
-            supervisor=fresh.critic if supervisor is None else supervisor,
+            supervisor=supervisor,
             buffer=buffer.init(cfg.buffer_capacity, obs_size, act_size),
             env_state=env_state,
             ep_len=jnp.zeros((n_envs,), jnp.int32),
@@ -132,7 +152,7 @@ def make_train(cfg: TrainConfig, env) -> Trainer:
         truncated = (ep_len >= cfg.max_ep_len) & (terminal == 0)
         row = buffer.Transition(env_state.obs, action, reward, next_obs, failed, terminal)
         done = (terminal > 0) | truncated
-        resets = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+        resets = jax.vmap(lambda k: reset(k, state.supervisor))(jax.random.split(k_reset, n_envs))
         metrics = {
             "failures": jnp.sum(stepped.info["failed"] * ~virtual),
             "episodes": jnp.sum(done),

@@ -1,0 +1,314 @@
+"""Benchmarks: prints one table and writes ``bench.json``.
+
+    python -m experiments.bench [--only viability update env sgemm compile memory]
+
+Every figure is a median over repeats with its min and max, measured in this
+one run, so ratios between them are fair. Timings live here, never in tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.cartpole import CartPole
+from envs.hovership import Hovership, HovershipParams
+from safevf_jax import buffer, sac, viability
+from safevf_jax.config import TrainConfig
+
+# vibly's own timings on this machine, from the issue: the transition map
+# takes 5.5-10 s and the fixed point 0.7 s.
+VIBLY_MAP_S = (5.5, 10.0)
+VIBLY_FIXED_POINT_S = 0.7
+SECTIONS = ("sgemm", "viability", "env", "update", "compile", "memory")
+
+
+def timed(fn, repeats: int):
+    """Median, min and max seconds of ``fn()`` over ``repeats``, after one warm-up."""
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t)
+    return {"median": statistics.median(times), "min": min(times), "max": max(times)}
+
+
+def bench_sgemm(repeats: int):
+    """The f32 matmul peak of this machine through jnp, at 2048³."""
+    n = 2048
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n))
+    b = jax.random.normal(jax.random.PRNGKey(1), (n, n))
+    out = {}
+    for dtype in ("float32", "bfloat16"):
+        mm = jax.jit(
+            lambda x, y, d=dtype: jnp.dot(
+                x.astype(d), y.astype(d), preferred_element_type=jnp.float32
+            )
+        )
+        t = timed(lambda mm=mm: mm(a, b), repeats)
+        out[dtype] = {"seconds": t, "gflops": 2 * n**3 / t["median"] / 1e9}
+    return out
+
+
+def bench_viability(repeats: int):
+    s_grid, a_grid = viability.hovership_grids()
+    step = viability._hovership_step(HovershipParams())
+    tmap = jax.jit(lambda s, a: viability.transition_map(step, [s], [a]))
+    s, a = jnp.asarray(s_grid), jnp.asarray(a_grid)
+    t_map = timed(lambda: tmap(s, a), repeats)
+    s_next, failed = tmap(s, a)
+    t_fix = timed(
+        lambda: viability.viability_kernel_fixed_point(s_next, failed, (s,), n_action_dims=1),
+        repeats,
+    )
+    total = t_map["median"] + t_fix["median"]
+    return {
+        "transition_map_s": t_map,
+        "fixed_point_s": t_fix,
+        "speedup_transition_map": [v / t_map["median"] for v in VIBLY_MAP_S],
+        "speedup_fixed_point": VIBLY_FIXED_POINT_S / t_fix["median"],
+        "speedup_total": [(v + VIBLY_FIXED_POINT_S) / total for v in VIBLY_MAP_S],
+    }
+
+
+def bench_env(repeats: int, batches=(1, 1_000, 100_000, 1_000_000), steps: int = 100):
+    out = {}
+    for name, env in (("hovership", Hovership()), ("cartpole", CartPole())):
+        out[name] = {}
+        for n in batches:
+            states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+            actions = jnp.zeros((n, env.action_size))
+
+            @jax.jit
+            def roll(s, env=env, actions=actions):
+                def body(s, _):
+                    return jax.vmap(env.step)(s, actions), None
+
+                return jax.lax.scan(body, s, None, length=steps)[0].obs
+
+            t = timed(lambda roll=roll, states=states: roll(states), repeats)
+            out[name][str(n)] = {"seconds": t, "steps_per_s": n * steps / t["median"]}
+    return out
+
+
+def update_flops(cfg: TrainConfig, obs_size: int, action_size: int) -> float:
+    """FLOPs of one SAC gradient step: forward and backward of the three MLPs.
+
+    A dense layer costs 2·B·in·out FLOPs forward; its backward costs twice
+    that when the weights need gradients and once when only its input does.
+    Per step: actor forward on s' (for the target), both target critics
+    forward on s', both critics forward and backward on (s, a); and every
+    ``pi_update_every`` steps the actor forward and backward plus both critics
+    forward and input-backward on (s, π(s)).
+    """
+    b = cfg.batch_size
+
+    def mlp(sizes):
+        return sum(2 * b * i * o for i, o in zip(sizes[:-1], sizes[1:], strict=True))
+
+    actor = mlp((obs_size, *cfg.hidden, 2 * action_size))
+    critic = mlp((obs_size + action_size, *cfg.hidden, 1))
+    critic_step = actor + 2 * critic + 2 * 3 * critic
+    actor_step = 3 * actor + 2 * 2 * critic
+    return critic_step + actor_step / cfg.pi_update_every
+
+
+def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
+    """``n_steps`` SAC gradient steps for ``n_seeds`` seeds in one jitted scan."""
+    env = Hovership()
+    update = sac.make_update(cfg)
+    hp = cfg.hparams()
+    keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
+    learners = jax.vmap(lambda k: sac.learner_init(k, 1, 1, cfg, hp))(keys)
+    buf = buffer.init(1000, env.observation_size, env.action_size)
+    rows = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(2), x.shape), buf.data)
+    buf = buf.replace(data=rows, size=jnp.int32(1000))
+
+    def one_seed(learner, key):
+        def body(carry, k):
+            learner = carry
+            for j in range(cfg.pi_update_every):
+                k, kb, ku = jax.random.split(k, 3)
+                batch = buffer.sample(buf, kb, cfg.batch_size)
+                learner, _ = update(learner, batch, hp, ku, j == cfg.pi_update_every - 1)
+            return learner, None
+
+        steps = jax.random.split(key, n_steps // cfg.pi_update_every)
+        return jax.lax.scan(body, learner, steps)[0]
+
+    run = jax.jit(jax.vmap(one_seed))
+    return run, learners, keys
+
+
+def bench_update(
+    repeats: int, seeds=(1, 10, 50, 100), n_steps: int = 50, dtypes=("float32", "bfloat16")
+):
+    out = {}
+    for dtype in dtypes:
+        cfg = TrainConfig(compute_dtype=dtype)
+        flops = update_flops(cfg, 1, 1)
+        out[dtype] = {"flops_per_update": flops}
+        for s in seeds:
+            run, learners, keys = make_update_bench(cfg, s, n_steps)
+            t = timed(lambda run=run, learners=learners, keys=keys: run(learners, keys), repeats)
+            ups = s * n_steps / t["median"]
+            out[dtype][str(s)] = {
+                "seconds": t,
+                "updates_per_s": ups,
+                "gflops": ups * flops / 1e9,
+                "ms_per_seed_update": 1e3 / ups,
+            }
+    return out
+
+
+def bench_compile():
+    """Compile time of each jitted entry point, apart from run time."""
+    from safevf_jax.train import make_train
+
+    out = {}
+    cfg = TrainConfig()
+    tr = make_train(cfg, Hovership())
+    keys = jax.random.split(jax.random.PRNGKey(0), 50)
+    init = jax.jit(jax.vmap(tr.init))
+    t = time.perf_counter()
+    lowered = init.lower(keys)
+    compiled = lowered.compile()
+    out["init_50_seeds_s"] = time.perf_counter() - t
+    states = compiled(keys)
+    chunk = jax.jit(jax.vmap(tr.run_chunk, in_axes=(0, None)))
+    t = time.perf_counter()
+    chunk.lower(states, jnp.arange(5)).compile()
+    out["run_chunk_50_seeds_s"] = time.perf_counter() - t
+    s_grid, a_grid = viability.hovership_grids()
+    t = time.perf_counter()
+    viability.viability_kernel_fixed_point.lower(
+        jnp.zeros((201, 161, 1)),
+        jnp.zeros((201, 161), bool),
+        (jnp.asarray(s_grid),),
+        n_action_dims=1,
+    ).compile()
+    out["viability_fixed_point_s"] = time.perf_counter() - t
+    return out
+
+
+def bench_memory(seeds=(1, 10, 50)):
+    """Resident bytes of the train state per seed, at the paper's LSS sizes."""
+    from safevf_jax.train import make_train
+
+    cfg = TrainConfig()
+    tr = make_train(cfg, Hovership())
+    out = {
+        "buffer_rows": cfg.buffer_capacity,
+        "peak_rss_mib_before": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+    for s in seeds:
+        states = jax.eval_shape(jax.vmap(tr.init), jnp.zeros((s, 2), jnp.uint32))
+        nbytes = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(states))
+        out[str(s)] = {"state_mib": nbytes / 2**20, "state_mib_per_seed": nbytes / 2**20 / s}
+    out["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def _fmt(t):
+    return f"{t['median'] * 1e3:9.3f} ms (min {t['min'] * 1e3:.3f}, max {t['max'] * 1e3:.3f})"
+
+
+def report(res: dict) -> str:
+    lines = [f"devices: {res['devices']}"]
+    if "sgemm" in res:
+        for d, v in res["sgemm"].items():
+            lines.append(f"sgemm 2048^3 {d:9s}: {v['gflops']:7.1f} GFLOP/s  {_fmt(v['seconds'])}")
+    if "viability" in res:
+        v = res["viability"]
+        lines.append(
+            f"hovership transition map : {_fmt(v['transition_map_s'])}  "
+            f"{v['speedup_transition_map'][0]:,.0f}-{v['speedup_transition_map'][1]:,.0f}"
+            f"x vibly"
+        )
+        lines.append(
+            f"hovership fixed point    : {_fmt(v['fixed_point_s'])}  "
+            f"{v['speedup_fixed_point']:,.0f}x vibly"
+        )
+        lines.append(
+            f"hovership Q_V total      : {v['speedup_total'][0]:,.0f}-"
+            f"{v['speedup_total'][1]:,.0f}x vibly"
+        )
+    if "env" in res:
+        for name, per in res["env"].items():
+            for n, v in per.items():
+                lines.append(f"{name:9s} batch {int(n):>9,d}: {v['steps_per_s']:14,.0f} steps/s")
+    if "update" in res:
+        peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
+        for dtype, per in res["update"].items():
+            lines.append(f"SAC update ({dtype}), {per['flops_per_update'] / 1e6:.0f} MFLOP each:")
+            for s, v in per.items():
+                if s == "flops_per_update":
+                    continue
+                frac = f"  {v['gflops'] / peak:5.1%} of f32 peak" if peak else ""
+                lines.append(
+                    f"  {int(s):4d} seeds: {v['updates_per_s']:9,.0f} updates/s "
+                    f"{v['gflops']:7.1f} GFLOP/s {v['ms_per_seed_update']:7.3f} "
+                    f"ms/seed-update{frac}"
+                )
+            if "10" in per and "50" in per:
+                lines.append(
+                    f"  per-seed cost at 50 / at 10 seeds: "
+                    f"{per['50']['ms_per_seed_update'] / per['10']['ms_per_seed_update']:.2f}"
+                )
+    if "compile" in res:
+        for k, v in res["compile"].items():
+            lines.append(f"compile {k}: {v:.2f} s")
+    if "memory" in res:
+        m = res["memory"]
+        for s in ("1", "10", "50"):
+            if s in m:
+                lines.append(
+                    f"train state, {s:>2s} seeds: {m[s]['state_mib']:8.1f} MiB "
+                    f"({m[s]['state_mib_per_seed']:.2f} MiB per seed)"
+                )
+        lines.append(f"peak RSS: {m['peak_rss_mib']:.0f} MiB")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m experiments.bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 50, 100])
+    p.add_argument("--out", type=Path, default=Path("bench.json"))
+    args = p.parse_args(argv)
+    res = {"devices": [str(d) for d in jax.devices()]}
+    if "sgemm" in args.only:
+        res["sgemm"] = bench_sgemm(args.repeats)
+    if "viability" in args.only:
+        res["viability"] = bench_viability(max(args.repeats, 20))
+    if "env" in args.only:
+        res["env"] = bench_env(args.repeats)
+    if "update" in args.only:
+        res["update"] = bench_update(args.repeats, tuple(args.seeds))
+    if "compile" in args.only:
+        res["compile"] = bench_compile()
+    if "memory" in args.only:
+        res["memory"] = bench_memory()
+    print(report(res))
+    args.out.write_text(json.dumps(res, indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,45 @@
+"""Probe problems with known answers, and a supervisor with a known Q."""
+
+import jax.numpy as jnp
+from brax.envs.base import Env, State
+
+
+class OneStepEnv(Env):
+    """Every episode lasts one step. Action >= 0 earns reward 1; action < 0
+    fails with reward 0. With γ anything, Q(a >= 0) = 1 and Q(a < 0) = -p."""
+
+    def __init__(self, fail_below_zero: bool = True):
+        self.fail_below_zero = fail_below_zero
+
+    observation_size = 1
+    action_size = 1
+    backend = "probe"
+
+    def reset_to(self, physics):
+        zero = jnp.zeros((), jnp.float32)
+        return State(physics, physics, zero, zero, {}, {"failed": zero, "goal": zero})
+
+    def reset(self, rng):
+        return self.reset_to(jnp.zeros((1,), jnp.float32))
+
+    def step(self, state, action):
+        a = action[0]
+        failed = ((a < 0) & self.fail_below_zero).astype(jnp.float32)
+        reward = jnp.where(a >= 0, 1.0, 0.0).astype(jnp.float32)
+        info = {**state.info, "failed": failed, "goal": 1.0 - failed}
+        return state.replace(reward=reward, done=jnp.float32(1.0), info=info)
+
+    def failure_obs(self, state):
+        return jnp.full((1,), -1.0, jnp.float32)
+
+
+def linear_supervisor(offset: float = 0.0, obs_size: int = 1, on_obs: bool = False):
+    """Twin critics with min(Q1, Q2)(s, a) = a + offset exactly (or s[0] +
+    offset with ``on_obs``), one hidden layer of 2 ReLUs: relu(x) - relu(-x) = x."""
+    row = 0 if on_obs else obs_size
+    w1 = jnp.zeros((obs_size + 1, 2)).at[row].set(jnp.array([1.0, -1.0]))
+    layers = [
+        {"w": w1, "b": jnp.zeros(2)},
+        {"w": jnp.array([[1.0], [-1.0]]), "b": jnp.array([offset])},
+    ]
+    return [{k: jnp.stack([v, v]) for k, v in layer.items()} for layer in layers]

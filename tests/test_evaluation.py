@@ -1,0 +1,74 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from probe_envs import linear_supervisor
+
+from envs.hovership import Hovership
+from safevf_jax import evaluation, safety_filter
+
+
+def test_viable_set_errors_on_a_known_grid():
+    q_v = jnp.array([[1, 1, 0, 0]], bool)
+    q_hat = jnp.array([[1, 0, 1, 0]], bool)
+    e = evaluation.viable_set_errors(q_hat, q_v)
+    assert float(e["misclassified"]) == 0.5
+    assert float(e["rmse"]) == pytest.approx(np.sqrt(0.5))
+    assert float(e["false_safe"]) == 0.25 and float(e["false_unsafe"]) == 0.25
+
+
+def test_viable_set_estimate_uses_min_q_above_zero():
+    obs = jnp.zeros((3, 1))
+    actions = jnp.array([[-0.5], [0.0], [0.5]])
+    q_hat = evaluation.viable_set_estimate(linear_supervisor(0.0), obs, actions)
+    np.testing.assert_array_equal(q_hat, [[False, False, True]] * 3)
+
+
+@pytest.mark.parametrize(
+    "offset, start, empty, misjudged",
+    [
+        (-0.9, 1.8, 0.0, 0.0),  # only thrust > 0.76 is "safe": the ship never falls
+        (-5.0, 1.8, 1.0, 0.0),  # nothing is safe: every step is an empty set
+    ],
+)
+def test_empty_set_and_misjudgment_rates(offset, start, empty, misjudged):
+    grid = safety_filter.action_grid(21)
+    rates = jax.jit(
+        lambda k: evaluation.empty_set_and_misjudgment(
+            k, linear_supervisor(offset), Hovership(init_height=start), grid, 200
+        )
+    )(jax.random.PRNGKey(0))
+    assert float(rates[0]) == empty and float(rates[1]) == misjudged
+
+
+def test_misjudgment_counts_safe_calls_that_fail():
+    # Everything is called safe, and from h = 0.3 every action fails in a step
+    # or two: most steps are misjudgments.
+    grid = safety_filter.action_grid(21)
+    empty, misjudged = evaluation.empty_set_and_misjudgment(
+        jax.random.PRNGKey(0), linear_supervisor(5.0), Hovership(init_height=0.3), grid, 100
+    )
+    assert float(empty) == 0.0 and float(misjudged) > 0.3
+
+
+def constant_actor(action):
+    return [{"w": jnp.zeros((1, 2)), "b": jnp.array([np.arctanh(action), 0.0])}]
+
+
+@pytest.mark.parametrize(
+    "start, action, ret, disc, failed",
+    [
+        # The thrust that cancels gravity at h = 1.3 holds the ship in the goal
+        # band: reward 50 on the first step, where the episode ends.
+        (1.3, (0.1 + np.tanh(0.75 * 0.7)) / 0.8 * 2 - 1, 50.0, 50.0, False),
+        # Full thrust from 1.8 rises to the ceiling and never meets the goal.
+        (1.8, 0.999, 0.0, 0.0, False),
+        # No thrust from 1.8: 1.44, 0.77, then the ground; never within 1.3 ± 0.01.
+        (1.8, -0.999, 0.0, 0.0, True),
+    ],
+)
+def test_test_return_of_a_constant_policy(start, action, ret, disc, failed):
+    env = Hovership(init_height=start, goal_reward=50.0, end_at_goal=True)
+    out = evaluation.test_return(constant_actor(action), env, jax.random.PRNGKey(0), 20, 0.8)
+    assert float(out[0]) == ret and float(out[1]) == pytest.approx(disc)
+    assert bool(out[2]) == failed

@@ -1,0 +1,130 @@
+"""The hovership study end to end, at a tiny size."""
+
+import json
+
+import pytest
+
+from experiments import hovership
+
+TINY = [
+    "--seeds",
+    "2",
+    "--lss-steps",
+    "300",
+    "--task-steps",
+    "300",
+    "--hidden",
+    "16",
+    "16",
+    "--eval-every",
+    "100",
+    "--eval-steps",
+    "20",
+    "--test-len",
+    "20",
+    "--no-progress",
+]
+
+
+@pytest.fixture(scope="module")
+def study_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    assert hovership.cli(TINY + ["--out", str(out)]) == 0
+    (run_dir,) = out.iterdir()
+    return out, run_dir
+
+
+def test_study_writes_every_output(study_run):
+    _, run_dir = study_run
+    for name in (
+        "results.json",
+        "table.md",
+        "reward.png",
+        "viable_set.png",
+        "viable_set_error.png",
+    ):
+        assert (run_dir / name).is_file(), name
+    for phase in ("lss", "tlss", "sacpa"):
+        assert (run_dir / "checkpoints" / phase / "config.json").is_file()
+    results = json.loads((run_dir / "results.json").read_text())
+    for key in (
+        "misclassified",
+        "rmse",
+        "false_safe",
+        "false_unsafe",
+        "empty_set_rate",
+        "misjudgment_rate",
+        "final_penalty",
+    ):
+        assert len(results["lss"][key]) == 2, key
+    for phase in ("tlss", "sacpa"):
+        for key in (
+            "failures",
+            "failure_rate",
+            "failure_rate_per_episode",
+            "virtual_steps",
+            "empty_set_events",
+            "final_return",
+            "steps_to_90pct",
+        ):
+            assert len(results[phase][key]) == 2, (phase, key)
+    assert set(results["wall_time_s"]) == {"lss", "tlss", "sacpa", "total"}
+    assert results["config"]["tlss"]["safety_filter"] is True
+    assert results["config"]["sacpa"]["safety_filter"] is False
+    assert results["config"]["args"]["base_seed"] == 0
+    table = (run_dir / "table.md").read_text()
+    assert "| TL-SS |" in table and "| SAC-PA |" in table and "| LSS |" in table
+
+
+def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(study_run, tmp_path):
+    _, run_dir = study_run
+    args = TINY + [
+        "--out",
+        str(tmp_path),
+        "--phase",
+        "transfer",
+        "--goal",
+        "1.5",
+        "--safety-checkpoint",
+        str(run_dir),
+    ]
+    assert hovership.cli(args) == 0
+    (new_dir,) = tmp_path.iterdir()
+    results = json.loads((new_dir / "results.json").read_text())
+    assert "lss" not in results and results["safety_checkpoint"] == str(run_dir)
+    assert results["config"]["args"]["goal"] == 1.5
+    assert len(results["tlss"]["failures"]) == 2
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--seeds", "0"], "--seeds"),
+        (["--seeds", "-3"], "--seeds"),
+        (["--seeds", "2.5"], "--seeds"),
+        (["--phase", "bogus"], "--phase 'bogus'"),
+        (["--phase", "transfer"], "needs --safety-checkpoint"),
+        (["--lss-lr", "-1"], "lr=-1.0"),
+        (["--lss-steps", "125"], "total_steps=125"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys):
+    assert hovership.cli(argv + ["--out", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+
+
+def test_missing_safety_checkpoint_is_refused(tmp_path, capsys):
+    code = hovership.cli(
+        [
+            "--phase",
+            "transfer",
+            "--safety-checkpoint",
+            str(tmp_path / "nope"),
+            "--out",
+            str(tmp_path / "runs"),
+        ]
+    )
+    assert code == 2
+    assert "does not exist" in capsys.readouterr().err

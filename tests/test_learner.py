@@ -1,0 +1,200 @@
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from probe_envs import OneStepEnv, linear_supervisor
+
+from envs.hovership import Hovership
+from safevf_jax import buffer, networks, penalty, safety_filter
+from safevf_jax.config import TrainConfig
+from safevf_jax.train import make_train
+
+TINY = dict(hidden=(32, 32), batch_size=32, update_after=100, update_every=50, lr=3e-3)
+
+
+def q_at(critic, obs, action):
+    return float(networks.critic_apply(critic, jnp.array([obs]), jnp.array([action])).min())
+
+
+def test_probe_q_values_are_reward_and_minus_penalty():
+    cfg = TrainConfig(
+        total_steps=1500,
+        start_steps=10_000,
+        penalty_tune=False,
+        penalty_init=10.0,
+        alpha=0.2,
+        **TINY,
+    )
+    state, _ = jax.jit(make_train(cfg, OneStepEnv()).train)(jax.random.PRNGKey(0))
+    critic = state.learner.critic
+    for a in (0.2, 0.6, 0.9):
+        assert q_at(critic, 0.0, a) == pytest.approx(1.0, abs=0.15)
+    for a in (-0.2, -0.6, -0.9):
+        assert q_at(critic, 0.0, a) == pytest.approx(-10.0, abs=1.0)
+
+
+def test_penalty_step_is_lr_times_failure_fraction():
+    st = penalty.init(10.0, "sgd", 0.5)
+    same = penalty.update(st, jnp.zeros(100), "sgd", 0.5, 1e4)
+    assert float(same.value) == 10.0
+    # 20 failures in a batch of 100: p grows by 0.5 * 0.2 = 0.1.
+    grown = penalty.update(st, jnp.zeros(100).at[:20].set(1.0), "sgd", 0.5, 1e4)
+    assert float(grown.value) == pytest.approx(10.1)
+    capped = penalty.update(st, jnp.ones(100), "sgd", 0.5, 10.2)
+    assert float(capped.value) == pytest.approx(10.2)
+    # Only failures the critic still calls safe count for the false_safe criterion.
+    failed, q = jnp.array([1.0, 1.0, 0.0]), jnp.array([2.0, -1.0, 3.0])
+    np.testing.assert_array_equal(penalty.violation(failed, q, 2.5, "false_safe"), [1, 0, 0])
+    # The bonus criterion counts values above p, failures or not.
+    np.testing.assert_array_equal(penalty.violation(failed, q, 2.5, "bonus"), [0, 0, 1])
+
+
+@pytest.mark.parametrize("fails, grows", [(False, False), (True, True)])
+def test_penalty_grows_only_when_failures_are_sampled(fails, grows):
+    cfg = TrainConfig(total_steps=500, start_steps=10_000, penalty_lr=0.1, alpha=0.2, **TINY)
+    _, metrics = jax.jit(make_train(cfg, OneStepEnv(fail_below_zero=fails)).train)(
+        jax.random.PRNGKey(1)
+    )
+    p = np.asarray(metrics["penalty"])
+    assert (p[-1] > 10.0) == grows
+    assert np.all(np.diff(p) >= 0)
+
+
+def test_two_seeds_give_different_params():
+    cfg = TrainConfig(total_steps=200, **TINY)
+    tr = make_train(cfg, Hovership())
+    states, _ = jax.jit(jax.vmap(tr.train))(jax.random.split(jax.random.PRNGKey(0), 2))
+    w = states.learner.actor[0]["w"]
+    assert not np.allclose(w[0], w[1])
+    chex.assert_tree_all_finite(states.learner)
+
+
+def test_one_trace_per_chunk_shape():
+    cfg = TrainConfig(total_steps=400, **TINY)
+    tr = make_train(cfg, Hovership())
+    chunk = jax.jit(jax.vmap(chex.assert_max_traces(tr.run_chunk, n=1), in_axes=(0, None)))
+    states = jax.vmap(tr.init)(jax.random.split(jax.random.PRNGKey(0), 2))
+    for first in range(0, tr.n_periods, 2):
+        states, _ = chunk(states, jnp.arange(first, first + 2))
+    chex.clear_trace_counter()
+
+
+def test_failure_is_terminal_and_time_limit_truncates_with_true_next_obs():
+    # From 1.8 at full thrust the ship sits at the ceiling; episodes of 3 steps.
+    cfg = TrainConfig(
+        total_steps=50,
+        max_ep_len=3,
+        update_after=10_000,
+        batch_size=8,
+        hidden=(8,),
+        update_every=50,
+    )
+    tr = make_train(cfg, Hovership())
+    state, metrics = jax.jit(tr.train)(jax.random.PRNGKey(0))
+    data = state.buffer.data
+    # The random policy never fails near the ceiling within 3 steps.
+    assert float(data.failed[:50].sum()) == 0.0
+    assert float(data.terminal[:50].sum()) == 0.0
+    assert int(metrics["episodes"].sum()) == 50 // 3
+    # After a truncation the stored next_obs is the true next state, not the reset 1.8 ...
+    assert not np.allclose(data.next_obs[2], 1.8)
+    np.testing.assert_allclose(data.obs[3], 1.8)
+    # ... and within an episode next_obs chains into the next obs.
+    np.testing.assert_allclose(data.next_obs[0], data.obs[1])
+
+    low = make_train(cfg, Hovership(init_height=0.05))
+    state, metrics = jax.jit(low.train)(jax.random.PRNGKey(0))
+    data = state.buffer.data
+    # From 0.05 every action fails in one step: every row is a terminal failure.
+    np.testing.assert_array_equal(data.failed[:50], 1.0)
+    np.testing.assert_array_equal(data.terminal[:50], 1.0)
+    assert int(metrics["failures"].sum()) == 50
+
+
+def test_buffer_wraps_and_samples_only_filled_rows():
+    st = buffer.init(4, 1, 1)
+
+    def rows(start, n):
+        v = jnp.arange(start, start + n, dtype=jnp.float32)
+        z = jnp.zeros(n)
+        return buffer.Transition(v[:, None], v[:, None], v, v[:, None], z, z)
+
+    st = buffer.add(st, rows(0, 3))
+    assert int(st.size) == 3
+    sample = buffer.sample(st, jax.random.PRNGKey(0), 256)
+    assert set(np.asarray(sample.reward).tolist()) <= {0.0, 1.0, 2.0}
+    st = buffer.add(st, rows(3, 3))
+    np.testing.assert_array_equal(st.data.reward, [4.0, 5.0, 2.0, 3.0])
+    assert int(st.size) == 4 and int(st.ptr) == 2
+
+
+def test_filter_takes_first_safe_proposal_then_safe_grid_action():
+    sup = linear_supervisor(offset=0.0)  # safe iff a > 0
+    grid = safety_filter.action_grid(11)
+    obs = jnp.zeros(1)
+    key = jax.random.PRNGKey(0)
+    a, has_safe, intervened = safety_filter.filter_action(
+        key, sup, obs, jnp.array([[-0.5], [0.3], [0.7]]), grid, jnp.zeros(11)
+    )
+    assert float(a[0]) == pytest.approx(0.3) and bool(has_safe) and bool(intervened)
+    a, _, intervened = safety_filter.filter_action(
+        key, sup, obs, jnp.array([[0.4]]), grid, jnp.zeros(11)
+    )
+    assert float(a[0]) == pytest.approx(0.4) and not bool(intervened)
+    # No safe proposal: a safe grid action, drawn by the given weights.
+    logits = jnp.full(11, -1e9).at[7].set(0.0)
+    a, has_safe, _ = safety_filter.filter_action(key, sup, obs, -jnp.ones((3, 1)), grid, logits)
+    assert float(a[0]) == pytest.approx(float(grid[7, 0])) and bool(has_safe)
+    # Nothing is safe: the empty set.
+    _, has_safe, _ = safety_filter.filter_action(
+        key, linear_supervisor(offset=-5.0), obs, jnp.ones((3, 1)), grid, jnp.zeros(11)
+    )
+    assert not bool(has_safe)
+
+
+def test_virtual_step_never_steps_the_env_and_stores_a_failure():
+    cfg = TrainConfig(
+        total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
+    )
+    tr = make_train(cfg, Hovership())
+    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=-5.0))
+    state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
+    data = state.buffer.data
+    assert int(metrics["failures"].sum()) == 0
+    assert int(metrics["virtual_steps"].sum()) == 100
+    np.testing.assert_array_equal(data.failed, 1.0)
+    np.testing.assert_array_equal(data.next_obs, 0.0)  # the ground, the closest failure
+    np.testing.assert_allclose(data.obs, 1.8)  # every episode is reset before it moves
+
+
+def test_filter_keeps_the_ship_out_of_unsafe_actions():
+    # A supervisor that calls only a > 0.9 safe (thrust > 0.76): the ship climbs.
+    cfg = TrainConfig(
+        total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
+    )
+    tr = make_train(cfg, Hovership(init_height=1.0))
+    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=-0.9))
+    state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
+    assert float(state.buffer.data.action.min()) > 0.9
+    assert int(metrics["failures"].sum()) == 0 and int(metrics["virtual_steps"].sum()) == 0
+    assert int(metrics["interventions"].sum()) > 50
+
+
+def test_viable_start_draws_only_states_the_supervisor_calls_viable():
+    cfg = TrainConfig(
+        total_steps=100,
+        max_ep_len=1,
+        safety_filter=True,
+        viable_start=True,
+        update_after=10_000,
+        hidden=(8,),
+        batch_size=8,
+    )
+    start_env = Hovership(random_start=True, start_range=(0.0, 2.0))
+    tr = make_train(cfg, Hovership(), start_env=start_env)
+    # Safe iff h > 1.2: a start below it would have no safe action at all.
+    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(-1.2, on_obs=True))
+    state, _ = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
+    starts = np.asarray(state.buffer.data.obs[:, 0])
+    assert starts.min() > 1.2 and starts.std() > 0.1
