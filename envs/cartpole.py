@@ -12,8 +12,10 @@ import math
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from flax import struct
+
+from envs.base import PhysicsEnv
 
 
 @struct.dataclass
@@ -91,7 +93,7 @@ def task_reward(physics):
     )
 
 
-class CartPole(Env):
+class CartPole(PhysicsEnv):
     """The cart-pole as a Brax env.
 
     Observation ``(x, x_dot, cos theta, sin theta, theta_dot)``; action in
@@ -115,11 +117,11 @@ class CartPole(Env):
         task_reward: bool = False,
         backend: str = "jax",
     ):
+        super().__init__(backend)
         self.params = params or CartPoleParams()
         self.init_std = float(init_std)
         self.init_state = tuple(float(v) for v in init_state)
         self.task_reward = bool(task_reward)
-        self._backend = backend
 
     @property
     def observation_size(self) -> int:
@@ -128,10 +130,6 @@ class CartPole(Env):
     @property
     def action_size(self) -> int:
         return 1
-
-    @property
-    def backend(self) -> str:
-        return self._backend
 
     def observe(self, physics):
         x, x_dot, theta, theta_dot = physics
@@ -162,29 +160,11 @@ class CartPole(Env):
         )
         return self.observe(pushed)
 
-    def reward(self, physics_next):
-        if self.task_reward:
-            return task_reward(physics_next)
-        return jnp.zeros((), jnp.float32)
-
-    def reset_to(self, physics) -> State:
-        physics = jnp.asarray(physics, jnp.float32)
-        zero = jnp.zeros((), jnp.float32)
-        info = {"failed": zero, "goal": zero}
-        return State(physics, self.observe(physics), zero, zero, {}, info)
-
-    def reset(self, rng: jax.Array) -> State:
-        return self.reset_to(self.initial_physics(rng))
-
-    def step(self, state: State, action: jax.Array) -> State:
-        force = force_from_action(jnp.reshape(action, ()), self.params)
-        physics, failed = transition(state.pipeline_state, force, self.params)
-        failed = failed.astype(jnp.float32)
-        info = {**state.info, "failed": failed, "goal": jnp.zeros((), jnp.float32)}
-        return state.replace(
-            pipeline_state=physics,
-            obs=self.observe(physics),
-            reward=self.reward(physics).astype(jnp.float32),
-            done=failed,
-            info=info,
+    def physics_step(self, physics, action):
+        return transition(
+            physics, force_from_action(jnp.reshape(action, ()), self.params), self.params
         )
+
+    def task(self, physics_next):
+        reward = task_reward(physics_next) if self.task_reward else jnp.zeros((), jnp.float32)
+        return reward, jnp.zeros((), bool)

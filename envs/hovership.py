@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from flax import struct
+
+from envs.base import PhysicsEnv
 
 
 @struct.dataclass
@@ -77,7 +79,7 @@ def action_from_thrust(thrust, params: HovershipParams):
     return thrust / params.max_thrust * 2.0 - 1.0
 
 
-class Hovership(Env):
+class Hovership(PhysicsEnv):
     """The hovership as a Brax env.
 
     Observation ``[h]``; action in [-1, 1], mapped onto thrust [0, 0.8].
@@ -105,6 +107,7 @@ class Hovership(Env):
         end_at_goal: bool = False,
         backend: str = "jax",
     ):
+        super().__init__(backend)
         self.params = params or HovershipParams()
         self.init_height = float(init_height)
         self.random_start = bool(random_start)
@@ -113,7 +116,6 @@ class Hovership(Env):
         self.goal_tolerance = float(goal_tolerance)
         self.goal_reward = float(goal_reward)
         self.end_at_goal = bool(end_at_goal)
-        self._backend = backend
 
     @property
     def observation_size(self) -> int:
@@ -122,10 +124,6 @@ class Hovership(Env):
     @property
     def action_size(self) -> int:
         return 1
-
-    @property
-    def backend(self) -> str:
-        return self._backend
 
     def observe(self, physics):
         return physics
@@ -140,31 +138,11 @@ class Hovership(Env):
         """The observation of the failure state closest to ``state``: the ground."""
         return self.observe(jnp.zeros_like(state.pipeline_state))
 
-    def reward(self, physics_next):
-        at_goal = jnp.abs(physics_next[0] - self.goal_height) <= self.goal_tolerance
-        return jnp.where(at_goal, self.goal_reward, 0.0), at_goal
-
-    def reset_to(self, physics) -> State:
-        zero = jnp.zeros((), jnp.float32)
-        info = {"failed": zero, "goal": zero}
-        return State(physics, self.observe(physics), zero, zero, {}, info)
-
-    def reset(self, rng: jax.Array) -> State:
-        return self.reset_to(self.initial_physics(rng))
-
-    def step(self, state: State, action: jax.Array) -> State:
+    def physics_step(self, physics, action):
         thrust = thrust_from_action(jnp.reshape(action, ()), self.params)
-        h_next, failed = transition(state.pipeline_state[0], thrust, self.params)
-        physics = jnp.reshape(h_next, (1,))
-        reward, at_goal = self.reward(physics)
-        failed = failed.astype(jnp.float32)
-        goal = (at_goal & self.end_at_goal).astype(jnp.float32)
-        done = jnp.maximum(failed, goal)
-        info = {**state.info, "failed": failed, "goal": goal}
-        return state.replace(
-            pipeline_state=physics,
-            obs=self.observe(physics),
-            reward=reward.astype(jnp.float32),
-            done=done,
-            info=info,
-        )
+        h_next, failed = transition(physics[0], thrust, self.params)
+        return jnp.reshape(h_next, (1,)), failed
+
+    def task(self, physics_next):
+        at_goal = jnp.abs(physics_next[0] - self.goal_height) <= self.goal_tolerance
+        return jnp.where(at_goal, self.goal_reward, 0.0), at_goal & self.end_at_goal
