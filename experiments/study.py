@@ -7,8 +7,11 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,10 +19,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import plots
 from safevf_jax import checkpoint, evaluation, runner
 from safevf_jax.config import TrainConfig
 from safevf_jax.safety_filter import action_grid
 from safevf_jax.train import make_train
+
+PHASES = ("all", "lss", "transfer")
 
 
 class UsageError(ValueError):
@@ -58,7 +64,8 @@ def phase_keys(base_seed: int, phase_index: int, n_seeds: int):
 
 
 def mean_std(values) -> str:
-    v = np.asarray(values, float)
+    """Mean ± std over seeds, leaving out seeds without a value (None, NaN)."""
+    v = np.asarray([np.nan if x is None else x for x in values], float)
     v = v[np.isfinite(v)]
     return f"{v.mean():.4f} ± {v.std():.4f}" if v.size else "n/a"
 
@@ -167,8 +174,9 @@ def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: boo
     failures = metrics["failures"].sum(1)
     episodes = metrics["episodes"].sum(1)
     final = returns[:, -1]
-    threshold = np.where(final > 0, 0.9 * final, final)
-    reached = returns >= threshold[:, None]
+    # A seed whose final return is 0 never learned the task: no step counts.
+    reached = returns >= 0.9 * final[:, None]
+    steps_to_90 = np.where(final > 0, steps[reached.argmax(axis=1)], np.nan)
     results = {
         "failures": failures.tolist(),
         "failure_rate": (failures / phase.cfg.total_steps).tolist(),
@@ -179,7 +187,7 @@ def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: boo
         "interventions": metrics["interventions"].sum(1).tolist(),
         "final_return": final.tolist(),
         "final_discounted_return": disc[:, -1].tolist(),
-        "steps_to_90pct": steps[reached.argmax(axis=1)].tolist(),
+        "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
         "final_penalty": metrics["penalty"][:, -1].tolist(),
     }
     curves = {
@@ -235,3 +243,217 @@ def load_safety_checkpoint(path: Path, *, env_name: str, n_seeds: int, task_cfg:
 
 def write_json(path: Path, obj):
     path.write_text(json.dumps(obj, indent=2))
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not a positive integer")
+    return value
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Shows every option's default and keeps the epilog's line breaks."""
+
+
+class Parser(argparse.ArgumentParser):
+    """Reports bad arguments as a UsageError: one line, exit status 2."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
+def add_common_args(
+    p: argparse.ArgumentParser, *, seeds: int, eval_every: int, eval_steps: int, test_len: int
+):
+    p.add_argument("--seeds", type=positive_int, default=seeds, help="seeds trained together")
+    p.add_argument("--base-seed", type=int, default=0, help="PRNG seed all seed keys derive from")
+    p.add_argument(
+        "--phase",
+        default="all",
+        help=f"which phases: one of {', '.join(PHASES)}; 'transfer' needs --safety-checkpoint",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders")
+    p.add_argument(
+        "--safety-checkpoint",
+        type=Path,
+        default=None,
+        help="train TL-SS from this LSS checkpoint (or run folder) instead of LSS",
+    )
+    p.add_argument("--compute-dtype", default="float32", help="matmul dtype: float32 or bfloat16")
+    p.add_argument(
+        "--eval-every", type=positive_int, default=eval_every, help="env steps between evaluations"
+    )
+    p.add_argument(
+        "--eval-steps",
+        type=positive_int,
+        default=eval_steps,
+        help="steps of the empty-set / misjudgment evaluation",
+    )
+    p.add_argument(
+        "--test-len", type=positive_int, default=test_len, help="length limit of a test episode"
+    )
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
+def check_common_args(args):
+    if args.phase not in PHASES:
+        raise UsageError(f"--phase {args.phase!r}: allowed {', '.join(PHASES)}")
+    if args.phase == "transfer" and args.safety_checkpoint is None:
+        raise UsageError("--phase transfer needs --safety-checkpoint")
+
+
+@dataclass
+class StudySpec:
+    """What a study needs beyond the common arguments."""
+
+    env_name: str
+    lss_cfg: TrainConfig
+    tlss_cfg: TrainConfig
+    sacpa_cfg: TrainConfig
+    safety_env: object
+    task_env: object
+    start_env: object
+    reward_title: str
+    # Returns (s_grid, a_grid, Q_V, (obs_grid, action_grid, Q_V)) for scoring Q̂_V.
+    ground_truth: Callable | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def table(results: dict) -> str:
+    """Tables 5.3 / 5.4: failure rates of TL-SS and SAC-PA, LSS's Q̂_V metrics."""
+    has_error = "misclassified" in results.get("lss", {})
+    head = "| Algorithm | Failure Rate | Empty Set Rate | Misjudgement Rate |"
+    rows = [
+        head + (" Q̂_V misclassified |" if has_error else ""),
+        "|---|---|---|---|" + ("---|" if has_error else ""),
+    ]
+    blank = " |" if has_error else ""
+    for key, label in (("tlss", "TL-SS"), ("sacpa", "SAC-PA")):
+        if key in results:
+            rows.append(f"| {label} | {mean_std(results[key]['failure_rate'])} | | |{blank}")
+    if "lss" in results:
+        lss = results["lss"]
+        row = f"| LSS | | {mean_std(lss['empty_set_rate'])} | {mean_std(lss['misjudgment_rate'])} |"
+        rows.append(row + (f" {mean_std(lss['misclassified'])} |" if has_error else ""))
+    notes = ["", "Mean ± std over seeds. Failure rate: real failures per env step during learning."]
+    for key, label in (("tlss", "TL-SS"), ("sacpa", "SAC-PA")):
+        if key in results:
+            r = results[key]
+            notes.append(
+                f"{label}: failures per episode {mean_std(r['failure_rate_per_episode'])}; "
+                f"seeds with 0 failures {sum(f == 0 for f in r['failures'])}/{len(r['failures'])}"
+                f"; virtual steps {mean_std(r['virtual_steps'])}; final test return "
+                f"{mean_std(r['final_return'])}; steps to 90 % of final "
+                f"{mean_std(r['steps_to_90pct'])}."
+            )
+    return "\n".join(rows + notes) + "\n"
+
+
+def run_study(args, spec: StudySpec) -> int:
+    """LSS (unless ``--safety-checkpoint``), then TL-SS and SAC-PA, into a new run folder."""
+    learner = None
+    if args.safety_checkpoint is not None:
+        learner = load_safety_checkpoint(
+            args.safety_checkpoint,
+            env_name=spec.env_name,
+            n_seeds=args.seeds,
+            task_cfg=spec.tlss_cfg,
+            env=spec.safety_env,
+        )
+    run_dir = new_run_dir(args.out, spec.env_name)
+    print(f"run folder: {run_dir}", flush=True)
+    progress = not args.no_progress
+    results = {
+        "config": {
+            "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+            "lss": spec.lss_cfg.to_dict(),
+            "tlss": spec.tlss_cfg.to_dict(),
+            "sacpa": spec.sacpa_cfg.to_dict(),
+            **spec.extra,
+        },
+        "wall_time_s": {},
+        "curves": {},
+    }
+    t_start = time.perf_counter()
+
+    if learner is None:
+        truth = spec.ground_truth() if spec.ground_truth is not None else None
+        lss = Phase(
+            "LSS",
+            spec.lss_cfg,
+            spec.safety_env,
+            spec.env_name,
+            spec.safety_env,
+            args.eval_every,
+            0,
+            spec.extra,
+        )
+        learner, res, curves, q_hat_mean, wall = run_lss(
+            lss,
+            phase_keys(args.base_seed, 0, args.seeds),
+            grid=None if truth is None else truth[3],
+            esm_steps=args.eval_steps,
+            progress=progress,
+        )
+        results["lss"], results["curves"]["lss"] = res, curves
+        results["wall_time_s"]["lss"] = wall
+        save_checkpoint(run_dir, "lss", learner, lss, args.seeds)
+        if truth is not None:
+            s_grid, a_grid, q_v, _ = truth
+            plots.viable_set_error(
+                run_dir / "viable_set_error.png",
+                curves["steps"],
+                {k: curves[k] for k in ("misclassified", "false_safe", "false_unsafe")},
+            )
+            plots.viable_set_maps(run_dir / "viable_set.png", s_grid, a_grid, q_v, q_hat_mean)
+    else:
+        results["safety_checkpoint"] = str(args.safety_checkpoint)
+
+    if args.phase in ("all", "transfer"):
+        curves = results["curves"]
+        for index, (key, label, cfg) in enumerate(
+            (("tlss", "TL-SS", spec.tlss_cfg), ("sacpa", "SAC-PA", spec.sacpa_cfg)), start=1
+        ):
+            phase = Phase(
+                label,
+                cfg,
+                spec.task_env,
+                spec.env_name,
+                spec.task_env,
+                args.eval_every,
+                args.test_len,
+                spec.extra,
+                start_env=spec.start_env,
+            )
+            keys = phase_keys(args.base_seed, index, args.seeds)
+            init = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
+            trained, res, cur, wall = run_task(phase, keys, progress=progress, **init)
+            results[key], curves[key] = res, cur
+            results["wall_time_s"][key] = wall
+            save_checkpoint(run_dir, key, trained, phase, args.seeds)
+        plots.reward_curves(
+            run_dir / "reward.png",
+            curves["tlss"]["steps"],
+            {"TL-SS": curves["tlss"]["test_return"], "SAC-PA": curves["sacpa"]["test_return"]},
+            spec.reward_title,
+        )
+    results["wall_time_s"]["total"] = time.perf_counter() - t_start
+    results["devices"] = [str(d) for d in jax.devices()]
+    write_json(run_dir / "results.json", results)
+    (run_dir / "table.md").write_text(table(results))
+    print((run_dir / "table.md").read_text())
+    print(f"results saved in {run_dir}", flush=True)
+    return 0
+
+
+def cli(main: Callable, argv=None) -> int:
+    """Runs ``main(argv)``; bad input becomes one line on stderr and exit status 2."""
+    try:
+        return main(argv)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2

@@ -37,6 +37,8 @@ class TrainState:
     supervisor: list
     buffer: buffer.BufferState
     env_state: State
+    # viable_start's screened candidate starts: (states[tries], viable[tries]).
+    start_pool: tuple
     ep_len: jax.Array
     key: jax.Array
     hp: HParams
@@ -72,26 +74,32 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     dtype = cfg.dtype
     start_env = env if start_env is None else start_env
 
-    def reset(key, supervisor):
-        """A fresh episode; with ``viable_start``, the first of several random
-        candidates that has a safe grid action, else the env's own start."""
-        if not cfg.viable_start:
-            return env.reset(key)
-        k_default, k_candidates = jax.random.split(key)
-        candidates = jax.vmap(start_env.reset)(
-            jax.random.split(k_candidates, cfg.viable_start_tries)
-        )
+    def start_pool(key, supervisor):
+        """Candidate starts for ``viable_start``, screened by the supervisor:
+        ``(states[tries], viable[tries])``. Drawn once per update period, since
+        screening costs a grid of critic calls per candidate."""
+        candidates = jax.vmap(start_env.reset)(jax.random.split(key, cfg.viable_start_tries))
         viable = jax.vmap(lambda o: safety_filter.safe_mask(supervisor, o, grid, dtype).any())(
             candidates.obs
         )
-        first = jax.tree.map(lambda x: x[jnp.argmax(viable)], candidates)
-        return _where_tree(viable.any(), first, env.reset(k_default))
+        return candidates, viable
+
+    def reset(key, pool):
+        """A fresh episode; with ``viable_start``, a random viable candidate of
+        the pool, else (or when none is viable) the env's own start."""
+        if not cfg.viable_start:
+            return env.reset(key)
+        k_default, k_pick = jax.random.split(key)
+        candidates, viable = pool
+        pick = jax.random.categorical(k_pick, jnp.where(viable, 0.0, -jnp.inf))
+        chosen = jax.tree.map(lambda x: x[jnp.where(viable.any(), pick, 0)], candidates)
+        return _where_tree(viable.any(), chosen, env.reset(k_default))
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
     ) -> TrainState:
         hp = cfg.hparams() if hp is None else hp
-        key, k_learner, k_env = jax.random.split(key, 3)
+        key, k_learner, k_env, k_pool = jax.random.split(key, 4)
         fresh = sac.learner_init(k_learner, obs_size, act_size, cfg, hp)
         if learner is not None:
             fresh = fresh.replace(
@@ -101,12 +109,14 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
                 actor_opt=fresh.actor_opt,
             )
         supervisor = fresh.critic if supervisor is None else supervisor
-        env_state = jax.vmap(lambda k: reset(k, supervisor))(jax.random.split(k_env, n_envs))
+        pool = start_pool(k_pool, supervisor)
+        env_state = jax.vmap(lambda k: reset(k, pool))(jax.random.split(k_env, n_envs))
         return TrainState(
             learner=fresh,
             supervisor=supervisor,
             buffer=buffer.init(cfg.buffer_capacity, obs_size, act_size),
             env_state=env_state,
+            start_pool=pool,
             ep_len=jnp.zeros((n_envs,), jnp.int32),
             key=key,
             hp=hp,
@@ -152,7 +162,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         truncated = (ep_len >= cfg.max_ep_len) & (terminal == 0)
         row = buffer.Transition(env_state.obs, action, reward, next_obs, failed, terminal)
         done = (terminal > 0) | truncated
-        resets = jax.vmap(lambda k: reset(k, state.supervisor))(jax.random.split(k_reset, n_envs))
+        resets = jax.vmap(lambda k: reset(k, state.start_pool))(jax.random.split(k_reset, n_envs))
         metrics = {
             "failures": jnp.sum(stepped.info["failed"] * ~virtual),
             "episodes": jnp.sum(done),
@@ -192,6 +202,9 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
 
     def period(state: TrainState, period_idx):
+        if cfg.viable_start:
+            key, k_pool = jax.random.split(state.key)
+            state = state.replace(key=key, start_pool=start_pool(k_pool, state.supervisor))
         first = period_idx * cfg.update_every
         steps = first + jnp.arange(steps_per_period) * n_envs
         state, m = jax.lax.scan(env_step, state, steps)
