@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import plots
-from safevf_jax import checkpoint, evaluation, runner
+from safevf_jax import checkpoint, evaluation, runner, sharding
 from safevf_jax.config import TrainConfig
 from safevf_jax.safety_filter import action_grid
 from safevf_jax.train import make_train
@@ -81,6 +81,7 @@ def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = T
     Returns ``(learner, results, curves, wall_s)``.
     """
     trainer = make_train(phase.cfg, phase.env)
+    keys = sharding.shard_seeds(keys, len(keys))
     states = jax.jit(jax.vmap(trainer.init))(keys)
     dtype = phase.cfg.dtype
     on_chunk = None
@@ -143,6 +144,7 @@ def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: boo
     """TL-SS when ``learner`` and ``supervisor`` are given (and the config's
     filter is on), else SAC-PA. Returns ``(learner, results, curves, wall_s)``."""
     trainer = make_train(phase.cfg, phase.env, start_env=phase.start_env)
+    keys = sharding.shard_seeds(keys, len(keys))
     if learner is None:
         states = jax.jit(jax.vmap(trainer.init))(keys)
     else:
@@ -355,6 +357,11 @@ def table(results: dict) -> str:
 
 def run_study(args, spec: StudySpec) -> int:
     """LSS (unless ``--safety-checkpoint``), then TL-SS and SAC-PA, into a new run folder."""
+    sharding.initialize_distributed()
+    try:
+        sharding.seed_sharding(args.seeds)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
     learner = None
     if args.safety_checkpoint is not None:
         learner = load_safety_checkpoint(

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from safevf_jax import sharding
 from safevf_jax.train import Trainer
 
 
@@ -33,7 +34,8 @@ def run_seeds(
     on_chunk=None,
     disable_progress: bool = False,
 ):
-    """Advances every seed of ``states`` (leading seed axis) to the end.
+    """Advances every seed of ``states`` (leading seed axis) to the end, the
+    seeds sharded over all devices.
 
     ``on_chunk(states, env_steps_done)`` runs after each chunk and its
     non-None returns are collected in order.
@@ -45,6 +47,7 @@ def run_seeds(
     per = chunk_size(trainer.n_periods, chunk_periods)
     run = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
     n_seeds = jax.tree.leaves(states)[0].shape[0]
+    states = sharding.shard_seeds(states, n_seeds)
     collected, results = [], []
     failures = 0.0
     start = time.perf_counter()

@@ -1,0 +1,58 @@
+"""Seeds sharded across every visible device, through ``jax.sharding``.
+
+Every per-seed array has the seed axis first; a 1-D mesh named ``"seed"`` and
+a ``NamedSharding`` on that axis spread the seeds over the devices, and the
+jitted, vmapped chunk then runs each device's seeds where they live. On one
+device this is plain vmap.
+
+Across hosts, ``initialize_distributed()`` calls ``jax.distributed.initialize()``
+when the process was launched as one of several (see the README).
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+_MULTI_PROCESS_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES")
+
+
+def initialize_distributed() -> bool:
+    """Joins a multi-process job when launched as part of one; returns whether it did.
+
+    A SLURM job with more than one task, or the JAX_COORDINATOR_ADDRESS /
+    JAX_NUM_PROCESSES variables, marks such a launch; ``jax.distributed``
+    reads the rest of its settings from the same environment.
+    """
+    slurm_tasks = int(os.environ.get("SLURM_NTASKS", "1") or 1)
+    if slurm_tasks <= 1 and not any(v in os.environ for v in _MULTI_PROCESS_VARS):
+        return False
+    if not jax.distributed.is_initialized():
+        jax.distributed.initialize()
+    return True
+
+
+def seed_mesh() -> Mesh:
+    return Mesh(np.asarray(jax.devices()), ("seed",))
+
+
+def seed_sharding(n_seeds: int) -> NamedSharding:
+    """The sharding of a leading seed axis of ``n_seeds`` over all devices.
+
+    Raises ValueError when the seeds do not divide evenly over the devices.
+    """
+    n_devices = jax.device_count()
+    if n_seeds % n_devices:
+        raise ValueError(
+            f"--seeds {n_seeds} does not divide evenly over {n_devices} devices; "
+            f"use a multiple of {n_devices}"
+        )
+    return NamedSharding(seed_mesh(), PartitionSpec("seed"))
+
+
+def shard_seeds(tree, n_seeds: int):
+    """Places every leaf's leading (seed) axis across the devices."""
+    return jax.device_put(tree, seed_sharding(n_seeds))
