@@ -23,7 +23,8 @@ ENV_NAME = "hovership"
 
 # The original code's hovership LSS settings, but for three changes that reach
 # the accuracy targets at the same 5,000 steps (README, "Method choices"):
-# lr 3e-3 (was 1e-3), polyak 0.98 (was 0.995) and the "bonus" penalty criterion.
+# lr 3e-3 (was 1e-3), polyak 0.98 (was 0.995) and the "bonus" penalty criterion;
+# the study also starts LSS episodes at random heights (--lss-fixed-start).
 LSS = TrainConfig(
     total_steps=5_000, start_steps=10_000, update_after=1_000, update_every=50,
     pi_update_every=2, batch_size=100, lr=3e-3, polyak=0.98, alpha=1.5, gamma=1.0,
@@ -76,6 +77,12 @@ def parse_args(argv):
         type=float,
         default=TASK.penalty_lr,
         help="TL-SS and SAC-PA penalty step size",
+    )
+    p.add_argument(
+        "--lss-fixed-start",
+        action="store_true",
+        help="LSS episodes start at h = 1.8 (the original code) instead of at uniform random "
+        "heights in [0, 2]",
     )
     p.add_argument(
         "--fixed-start",
@@ -146,7 +153,8 @@ def main(argv=None) -> int:
         lss_cfg=lss_cfg,
         tlss_cfg=tlss_cfg,
         sacpa_cfg=sacpa_cfg,
-        safety_env=Hovership(),
+        safety_env=Hovership(random_start=not args.lss_fixed_start),
+        lss_eval_env=Hovership(),
         task_env=Hovership(**task),
         start_env=Hovership(random_start=True, **task),
         reward_title=f"hovership, goal h = {args.goal}",

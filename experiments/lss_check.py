@@ -56,6 +56,11 @@ def main(argv=None) -> int:
         help="TrainConfig fields to change from the study's LSS settings",
     )
     p.add_argument(
+        "--random-start",
+        action="store_true",
+        help="LSS episodes start at uniform random heights instead of 1.8",
+    )
+    p.add_argument(
         "--eval-every", type=positive_int, default=1_000, help="env steps between Q̂_V scorings"
     )
     p.add_argument(
@@ -69,8 +74,8 @@ def main(argv=None) -> int:
         cfg = dataclasses.replace(hovership.LSS, **dict(args.set)).validate()
     except (TypeError, ValueError) as err:
         raise UsageError(f"--set: {err}") from err
-    env = Hovership()
-    phase = Phase("LSS", cfg, env, hovership.ENV_NAME, env, args.eval_every, 0)
+    env = Hovership(random_start=args.random_start)
+    phase = Phase("LSS", cfg, env, hovership.ENV_NAME, Hovership(), args.eval_every, 0)
     _, results, curves, _, wall = study.run_lss(
         phase,
         study.phase_keys(args.base_seed, 0, args.seeds),

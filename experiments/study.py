@@ -323,6 +323,8 @@ class StudySpec:
     # Returns (s_grid, a_grid, Q_V, (obs_grid, action_grid, Q_V)) for scoring Q̂_V.
     ground_truth: Callable | None = None
     extra: dict = field(default_factory=dict)
+    # Where LSS's empty-set and misjudgment run starts; safety_env when None.
+    lss_eval_env: object = None
 
 
 def table(results: dict) -> str:
@@ -394,7 +396,7 @@ def run_study(args, spec: StudySpec) -> int:
             spec.lss_cfg,
             spec.safety_env,
             spec.env_name,
-            spec.safety_env,
+            spec.safety_env if spec.lss_eval_env is None else spec.lss_eval_env,
             args.eval_every,
             0,
             spec.extra,
