@@ -238,9 +238,10 @@ def load_safety_checkpoint(path: Path, *, env_name: str, n_seeds: int, task_cfg:
     trainer = make_train(lss_cfg, env)
     abstract = jax.eval_shape(jax.vmap(trainer.init), jnp.zeros((n_seeds, 2), jnp.uint32))
     try:
-        return checkpoint.load_learner(path, abstract.learner)
+        learner = checkpoint.load_learner(path, abstract.learner)
     except checkpoint.CheckpointError as err:
         raise UsageError(f"--safety-checkpoint: {err}") from err
+    return sharding.shard_seeds(learner, n_seeds)
 
 
 def write_json(path: Path, obj):
@@ -306,6 +307,8 @@ def check_common_args(args):
         raise UsageError(f"--phase {args.phase!r}: allowed {', '.join(PHASES)}")
     if args.phase == "transfer" and args.safety_checkpoint is None:
         raise UsageError("--phase transfer needs --safety-checkpoint")
+    if args.phase == "lss" and args.safety_checkpoint is not None:
+        raise UsageError("--phase lss trains LSS; it takes no --safety-checkpoint")
 
 
 @dataclass

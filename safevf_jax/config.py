@@ -136,6 +136,11 @@ class TrainConfig:
                 f"total_steps={self.total_steps}: must be a multiple of "
                 f"update_every={self.update_every}"
             )
+        if (self.update_every * self.updates_per_step) % self.pi_update_every:
+            raise ValueError(
+                f"pi_update_every={self.pi_update_every}: must divide the "
+                f"{self.update_every * self.updates_per_step} gradient steps of an update round"
+            )
         if self.penalty_optimizer not in penalty.OPTIMIZERS:
             raise ValueError(
                 f"penalty_optimizer={self.penalty_optimizer!r}: allowed "

@@ -82,12 +82,6 @@ def tanh_gaussian_sample(mu, log_std, key):
     return jnp.tanh(u), log_prob
 
 
-def tanh_gaussian_log_prob(mu, log_std, action):
-    """Log-density of actions in (-1, 1); the ends are pulled in to stay finite."""
-    u = jnp.arctanh(jnp.clip(action, -1.0 + 1e-6, 1.0 - 1e-6))
-    return _gaussian_log_prob(u, mu, log_std) - jnp.sum(_tanh_log_det(u), axis=-1)
-
-
 def actor_sample(params, obs, key, compute_dtype=jnp.float32):
     mu, log_std = actor_dist(params, obs, compute_dtype)
     return tanh_gaussian_sample(mu, log_std, key)

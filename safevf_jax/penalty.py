@@ -11,6 +11,10 @@ moves it by about ±lr whatever that fraction is.
 - ``"false_safe"``: a sampled failure the critic still calls safe,
   min(Q1, Q2)(s, a) > 0. Eq. 4.9's p* is the entropy bonus a doomed pair
   collects before it fails; while p is below it, such pairs look safe.
+- ``"bonus"``: a sampled pair whose value exceeds p, min(Q1, Q2)(s, a) > p,
+  failure or not. With r = 0 a viable pair's value is the entropy bonus itself,
+  so p rises until it is above every value the critic holds, which puts it
+  above eq. 4.9's p*: a doomed pair collects less bonus before it fails.
 """
 
 from __future__ import annotations

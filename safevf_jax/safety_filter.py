@@ -12,9 +12,32 @@ import jax.numpy as jnp
 from safevf_jax import networks
 
 
+def _grid_1d(n: int):
+    return jnp.linspace(-1.0, 1.0, n, dtype=jnp.float32)
+
+
 def action_grid(n: int, action_size: int = 1):
-    """``n`` actions evenly spaced over [-1, 1] in each action dimension: [n, action_size]."""
-    return jnp.tile(jnp.linspace(-1.0, 1.0, n, dtype=jnp.float32)[:, None], (1, action_size))
+    """The product grid of ``n`` evenly spaced actions over [-1, 1] per action
+    dimension: [n ** action_size, action_size]."""
+    axes = jnp.meshgrid(*([_grid_1d(n)] * action_size), indexing="ij")
+    return jnp.stack([a.reshape(-1) for a in axes], axis=-1)
+
+
+def policy_grid_logits(mu, log_std, n: int):
+    """Log of the policy's probability mass in each cell of ``action_grid(n, A)``.
+
+    A cell spans half-way to its neighbours (the end cells reach ±1). Masses,
+    not densities at the points: the tanh-squashed density diverges at ±1, so
+    the end points would otherwise take nearly every draw. ``mu`` and
+    ``log_std`` are the pre-squash Gaussian's, shape [A].
+    """
+    grid = _grid_1d(n)
+    edges = jnp.concatenate([jnp.array([-1.0]), 0.5 * (grid[1:] + grid[:-1]), jnp.array([1.0])])
+    u_edges = jnp.arctanh(edges)
+    z = (u_edges[None, :] - mu[:, None]) * jnp.exp(-log_std)[:, None]
+    mass = jnp.diff(jax.scipy.special.ndtr(z), axis=-1)
+    log_mass = jnp.log(jnp.maximum(mass, 1e-30))
+    return sum(jnp.meshgrid(*log_mass, indexing="ij")).reshape(-1)
 
 
 def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32):
@@ -28,7 +51,7 @@ def filter_action(key, supervisor, obs, proposals, grid, grid_logits, compute_dt
 
     The first safe proposal (samples from the policy) is taken. If none is
     safe, a safe grid action is drawn with weights ``exp(grid_logits)``, the
-    policy's density on the grid. ``has_safe`` is False when neither a
+    policy's mass in each grid cell (``policy_grid_logits``). ``has_safe`` is False when neither a
     proposal nor any grid action is safe: the empty set, answered by a
     virtual step.
 

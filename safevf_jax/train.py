@@ -98,6 +98,8 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
     ) -> TrainState:
+        if supervisor is None and (cfg.safety_filter or cfg.viable_start):
+            raise ValueError("safety_filter and viable_start need a supervisor critic")
         hp = cfg.hparams() if hp is None else hp
         key, k_learner, k_env, k_pool = jax.random.split(key, 4)
         fresh = sac.learner_init(k_learner, obs_size, act_size, cfg, hp)
@@ -138,7 +140,9 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         if not cfg.safety_filter:
             no = jnp.zeros((n_envs,), bool)
             return proposals[:, 0], ~no, no
-        logits = networks.tanh_gaussian_log_prob(mu[:, None], log_std[:, None], grid[None])
+        logits = jax.vmap(
+            lambda m, s: safety_filter.policy_grid_logits(m, s, cfg.action_grid_size)
+        )(mu, log_std)
         logits = jnp.where(random_phase, 0.0, logits)
         keys = jax.random.split(k_filter, n_envs)
         return jax.vmap(safety_filter.filter_action, in_axes=(0, None, 0, 0, None, 0, None))(

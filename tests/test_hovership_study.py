@@ -104,6 +104,7 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(study_run, tmp_path)
         (["--seeds", "2.5"], "--seeds"),
         (["--phase", "bogus"], "--phase 'bogus'"),
         (["--phase", "transfer"], "needs --safety-checkpoint"),
+        (["--phase", "lss", "--safety-checkpoint", "x"], "takes no --safety-checkpoint"),
         (["--lss-lr", "-1"], "lr=-1.0"),
         (["--lss-steps", "125"], "total_steps=125"),
     ],

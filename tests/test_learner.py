@@ -198,3 +198,34 @@ def test_viable_start_draws_only_states_the_supervisor_calls_viable():
     state, _ = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     starts = np.asarray(state.buffer.data.obs[:, 0])
     assert starts.min() > 1.2 and starts.std() > 0.1
+
+
+def test_policy_grid_logits_are_cell_masses_not_end_point_densities():
+    n = 41
+    # A broad policy (sigma = e): the squashed density diverges at ±1, but each
+    # end cell only holds the mass beyond its half-cell edge.
+    logits = safety_filter.policy_grid_logits(jnp.zeros(1), jnp.ones(1), n)
+    mass = np.exp(np.asarray(logits))
+    assert mass.shape == (n,) and mass.sum() == pytest.approx(1.0, abs=1e-5)
+    edge = np.arctanh(1 - 1 / (n - 1))  # u of the end cell's inner edge
+    from math import erf
+
+    tail = 0.5 * (1 - erf(edge / np.e / np.sqrt(2)))
+    assert mass[-1] == pytest.approx(tail, rel=1e-3) and mass[0] == pytest.approx(tail, rel=1e-3)
+    # A narrow policy centred on 0.5 puts its largest mass in the cell of 0.5.
+    grid = np.asarray(safety_filter.action_grid(n)[:, 0])
+    narrow = safety_filter.policy_grid_logits(jnp.array([np.arctanh(0.5)]), jnp.array([-3.0]), n)
+    assert grid[int(np.argmax(narrow))] == pytest.approx(0.5)
+
+
+def test_action_grid_is_a_product_grid():
+    g = np.asarray(safety_filter.action_grid(3, 2))
+    assert g.shape == (9, 2)
+    assert {tuple(r) for r in g} == {(a, b) for a in (-1.0, 0.0, 1.0) for b in (-1.0, 0.0, 1.0)}
+    assert safety_filter.policy_grid_logits(jnp.zeros(2), jnp.zeros(2), 3).shape == (9,)
+
+
+def test_filter_without_a_supervisor_is_refused():
+    cfg = TrainConfig(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
+    with pytest.raises(ValueError, match="need a supervisor"):
+        make_train(cfg, Hovership()).init(jax.random.PRNGKey(0))
