@@ -94,11 +94,11 @@ def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = T
                 q_hat = evaluation.viable_set_estimate(critic, obs_grid, grid_of_actions, dtype)
                 return evaluation.viable_set_errors(q_hat, q_v), q_hat
 
-            return jax.vmap(one)(critics)
+            errors, q_hat = jax.vmap(one)(critics)
+            return errors, q_hat.mean(axis=0)
 
         def on_chunk(states, step):
-            errors, _ = score(states.learner.critic)
-            return step, jax.device_get(errors)
+            return (step, *jax.device_get(score(states.learner.critic)))
 
     states, metrics, evals, wall = runner.run_seeds(
         trainer,
@@ -129,13 +129,14 @@ def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = T
     curves = {}
     q_hat_mean = None
     if grid is not None:
-        errors, q_hat = score(states.learner.critic)
-        for k, v in jax.device_get(errors).items():
+        # The last chunk ends at total_steps: its scores are the final ones.
+        _, errors, q_hat_mean = evals[-1]
+        for k, v in errors.items():
             results[k] = np.asarray(v).tolist()
-        q_hat_mean = np.asarray(q_hat).mean(0)
+        q_hat_mean = np.asarray(q_hat_mean)
         curves = {
-            "steps": [s for s, _ in evals],
-            **{k: np.stack([e[k] for _, e in evals], axis=1).tolist() for k in evals[0][1]},
+            "steps": [s for s, _, _ in evals],
+            **{k: np.stack([e[k] for _, e, _ in evals], axis=1).tolist() for k in errors},
         }
     return states.learner, results, curves, q_hat_mean, wall + (time.perf_counter() - t0)
 

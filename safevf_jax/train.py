@@ -108,7 +108,6 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
                 actor=learner.actor,
                 critic=learner.critic,
                 target_critic=learner.target_critic,
-                actor_opt=fresh.actor_opt,
             )
         supervisor = fresh.critic if supervisor is None else supervisor
         pool = start_pool(k_pool, supervisor)
