@@ -1,12 +1,15 @@
-"""Checkpoints: an orbax pytree plus a JSON that rebuilds its structure.
+"""Checkpoints, through orbax and JSON only (nothing is pickled).
 
-A learner checkpoint holds every seed's actor, critics, target critics,
-optimizer states and penalty (leading seed axis), beside ``config.json`` with
-the env name, the seed count and the ``TrainConfig``. Nothing is pickled.
+- A learner checkpoint (the end of a phase) holds every seed's actor, critics,
+  target critics, optimizer states and penalty (leading seed axis), beside
+  ``config.json`` with the env name, the seed count, the ``TrainConfig`` and a
+  checksum of every state file.
+- ``ChunkCheckpoints`` hold a phase in progress, for resuming it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -31,9 +34,40 @@ def save_learner(
     checkpointer = ocp.StandardCheckpointer()
     checkpointer.save(path / STATE_DIR, learner)
     checkpointer.wait_until_finished()
-    meta = {"env": env_name, "seeds": n_seeds, "config": cfg.to_dict(), **(extra or {})}
+    meta = {
+        "env": env_name,
+        "seeds": n_seeds,
+        "config": cfg.to_dict(),
+        "sha256": _digests(path / STATE_DIR),
+        **(extra or {}),
+    }
     (path / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
     return path
+
+
+def _digests(state_dir: Path) -> dict:
+    return {
+        str(f.relative_to(state_dir)): hashlib.sha256(f.read_bytes()).hexdigest()
+        for f in sorted(state_dir.rglob("*"))
+        if f.is_file()
+    }
+
+
+def _verify(path: Path, recorded: dict) -> None:
+    """Compares the state files with the checksums recorded at save time, so
+    that a truncated or corrupt checkpoint is refused before orbax reads it
+    (orbax's failed parallel reads print tracebacks from its threads)."""
+    found = _digests(path / STATE_DIR)
+    for name, digest in recorded.items():
+        if name not in found:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} is incomplete: {STATE_DIR}/{name} missing"
+            )
+        if found[name] != digest:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} is corrupt or truncated: {STATE_DIR}/{name} "
+                "differs from the checksum recorded when it was saved"
+            )
 
 
 def read_meta(path: Path) -> dict:
@@ -48,20 +82,98 @@ def read_meta(path: Path) -> dict:
     try:
         meta = json.loads(meta_file.read_text())
         TrainConfig.from_dict(meta["config"])
-        int(meta["seeds"]), str(meta["env"])
-    except (ValueError, KeyError, TypeError) as err:
+        int(meta["seeds"]), str(meta["env"]), dict(meta["sha256"])
+    except KeyError as err:
+        raise CheckpointError(f"{str(meta_file)!r} has no {err.args[0]!r} entry") from err
+    except (ValueError, TypeError) as err:
         raise CheckpointError(
             f"{str(meta_file)!r} is not a valid checkpoint config: {err}"
         ) from err
+    _verify(path, meta["sha256"])
     return meta
+
+
+# Files every complete orbax pytree checkpoint has; checking them first turns a
+# half-deleted checkpoint into a clear error instead of orbax's background noise.
+_ORBAX_FILES = ("_METADATA", "manifest.ocdbt")
+
+
+def _check_complete(state_dir: Path, name: Path) -> None:
+    missing = [f for f in _ORBAX_FILES if not (state_dir / f).is_file()]
+    if missing:
+        raise CheckpointError(
+            f"checkpoint {str(name)!r} is incomplete: {', '.join(missing)} missing"
+        )
 
 
 def load_learner(path: Path, abstract_learner):
     """Restores into the structure of ``abstract_learner`` (from ``jax.eval_shape``)."""
     path = Path(path).absolute()
+    read_meta(path)
     target = jax.tree.map(ocp.utils.to_shape_dtype_struct, abstract_learner)
     try:
         return ocp.StandardCheckpointer().restore(path / STATE_DIR, target)
     except Exception as err:  # orbax raises many types for truncated or mismatched files
-        first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"cannot restore {str(path)!r}: {first_line}") from err
+        raise CheckpointError(f"cannot restore {str(path)!r}: {_first_line(err)}") from err
+
+
+class ChunkCheckpoints:
+    """Checkpoints of a run in progress, written between chunks.
+
+    Each holds every seed's train state (networks, optimizer states, penalty,
+    replay buffer, env state, key) and the run's record so far: the per-period
+    metrics and the per-chunk evaluations. orbax writes each into a temporary
+    folder and renames it when complete, so a write that is killed leaves the
+    previous checkpoint the latest; the last ``keep`` are kept.
+    """
+
+    def __init__(self, path: Path, *, every_steps: int, keep: int):
+        if every_steps < 1 or keep < 1:
+            raise ValueError(f"every_steps={every_steps}, keep={keep}: both must be >= 1")
+        self.path = Path(path).absolute()
+        self.every_steps = every_steps
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False)
+        self._manager = ocp.CheckpointManager(self.path, options=options)
+
+    def latest_step(self) -> int | None:
+        """Env steps done at the latest complete checkpoint, or None."""
+        return self._manager.latest_step()
+
+    def save(self, steps_done: int, states, record: dict) -> None:
+        self._manager.save(
+            steps_done,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(states), record=ocp.args.StandardSave(record)
+            ),
+        )
+        self._manager.wait_until_finished()
+
+    def restore(self, like_states):
+        """``(steps_done, states, record)`` of the latest checkpoint, the states
+        in the structure, dtypes and shardings of ``like_states``; None when
+        there is none yet."""
+        step = self._manager.latest_step()
+        if step is None:
+            return None
+        target = jax.tree.map(ocp.utils.to_shape_dtype_struct, like_states)
+        for item in ("state", "record"):
+            _check_complete(self.path / str(step) / item, self.path / str(step))
+        try:
+            out = self._manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(target), record=ocp.args.StandardRestore()
+                ),
+            )
+        except Exception as err:  # orbax raises many types for truncated or mismatched files
+            raise CheckpointError(
+                f"cannot restore {str(self.path / str(step))!r}: {_first_line(err)}"
+            ) from err
+        return step, out["state"], out["record"]
+
+
+def _first_line(err: Exception) -> str:
+    """The gist of an orbax / tensorstore error: its first line, without the spec dump."""
+    text = str(err).strip()
+    text = text.splitlines()[0] if text else type(err).__name__
+    return text.split(" [tensorstore_spec=")[0]

@@ -80,6 +80,24 @@ class TrainConfig:
             **{f.name: jnp.float32(getattr(self, f.name)) for f in dataclasses.fields(HParams)}
         )
 
+    def seed_hparams(self, n_seeds: int, **per_seed) -> HParams:
+        """``hparams()`` with a leading seed axis, for ``jax.vmap(init)(keys, hp)``;
+        ``per_seed`` gives some fields one value per seed, e.g. a learning-rate
+        sweep ``lr=[1e-3, 3e-3]``."""
+        names = [f.name for f in dataclasses.fields(HParams)]
+        hp = {n: jnp.full((n_seeds,), getattr(self, n), jnp.float32) for n in names}
+        for name, values in per_seed.items():
+            if name not in names:
+                raise ValueError(
+                    f"{name!r} is not a per-seed hyperparameter; allowed {', '.join(names)}"
+                )
+            if len(values) != n_seeds:
+                raise ValueError(f"{name} has {len(values)} values; one per seed needs {n_seeds}")
+            for value in values:
+                dataclasses.replace(self, **{name: float(value)}).validate()
+            hp[name] = jnp.asarray(values, jnp.float32)
+        return HParams(**hp)
+
     @property
     def buffer_capacity(self) -> int:
         """A run stores at most total_steps rows; more would only waste memory."""

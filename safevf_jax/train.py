@@ -61,6 +61,15 @@ def _where_tree(cond, a, b):
     return jax.tree.map(pick, a, b)
 
 
+def _all_finite(tree):
+    leaves = [
+        jnp.isfinite(x).all()
+        for x in jax.tree.leaves(tree)
+        if jnp.issubdtype(x.dtype, jnp.floating)
+    ]
+    return jnp.stack(leaves).all()
+
+
 def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     cfg.validate()
     n_envs = cfg.num_envs
@@ -215,6 +224,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         ready = first + cfg.update_every > cfg.update_after
         state, upd = jax.lax.cond(ready, updates, no_updates, state)
         metrics.update(upd)
+        metrics["nonfinite"] = ~_all_finite(state.learner) | (ready & ~jnp.isfinite(upd["q_loss"]))
         metrics["penalty"] = state.learner.penalty.value
         metrics["alpha"] = jnp.exp(state.learner.log_alpha)
         return state, metrics
