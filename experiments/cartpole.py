@@ -89,7 +89,7 @@ def parse_args(argv):
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
+    args = study.resumed_args(parse_args(argv), ENV_NAME)
     preset = PRESETS[args.preset]
     try:
         cfgs = {

@@ -145,7 +145,7 @@ def ground_truth():
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
+    args = study.resumed_args(parse_args(argv), ENV_NAME)
     lss_cfg, sacpa_cfg, tlss_cfg = configs(args)
     task = dict(goal_height=args.goal, goal_reward=50.0, end_at_goal=True)
     spec = study.StudySpec(

@@ -8,7 +8,11 @@
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import json
+import os
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -43,17 +47,28 @@ class Phase:
     eval_len: int
     extra: dict = field(default_factory=dict)
     start_env: object = None
+    # Per-seed overrides of the traced hyperparameters: name -> one value per seed.
+    sweep: dict = field(default_factory=dict)
+
+    def hparams(self, n_seeds: int):
+        try:
+            return self.cfg.seed_hparams(n_seeds, **self.sweep)
+        except ValueError as err:
+            raise UsageError(f"--sweep: {err}") from err
 
 
 def new_run_dir(root: Path, prefix: str) -> Path:
     """A fresh folder under ``root``; an existing name gets a numbered suffix."""
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out {str(root)!r}: cannot make the folder ({err.strerror})") from None
     stamp = time.strftime("%Y%m%d-%H%M%S")
     for i in range(1000):
         path = root / (f"{prefix}-{stamp}" + (f"-{i}" if i else ""))
         try:
             path.mkdir()
-            return path
+            return path.absolute()
         except FileExistsError:
             continue
     raise UsageError(f"could not find a fresh run folder under {str(root)!r}")
@@ -74,15 +89,30 @@ def _chunk_periods(phase: Phase) -> int:
     return max(1, phase.eval_every // phase.cfg.update_every)
 
 
-def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = True):
+def _init_states(trainer, phase: Phase, keys, **starts):
+    """Every seed's train state, sharded; ``starts`` are per-seed ``learner``
+    and ``supervisor`` pytrees for TL-SS."""
+    n_seeds = len(keys)
+    keys = sharding.shard_seeds(keys, n_seeds)
+    hp = sharding.shard_seeds(phase.hparams(n_seeds), n_seeds)
+    return jax.jit(jax.vmap(lambda k, h, s: trainer.init(k, h, **s)))(keys, hp, starts)
+
+
+def diverged_seeds(metrics) -> np.ndarray:
+    """Per seed: whether its parameters, Q values or penalty ever became non-finite."""
+    return np.asarray(metrics["nonfinite"]).any(axis=1)
+
+
+def run_lss(
+    phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = True, checkpoints=None
+):
     """Trains LSS for every seed; ``grid = (obs_grid, action_grid, q_v)``
     scores Q̂_V against a ground truth after every chunk when given.
 
-    Returns ``(learner, results, curves, wall_s)``.
+    Returns ``(learner, results, curves, q_hat_mean, wall_s)``.
     """
     trainer = make_train(phase.cfg, phase.env)
-    keys = sharding.shard_seeds(keys, len(keys))
-    states = jax.jit(jax.vmap(trainer.init))(keys)
+    states = _init_states(trainer, phase, keys)
     dtype = phase.cfg.dtype
     on_chunk = None
     if grid is not None:
@@ -98,7 +128,8 @@ def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = T
             return errors, q_hat.mean(axis=0)
 
         def on_chunk(states, step):
-            return (step, *jax.device_get(score(states.learner.critic)))
+            errors, q_hat_mean = score(states.learner.critic)
+            return {"step": np.int64(step), "q_hat_mean": q_hat_mean, **errors}
 
     states, metrics, evals, wall = runner.run_seeds(
         trainer,
@@ -107,6 +138,7 @@ def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = T
         desc=f"{phase.name} ",
         on_chunk=on_chunk,
         disable_progress=not progress,
+        checkpoints=checkpoints,
     )
     t0 = time.perf_counter()
     esm_env = phase.eval_env
@@ -125,33 +157,28 @@ def run_lss(phase: Phase, keys, *, grid=None, esm_steps: int, progress: bool = T
         "misjudgment_rate": misjudged.tolist(),
         "final_penalty": metrics["penalty"][:, -1].tolist(),
         "failures": metrics["failures"].sum(1).tolist(),
+        "diverged": diverged_seeds(metrics).tolist(),
     }
     curves = {}
     q_hat_mean = None
     if grid is not None:
         # The last chunk ends at total_steps: its scores are the final ones.
-        _, errors, q_hat_mean = evals[-1]
+        errors = {k: v for k, v in evals.items() if k not in ("step", "q_hat_mean")}
         for k, v in errors.items():
-            results[k] = np.asarray(v).tolist()
-        q_hat_mean = np.asarray(q_hat_mean)
-        curves = {
-            "steps": [s for s, _, _ in evals],
-            **{k: np.stack([e[k] for _, e, _ in evals], axis=1).tolist() for k in errors},
-        }
+            results[k] = v[-1].tolist()
+        q_hat_mean = evals["q_hat_mean"][-1]
+        curves = {"steps": evals["step"].tolist(), **{k: v.T.tolist() for k, v in errors.items()}}
     return states.learner, results, curves, q_hat_mean, wall + (time.perf_counter() - t0)
 
 
-def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: bool = True):
+def run_task(
+    phase: Phase, keys, *, learner=None, supervisor=None, progress: bool = True, checkpoints=None
+):
     """TL-SS when ``learner`` and ``supervisor`` are given (and the config's
     filter is on), else SAC-PA. Returns ``(learner, results, curves, wall_s)``."""
     trainer = make_train(phase.cfg, phase.env, start_env=phase.start_env)
-    keys = sharding.shard_seeds(keys, len(keys))
-    if learner is None:
-        states = jax.jit(jax.vmap(trainer.init))(keys)
-    else:
-        states = jax.jit(jax.vmap(lambda k, lr, sv: trainer.init(k, learner=lr, supervisor=sv)))(
-            keys, learner, supervisor
-        )
+    starts = {} if learner is None else {"learner": learner, "supervisor": supervisor}
+    states = _init_states(trainer, phase, keys, **starts)
     dtype, gamma = phase.cfg.dtype, phase.cfg.gamma
     eval_env, eval_len = phase.eval_env, phase.eval_len
     test = jax.jit(
@@ -160,8 +187,8 @@ def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: boo
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
 
     def on_chunk(states, step):
-        ret, disc, failed = jax.device_get(test(states.learner.actor, eval_keys))
-        return step, ret, disc
+        ret, disc, _ = test(states.learner.actor, eval_keys)
+        return {"step": np.int64(step), "return": ret, "discounted": disc}
 
     states, metrics, evals, wall = runner.run_seeds(
         trainer,
@@ -170,10 +197,10 @@ def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: boo
         desc=f"{phase.name} ",
         on_chunk=on_chunk,
         disable_progress=not progress,
+        checkpoints=checkpoints,
     )
-    steps = np.array([s for s, _, _ in evals])
-    returns = np.stack([r for _, r, _ in evals], axis=1)
-    disc = np.stack([d for _, _, d in evals], axis=1)
+    steps = evals["step"]
+    returns, disc = evals["return"].T, evals["discounted"].T
     failures = metrics["failures"].sum(1)
     episodes = metrics["episodes"].sum(1)
     final = returns[:, -1]
@@ -192,6 +219,7 @@ def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: boo
         "final_discounted_return": disc[:, -1].tolist(),
         "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
         "final_penalty": metrics["penalty"][:, -1].tolist(),
+        "diverged": diverged_seeds(metrics).tolist(),
     }
     curves = {
         "steps": steps.tolist(),
@@ -202,8 +230,12 @@ def run_task(phase: Phase, keys, *, learner=None, supervisor=None, progress: boo
 
 
 def save_checkpoint(run_dir: Path, name: str, learner, phase: Phase, n_seeds: int) -> Path:
+    path = run_dir / "checkpoints" / name
+    # Only a run killed after this save and before its results were written
+    # leaves one behind; the resumed phase rewrites it identically.
+    shutil.rmtree(path, ignore_errors=True)
     return checkpoint.save_learner(
-        run_dir / "checkpoints" / name,
+        path,
         learner,
         cfg=phase.cfg,
         env_name=phase.env_name,
@@ -212,7 +244,15 @@ def save_checkpoint(run_dir: Path, name: str, learner, phase: Phase, n_seeds: in
     )
 
 
-def load_safety_checkpoint(path: Path, *, env_name: str, n_seeds: int, task_cfg: TrainConfig, env):
+def load_safety_checkpoint(
+    path: Path,
+    *,
+    env_name: str,
+    n_seeds: int,
+    task_cfg: TrainConfig,
+    env,
+    flag="--safety-checkpoint",
+):
     """The LSS learner of an earlier run, checked against this run."""
     path = Path(path)
     if (path / "checkpoints" / "lss").is_dir():
@@ -220,20 +260,17 @@ def load_safety_checkpoint(path: Path, *, env_name: str, n_seeds: int, task_cfg:
     try:
         meta = checkpoint.read_meta(path)
     except checkpoint.CheckpointError as err:
-        raise UsageError(f"--safety-checkpoint: {err}") from err
+        raise UsageError(f"{flag}: {err}") from err
     if meta["env"] != env_name:
         raise UsageError(
-            f"--safety-checkpoint {str(path)!r} is for env {meta['env']!r}; "
-            f"this study needs {env_name!r}"
+            f"{flag} {str(path)!r} is for env {meta['env']!r}; this study needs {env_name!r}"
         )
     if int(meta["seeds"]) != n_seeds:
-        raise UsageError(
-            f"--safety-checkpoint {str(path)!r} has {meta['seeds']} seeds; --seeds is {n_seeds}"
-        )
+        raise UsageError(f"{flag} {str(path)!r} has {meta['seeds']} seeds; --seeds is {n_seeds}")
     lss_cfg = TrainConfig.from_dict(meta["config"])
     if tuple(lss_cfg.hidden) != tuple(task_cfg.hidden):
         raise UsageError(
-            f"--safety-checkpoint {str(path)!r} has hidden sizes "
+            f"{flag} {str(path)!r} has hidden sizes "
             f"{list(lss_cfg.hidden)}; this run needs {list(task_cfg.hidden)}"
         )
     trainer = make_train(lss_cfg, env)
@@ -241,12 +278,27 @@ def load_safety_checkpoint(path: Path, *, env_name: str, n_seeds: int, task_cfg:
     try:
         learner = checkpoint.load_learner(path, abstract.learner)
     except checkpoint.CheckpointError as err:
-        raise UsageError(f"--safety-checkpoint: {err}") from err
+        raise UsageError(f"{flag}: {err}") from err
     return sharding.shard_seeds(learner, n_seeds)
 
 
+def _finite_or_none(obj):
+    """Strict JSON: a diverged seed's NaN or inf becomes null."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_or_none(v) for v in obj]
+    return obj
+
+
 def write_json(path: Path, obj):
-    path.write_text(json.dumps(obj, indent=2))
+    """Writes through a temporary file and a rename, so a kill mid-write
+    leaves the previous file whole."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_finite_or_none(obj), indent=2, allow_nan=False))
+    os.replace(tmp, path)
 
 
 def positive_int(text: str) -> int:
@@ -257,6 +309,41 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} is not a positive integer")
     return value
+
+
+SETTING_PHASES = {
+    "lss": ("lss",),
+    "tlss": ("tlss",),
+    "sacpa": ("sacpa",),
+    "task": ("tlss", "sacpa"),
+}
+
+
+def setting(text: str):
+    """``PHASE.FIELD=VALUE`` -> (phases, field, value)."""
+    target, sep, value = text.partition("=")
+    phase, dot, name = target.partition(".")
+    if not sep or not dot:
+        raise argparse.ArgumentTypeError(f"{text!r} is not PHASE.FIELD=VALUE")
+    if phase not in SETTING_PHASES:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: phase {phase!r} is not one of {', '.join(SETTING_PHASES)}"
+        )
+    try:
+        value = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        pass
+    return SETTING_PHASES[phase], name, value
+
+
+def sweep_setting(text: str):
+    """``PHASE.FIELD=V1,V2,...`` -> (phases, field, [floats]), one value per seed."""
+    phases, name, _ = setting(text)
+    try:
+        values = [float(v) for v in text.partition("=")[2].split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the values must be numbers") from None
+    return phases, name, values
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -287,6 +374,41 @@ def add_common_args(
         default=None,
         help="train TL-SS from this LSS checkpoint (or run folder) instead of LSS",
     )
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="RUN_DIR",
+        help="go on with an interrupted run from its latest checkpoint, with the run's own "
+        "settings (other options but --no-progress are ignored)",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=positive_int,
+        default=eval_every,
+        help="env steps between checkpoints of a phase in progress",
+    )
+    p.add_argument(
+        "--keep-checkpoints", type=positive_int, default=2, help="checkpoints kept per phase"
+    )
+    p.add_argument(
+        "--set",
+        type=setting,
+        action="append",
+        default=[],
+        metavar="PHASE.FIELD=VALUE",
+        help="change a TrainConfig field of lss, tlss, sacpa or task (both), e.g. "
+        "task.gamma=0.9; repeatable",
+    )
+    p.add_argument(
+        "--sweep",
+        type=sweep_setting,
+        action="append",
+        default=[],
+        metavar="PHASE.FIELD=V1,V2,...",
+        help="one value per seed of a hyperparameter (lr, gamma, alpha, polyak, penalty_init, "
+        "penalty_lr, penalty_max, target_entropy), vmapped with the seeds; repeatable",
+    )
     p.add_argument("--compute-dtype", default="float32", help="matmul dtype: float32 or bfloat16")
     p.add_argument(
         "--eval-every", type=positive_int, default=eval_every, help="env steps between evaluations"
@@ -310,6 +432,52 @@ def check_common_args(args):
         raise UsageError("--phase transfer needs --safety-checkpoint")
     if args.phase == "lss" and args.safety_checkpoint is not None:
         raise UsageError("--phase lss trains LSS; it takes no --safety-checkpoint")
+    if args.safety_checkpoint is not None:
+        args.safety_checkpoint = args.safety_checkpoint.absolute()
+
+
+STUDY_FILE = "study.json"
+_PATH_ARGS = ("out", "safety_checkpoint", "resume")
+
+
+def resumed_args(args, env_name: str):
+    """For ``--resume RUN_DIR``: the arguments the run was started with
+    (``--no-progress`` from this command), after checking that the folder is
+    an unfinished run of this study. Without ``--resume``, ``args`` as given."""
+    if args.resume is None:
+        return args
+    run_dir = args.resume.absolute()
+    study_file = run_dir / STUDY_FILE
+    if not run_dir.is_dir():
+        raise UsageError(f"--resume {str(run_dir)!r}: no such run folder")
+    try:
+        saved = json.loads(study_file.read_text())
+        env, saved_args = saved["env"], dict(saved["args"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise UsageError(
+            f"--resume {str(run_dir)!r} is not a run folder of this project (no valid {STUDY_FILE})"
+        ) from None
+    if env != env_name:
+        raise UsageError(f"--resume {str(run_dir)!r} is a {env!r} run; this study is {env_name!r}")
+    try:
+        complete = json.loads((run_dir / "results.json").read_text()).get("complete", False)
+    except (OSError, ValueError):
+        complete = False
+    if complete:
+        raise UsageError(f"--resume {str(run_dir)!r}: that run is finished; start a new one")
+    for name in _PATH_ARGS:
+        if saved_args.get(name) is not None:
+            saved_args[name] = Path(saved_args[name])
+    for name in ("set", "sweep"):
+        saved_args[name] = [
+            (tuple(phases), field_name, value) for phases, field_name, value in saved_args[name]
+        ]
+    saved_args.update(resume=run_dir, no_progress=args.no_progress)
+    return argparse.Namespace(**saved_args)
+
+
+def _args_json(args) -> dict:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
 
 
 @dataclass
@@ -331,8 +499,53 @@ class StudySpec:
     lss_eval_env: object = None
 
 
+def apply_settings(spec: StudySpec, settings) -> StudySpec:
+    """The spec with ``--set`` changes made to its phase configs, each validated."""
+    cfgs = {"lss": spec.lss_cfg, "tlss": spec.tlss_cfg, "sacpa": spec.sacpa_cfg}
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    for phases, name, value in settings:
+        if name not in known:
+            raise UsageError(f"--set: {name!r} is not a TrainConfig field")
+        for phase in phases:
+            try:
+                cfgs[phase] = dataclasses.replace(cfgs[phase], **{name: value}).validate()
+            except (TypeError, ValueError) as err:
+                raise UsageError(f"--set {phase}.{name}: {err}") from err
+    return dataclasses.replace(
+        spec, lss_cfg=cfgs["lss"], tlss_cfg=cfgs["tlss"], sacpa_cfg=cfgs["sacpa"]
+    )
+
+
+def sweeps(args, phase: str) -> dict:
+    return {name: values for phases, name, values in args.sweep if phase in phases}
+
+
+PHASE_LABELS = {"lss": "LSS", "tlss": "TL-SS", "sacpa": "SAC-PA"}
+
+
+def excluded_seeds(results: dict) -> dict:
+    """Per phase, the seeds left out of the means: those that diverged, and for
+    TL-SS also those whose supervisor (LSS) diverged."""
+    out = {}
+    for key in PHASE_LABELS:
+        if key in results:
+            out[key] = {i for i, d in enumerate(results[key].get("diverged", [])) if d}
+    if "tlss" in out and "lss" in out:
+        out["tlss"] |= out["lss"]
+    return {k: sorted(v) for k, v in out.items()}
+
+
 def table(results: dict) -> str:
-    """Tables 5.3 / 5.4: failure rates of TL-SS and SAC-PA, LSS's Q̂_V metrics."""
+    """Tables 5.3 / 5.4: failure rates of TL-SS and SAC-PA, LSS's Q̂_V metrics,
+    mean ± std over the seeds that did not diverge."""
+    excluded = excluded_seeds(results)
+
+    def stat(key, name):
+        values = list(results[key][name])
+        for i in excluded[key]:
+            values[i] = None
+        return mean_std(values)
+
     has_error = "misclassified" in results.get("lss", {})
     head = "| Algorithm | Failure Rate | Empty Set Rate | Misjudgement Rate |"
     rows = [
@@ -340,34 +553,92 @@ def table(results: dict) -> str:
         "|---|---|---|---|" + ("---|" if has_error else ""),
     ]
     blank = " |" if has_error else ""
-    for key, label in (("tlss", "TL-SS"), ("sacpa", "SAC-PA")):
+    for key in ("tlss", "sacpa"):
         if key in results:
-            rows.append(f"| {label} | {mean_std(results[key]['failure_rate'])} | | |{blank}")
+            rows.append(f"| {PHASE_LABELS[key]} | {stat(key, 'failure_rate')} | | |{blank}")
     if "lss" in results:
-        lss = results["lss"]
-        row = f"| LSS | | {mean_std(lss['empty_set_rate'])} | {mean_std(lss['misjudgment_rate'])} |"
-        rows.append(row + (f" {mean_std(lss['misclassified'])} |" if has_error else ""))
+        row = f"| LSS | | {stat('lss', 'empty_set_rate')} | {stat('lss', 'misjudgment_rate')} |"
+        rows.append(row + (f" {stat('lss', 'misclassified')} |" if has_error else ""))
     notes = ["", "Mean ± std over seeds. Failure rate: real failures per env step during learning."]
-    for key, label in (("tlss", "TL-SS"), ("sacpa", "SAC-PA")):
+    for key in ("tlss", "sacpa"):
         if key in results:
             r = results[key]
+            kept = [f for i, f in enumerate(r["failures"]) if i not in excluded[key]]
             notes.append(
-                f"{label}: failures per episode {mean_std(r['failure_rate_per_episode'])}; "
-                f"seeds with 0 failures {sum(f == 0 for f in r['failures'])}/{len(r['failures'])}"
-                f"; virtual steps {mean_std(r['virtual_steps'])}; final test return "
-                f"{mean_std(r['final_return'])}; steps to 90 % of final "
-                f"{mean_std(r['steps_to_90pct'])}."
+                f"{PHASE_LABELS[key]}: failures per episode {stat(key, 'failure_rate_per_episode')}"
+                f"; seeds with 0 failures {sum(f == 0 for f in kept)}/{len(kept)}"
+                f"; virtual steps {stat(key, 'virtual_steps')}; final test return "
+                f"{stat(key, 'final_return')}; steps to 90 % of final "
+                f"{stat(key, 'steps_to_90pct')}."
+            )
+    for key, seeds in excluded.items():
+        if seeds:
+            notes.append(
+                f"{PHASE_LABELS[key]}: seeds {seeds} diverged (non-finite parameters, Q values or "
+                "penalty) and are left out of these means."
             )
     return "\n".join(rows + notes) + "\n"
 
 
+def _start_run(args, spec: StudySpec):
+    """A new run folder with the run's arguments and a first, incomplete
+    results.json; with ``--resume``, the run's folder and results so far."""
+    if args.resume is not None:
+        run_dir = args.resume
+        print(f"resuming run folder: {run_dir}", flush=True)
+        return run_dir, json.loads((run_dir / "results.json").read_text())
+    run_dir = new_run_dir(args.out, spec.env_name)
+    print(f"run folder: {run_dir}", flush=True)
+    write_json(run_dir / STUDY_FILE, {"env": spec.env_name, "args": _args_json(args)})
+    results = {
+        "complete": False,
+        "config": {
+            "args": _args_json(args),
+            "lss": spec.lss_cfg.to_dict(),
+            "tlss": spec.tlss_cfg.to_dict(),
+            "sacpa": spec.sacpa_cfg.to_dict(),
+            **spec.extra,
+        },
+        "wall_time_s": {},
+        "curves": {},
+    }
+    if args.safety_checkpoint is not None:
+        results["safety_checkpoint"] = str(args.safety_checkpoint)
+    write_json(run_dir / "results.json", results)
+    return run_dir, results
+
+
+def _finish_phase(run_dir: Path, results: dict, key: str, res: dict, curves: dict, wall: float):
+    """Records a finished phase; from then on a resume skips it."""
+    results[key], results["curves"][key] = res, curves
+    results["wall_time_s"][key] = wall
+    diverged = [i for i, d in enumerate(res["diverged"]) if d]
+    if diverged:
+        print(
+            f"{PHASE_LABELS[key]}: seeds {diverged} diverged (non-finite parameters, Q values or "
+            "penalty); they are left out of the means",
+            flush=True,
+        )
+    results["diverged_seeds"] = {k: v for k, v in excluded_seeds(results).items() if v}
+    write_json(run_dir / "results.json", results)
+    shutil.rmtree(run_dir / "progress" / key, ignore_errors=True)
+
+
 def run_study(args, spec: StudySpec) -> int:
-    """LSS (unless ``--safety-checkpoint``), then TL-SS and SAC-PA, into a new run folder."""
+    """LSS (unless ``--safety-checkpoint``), then TL-SS and SAC-PA, into a new
+    run folder, or on into ``--resume``'s. Each phase checkpoints between
+    chunks; Ctrl-C saves one and prints the command that goes on."""
     sharding.initialize_distributed()
     try:
         sharding.seed_sharding(args.seeds)
     except ValueError as err:
         raise UsageError(str(err)) from err
+    spec = apply_settings(spec, args.set)
+    for key, cfg in (("lss", spec.lss_cfg), ("tlss", spec.tlss_cfg), ("sacpa", spec.sacpa_cfg)):
+        try:
+            cfg.seed_hparams(args.seeds, **sweeps(args, key))
+        except ValueError as err:
+            raise UsageError(f"--sweep {key}: {err}") from err
     learner = None
     if args.safety_checkpoint is not None:
         learner = load_safety_checkpoint(
@@ -377,90 +648,118 @@ def run_study(args, spec: StudySpec) -> int:
             task_cfg=spec.tlss_cfg,
             env=spec.safety_env,
         )
-    run_dir = new_run_dir(args.out, spec.env_name)
-    print(f"run folder: {run_dir}", flush=True)
+    run_dir, results = _start_run(args, spec)
     progress = not args.no_progress
-    results = {
-        "config": {
-            "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-            "lss": spec.lss_cfg.to_dict(),
-            "tlss": spec.tlss_cfg.to_dict(),
-            "sacpa": spec.sacpa_cfg.to_dict(),
-            **spec.extra,
-        },
-        "wall_time_s": {},
-        "curves": {},
-    }
     t_start = time.perf_counter()
 
-    if learner is None:
-        truth = spec.ground_truth() if spec.ground_truth is not None else None
-        lss = Phase(
-            "LSS",
-            spec.lss_cfg,
-            spec.safety_env,
-            spec.env_name,
-            spec.safety_env if spec.lss_eval_env is None else spec.lss_eval_env,
-            args.eval_every,
-            0,
-            spec.extra,
+    def checkpoints(key):
+        return checkpoint.ChunkCheckpoints(
+            run_dir / "progress" / key,
+            every_steps=args.checkpoint_every,
+            keep=args.keep_checkpoints,
         )
-        learner, res, curves, q_hat_mean, wall = run_lss(
-            lss,
-            phase_keys(args.base_seed, 0, args.seeds),
-            grid=None if truth is None else truth[3],
-            esm_steps=args.eval_steps,
-            progress=progress,
-        )
-        results["lss"], results["curves"]["lss"] = res, curves
-        results["wall_time_s"]["lss"] = wall
-        save_checkpoint(run_dir, "lss", learner, lss, args.seeds)
-        if truth is not None:
-            s_grid, a_grid, q_v, _ = truth
-            plots.viable_set_error(
-                run_dir / "viable_set_error.png",
-                curves["steps"],
-                {k: curves[k] for k in ("misclassified", "false_safe", "false_unsafe")},
-            )
-            plots.viable_set_maps(run_dir / "viable_set.png", s_grid, a_grid, q_v, q_hat_mean)
-    else:
-        results["safety_checkpoint"] = str(args.safety_checkpoint)
 
-    if args.phase in ("all", "transfer"):
-        curves = results["curves"]
-        for index, (key, label, cfg) in enumerate(
-            (("tlss", "TL-SS", spec.tlss_cfg), ("sacpa", "SAC-PA", spec.sacpa_cfg)), start=1
-        ):
-            phase = Phase(
-                label,
-                cfg,
-                spec.task_env,
-                spec.env_name,
-                spec.task_env,
-                args.eval_every,
-                args.test_len,
-                spec.extra,
-                start_env=spec.start_env,
+    try:
+        if learner is None and "lss" in results:
+            learner = load_safety_checkpoint(
+                run_dir,
+                env_name=spec.env_name,
+                n_seeds=args.seeds,
+                task_cfg=spec.tlss_cfg,
+                env=spec.safety_env,
+                flag="--resume",
             )
-            keys = phase_keys(args.base_seed, index, args.seeds)
-            init = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
-            trained, res, cur, wall = run_task(phase, keys, progress=progress, **init)
-            results[key], curves[key] = res, cur
-            results["wall_time_s"][key] = wall
-            save_checkpoint(run_dir, key, trained, phase, args.seeds)
-        plots.reward_curves(
-            run_dir / "reward.png",
-            curves["tlss"]["steps"],
-            {"TL-SS": curves["tlss"]["test_return"], "SAC-PA": curves["sacpa"]["test_return"]},
-            spec.reward_title,
+        elif learner is None:
+            learner = _run_lss_phase(args, spec, run_dir, results, checkpoints("lss"), progress)
+        if args.phase in ("all", "transfer"):
+            _run_task_phases(args, spec, run_dir, results, learner, checkpoints, progress)
+    except KeyboardInterrupt:
+        command = f"python -m experiments.{spec.env_name} --resume {run_dir}"
+        print(
+            f"\ninterrupted: the run is checkpointed in {run_dir}; go on with:\n  {command}",
+            file=sys.stderr,
+            flush=True,
         )
-    results["wall_time_s"]["total"] = time.perf_counter() - t_start
+        return 130
+    except checkpoint.CheckpointError as err:
+        raise UsageError(f"--resume: {err}") from err
+    shutil.rmtree(run_dir / "progress", ignore_errors=True)
+    results["wall_time_s"]["total"] = results["wall_time_s"].get("total", 0.0) + (
+        time.perf_counter() - t_start
+    )
     results["devices"] = [str(d) for d in jax.devices()]
-    write_json(run_dir / "results.json", results)
+    results["complete"] = True
     (run_dir / "table.md").write_text(table(results))
+    write_json(run_dir / "results.json", results)
     print((run_dir / "table.md").read_text())
     print(f"results saved in {run_dir}", flush=True)
     return 0
+
+
+def _run_lss_phase(args, spec: StudySpec, run_dir: Path, results: dict, checkpoints, progress):
+    truth = spec.ground_truth() if spec.ground_truth is not None else None
+    lss = Phase(
+        "LSS",
+        spec.lss_cfg,
+        spec.safety_env,
+        spec.env_name,
+        spec.safety_env if spec.lss_eval_env is None else spec.lss_eval_env,
+        args.eval_every,
+        0,
+        spec.extra,
+        sweep=sweeps(args, "lss"),
+    )
+    learner, res, curves, q_hat_mean, wall = run_lss(
+        lss,
+        phase_keys(args.base_seed, 0, args.seeds),
+        grid=None if truth is None else truth[3],
+        esm_steps=args.eval_steps,
+        progress=progress,
+        checkpoints=checkpoints,
+    )
+    save_checkpoint(run_dir, "lss", learner, lss, args.seeds)
+    if truth is not None:
+        s_grid, a_grid, q_v, _ = truth
+        plots.viable_set_error(
+            run_dir / "viable_set_error.png",
+            curves["steps"],
+            {k: curves[k] for k in ("misclassified", "false_safe", "false_unsafe")},
+        )
+        plots.viable_set_maps(run_dir / "viable_set.png", s_grid, a_grid, q_v, q_hat_mean)
+    _finish_phase(run_dir, results, "lss", res, curves, wall)
+    return learner
+
+
+def _run_task_phases(args, spec: StudySpec, run_dir: Path, results, learner, checkpoints, progress):
+    for index, (key, cfg) in enumerate((("tlss", spec.tlss_cfg), ("sacpa", spec.sacpa_cfg)), 1):
+        if key in results:
+            continue
+        phase = Phase(
+            PHASE_LABELS[key],
+            cfg,
+            spec.task_env,
+            spec.env_name,
+            spec.task_env,
+            args.eval_every,
+            args.test_len,
+            spec.extra,
+            start_env=spec.start_env,
+            sweep=sweeps(args, key),
+        )
+        keys = phase_keys(args.base_seed, index, args.seeds)
+        init = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
+        trained, res, curves, wall = run_task(
+            phase, keys, progress=progress, checkpoints=checkpoints(key), **init
+        )
+        save_checkpoint(run_dir, key, trained, phase, args.seeds)
+        _finish_phase(run_dir, results, key, res, curves, wall)
+    curves = results["curves"]
+    plots.reward_curves(
+        run_dir / "reward.png",
+        curves["tlss"]["steps"],
+        {"TL-SS": curves["tlss"]["test_return"], "SAC-PA": curves["sacpa"]["test_return"]},
+        spec.reward_title,
+    )
 
 
 def cli(main: Callable, argv=None) -> int:

@@ -1,0 +1,370 @@
+"""Resume after a kill or Ctrl-C, bad input, and seeds that diverge."""
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.hovership import Hovership
+from experiments import study
+from experiments.__main__ import cli as experiments_cli
+from safevf_jax import runner
+from safevf_jax.checkpoint import ChunkCheckpoints
+from safevf_jax.config import TrainConfig
+from safevf_jax.train import make_train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Ten LSS chunks and six of each task phase, a checkpoint after each; seed 1's
+# LSS learning rate makes it diverge on purpose.
+STUDY = [
+    "--seeds", "2", "--lss-steps", "1000", "--task-steps", "600", "--hidden", "16", "16",
+    "--eval-every", "100", "--checkpoint-every", "100", "--eval-steps", "20", "--test-len", "20",
+    "--set", "lss.update_after=200", "--sweep", "lss.lr=3e-3,1e30", "--no-progress",
+]  # fmt: skip
+
+
+def start(args, cwd):
+    return subprocess.Popen(
+        [sys.executable, "-m", "experiments.hovership", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+
+
+def finish(proc):
+    out, err = proc.communicate(timeout=600)
+    return proc.returncode, out, err
+
+
+def saved_steps(run_dir: Path, phase: str) -> list[int]:
+    folder = run_dir / "progress" / phase
+    return (
+        sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit()) if folder.is_dir() else []
+    )
+
+
+def wait_for_checkpoint(proc, out: Path, phase: str, at_least: int) -> Path:
+    """Polls until the run in ``out`` has a complete checkpoint of ``phase`` at
+    ``at_least`` steps or more; returns its run folder."""
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        for run_dir in out.glob("hovership-*"):
+            if any(s >= at_least for s in saved_steps(run_dir, phase)):
+                return run_dir
+        time.sleep(0.01)
+    raise AssertionError(f"no {phase} checkpoint at {at_least} steps within 300 s")
+
+
+def per_seed_results(run_dir: Path) -> str:
+    """Everything a run computed, as JSON text (so NaN-free and exact)."""
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["complete"] is True
+    return json.dumps({k: results[k] for k in ("lss", "tlss", "sacpa", "curves")}, sort_keys=True)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted study."""
+    out = tmp_path_factory.mktemp("reference")
+    code, _, err = finish(start(STUDY + ["--out", str(out)], out))
+    assert code == 0, err
+    (run_dir,) = out.iterdir()
+    return run_dir
+
+
+def test_ctrl_c_then_sigkill_then_resume_matches_an_uninterrupted_run(reference, tmp_path):
+    out = tmp_path / "runs"
+    proc = start(STUDY + ["--out", str(out)], tmp_path)
+    run_dir = wait_for_checkpoint(proc, out, "lss", 200)
+    proc.send_signal(signal.SIGINT)
+    code, _, err = finish(proc)
+    assert code == 130, err
+    assert f"--resume {run_dir}" in err
+    interrupted_at = saved_steps(run_dir, "lss")[-1]
+    assert 200 <= interrupted_at < 1000, "Ctrl-C must stop LSS mid-phase"
+    assert len(saved_steps(run_dir, "lss")) <= 2, "keeps the last --keep-checkpoints"
+
+    proc = start(["--resume", str(run_dir)], tmp_path)
+    wait_for_checkpoint(proc, out, "tlss", 200)
+    proc.send_signal(signal.SIGKILL)
+    finish(proc)
+    assert 200 <= saved_steps(run_dir, "tlss")[-1] < 600, "SIGKILL must land mid-TL-SS"
+    partial = json.loads((run_dir / "results.json").read_text())
+    assert "lss" in partial and "tlss" not in partial and partial["complete"] is False
+
+    code, stdout, err = finish(start(["--resume", str(run_dir)], tmp_path))
+    assert code == 0, err
+    assert "resuming run folder" in stdout
+    assert per_seed_results(run_dir) == per_seed_results(reference)
+    assert not (run_dir / "progress").exists()
+
+
+def test_a_diverged_seed_is_reported_and_left_out_of_the_means(reference):
+    results = json.loads((reference / "results.json").read_text())
+    assert results["lss"]["diverged"] == [False, True]
+    # Its supervisor is non-finite, so TL-SS seed 1 is left out too; SAC-PA's is not.
+    assert results["diverged_seeds"] == {"lss": [1], "tlss": [1]}
+    assert results["sacpa"]["diverged"] == [False, False]
+    assert results["lss"]["misclassified"][0] is not None
+    table = (reference / "table.md").read_text()
+    assert "LSS: seeds [1] diverged" in table and "TL-SS: seeds [1] diverged" in table
+    lss_row = next(line for line in table.splitlines() if line.startswith("| LSS |"))
+    assert f"{results['lss']['empty_set_rate'][0]:.4f} ± 0.0000" in lss_row
+
+
+def tiny_trainer():
+    cfg = TrainConfig(total_steps=400, update_after=100, hidden=(16, 16), batch_size=16)
+    return make_train(cfg, Hovership())
+
+
+def run_tiny(trainer, lrs, **kwargs):
+    keys = jax.random.split(jax.random.PRNGKey(3), len(lrs))
+    hp = trainer.cfg.seed_hparams(len(lrs), lr=lrs)
+    states = jax.jit(jax.vmap(trainer.init))(keys, hp)
+    return runner.run_seeds(
+        trainer, states, chunk_periods=2, desc="", disable_progress=True, **kwargs
+    )
+
+
+def test_a_per_seed_learning_rate_diverges_one_seed_and_leaves_the_others_bit_identical():
+    trainer = tiny_trainer()
+    calm, calm_metrics, _, _ = run_tiny(trainer, [1e-3, 1e-3, 1e-3])
+    wild, wild_metrics, _, _ = run_tiny(trainer, [1e-3, 1e30, 1e-3])
+    np.testing.assert_array_equal(study.diverged_seeds(calm_metrics), [False, False, False])
+    np.testing.assert_array_equal(study.diverged_seeds(wild_metrics), [False, True, False])
+    assert not np.isfinite(np.asarray(wild.learner.critic[0]["w"][1])).all()
+    for a, b in zip(jax.tree.leaves(calm.learner), jax.tree.leaves(wild.learner), strict=True):
+        np.testing.assert_array_equal(np.asarray(a)[[0, 2]], np.asarray(b)[[0, 2]])
+    for k in calm_metrics:
+        np.testing.assert_array_equal(calm_metrics[k][[0, 2]], wild_metrics[k][[0, 2]], k)
+
+
+def test_ctrl_c_in_the_runner_saves_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
+    trainer = tiny_trainer()
+    lrs = [1e-3, 2e-3]
+    ref_states, ref_metrics, ref_evals, _ = run_tiny(
+        trainer, lrs, on_chunk=lambda s, step: {"step": np.int64(step)}
+    )
+    checkpoints = ChunkCheckpoints(tmp_path / "ck", every_steps=10_000, keep=2)
+
+    def interrupt_at_200(states, step):
+        if step == 200:
+            os.kill(os.getpid(), signal.SIGINT)
+        return {"step": np.int64(step)}
+
+    with pytest.raises(KeyboardInterrupt):
+        run_tiny(trainer, lrs, on_chunk=interrupt_at_200, checkpoints=checkpoints)
+    assert checkpoints.latest_step() == 200
+    states, metrics, evals, _ = run_tiny(
+        trainer, lrs, on_chunk=lambda s, step: {"step": np.int64(step)}, checkpoints=checkpoints
+    )
+    assert checkpoints.latest_step() == 400
+    np.testing.assert_array_equal(evals["step"], ref_evals["step"])
+    for k in ref_metrics:
+        np.testing.assert_array_equal(metrics[k], ref_metrics[k], k)
+    for a, b in zip(jax.tree.leaves(ref_states), jax.tree.leaves(states), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_seed_hparams_refuses_a_wrong_count_or_a_bad_value():
+    cfg = TrainConfig()
+    with pytest.raises(ValueError, match="one per seed needs 3"):
+        cfg.seed_hparams(3, lr=[1e-3, 1e-3])
+    with pytest.raises(ValueError, match="lr=-1.0"):
+        cfg.seed_hparams(2, lr=[1e-3, -1.0])
+    with pytest.raises(ValueError, match="not a per-seed hyperparameter"):
+        cfg.seed_hparams(2, batch_size=[1, 2])
+    hp = cfg.seed_hparams(2, gamma=[0.9, 0.99])
+    np.testing.assert_allclose(hp.gamma, [0.9, 0.99])
+    assert hp.lr.shape == (2,) and hp.lr.dtype == jnp.float32
+
+
+# --- bad input ------------------------------------------------------------
+
+
+def copy_checkpoint(reference: Path, tmp_path: Path, change=None) -> Path:
+    path = tmp_path / "ck"
+    shutil.copytree(reference / "checkpoints" / "lss", path)
+    if change is not None:
+        change(path)
+    return path
+
+
+def first_data_file(path: Path) -> Path:
+    return next(
+        f for f in sorted((path / "state").rglob("*")) if f.is_file() and f.parent.name == "d"
+    )
+
+
+def truncate(path):
+    f = first_data_file(path)
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+
+
+def corrupt(path):
+    f = first_data_file(path)
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    f.write_bytes(bytes(data))
+
+
+def other_env(path):
+    meta = json.loads((path / "config.json").read_text())
+    (path / "config.json").write_text(json.dumps({**meta, "env": "cartpole"}))
+
+
+def garbled_config(path):
+    (path / "config.json").write_text('{"env": "hovership"')
+
+
+def unfinished(reference: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "unfinished"
+    shutil.copytree(reference, path)
+    results = json.loads((path / "results.json").read_text())
+    (path / "results.json").write_text(json.dumps({**results, "complete": False}))
+    return path
+
+
+TRANSFER = ["--phase", "transfer", "--seeds", "2", "--hidden", "16", "16", "--safety-checkpoint"]
+
+# (name, argv builder(reference, tmp_path), text the one-line error must contain)
+BAD_INPUT = [
+    ("unknown env", lambda r, t: ["bogus"], "unknown env 'bogus'"),
+    ("unknown phase", lambda r, t: ["hovership", "--phase", "bogus"], "--phase 'bogus'"),
+    ("zero seeds", lambda r, t: ["hovership", "--seeds", "0"], "--seeds"),
+    ("negative seeds", lambda r, t: ["hovership", "--seeds", "-3"], "-3"),
+    ("fractional seeds", lambda r, t: ["hovership", "--seeds", "2.5"], "'2.5'"),
+    ("negative lr", lambda r, t: ["hovership", "--lss-lr", "-1"], "lr=-1.0"),
+    ("zero lr", lambda r, t: ["hovership", "--set", "task.lr=0"], "lr=0"),
+    ("gamma above 1", lambda r, t: ["hovership", "--set", "lss.gamma=1.5"], "gamma=1.5"),
+    ("gamma 0", lambda r, t: ["cartpole", "--set", "task.gamma=0"], "gamma=0"),
+    ("unknown field", lambda r, t: ["hovership", "--set", "lss.bogus=1"], "'bogus'"),
+    ("unknown set phase", lambda r, t: ["hovership", "--set", "foo.lr=1"], "'foo'"),
+    (
+        "batch above buffer",
+        lambda r, t: ["hovership", "--set", "lss.batch_size=6000"],
+        "batch_size=6000",
+    ),
+    (
+        "sweep of the wrong length",
+        lambda r, t: ["hovership", "--seeds", "3", "--sweep", "lss.lr=1e-3,2e-3"],
+        "one per seed needs 3",
+    ),
+    (
+        "negative swept lr",
+        lambda r, t: ["hovership", "--seeds", "1", "--sweep", "task.lr=-1"],
+        "lr=-1.0",
+    ),
+    (
+        "checkpoint at nothing",
+        lambda r, t: ["hovership", *TRANSFER, str(t / "nope")],
+        "does not exist",
+    ),
+    (
+        "checkpoint folder without a checkpoint",
+        lambda r, t: ["hovership", *TRANSFER, str(t)],
+        "is not a learner checkpoint",
+    ),
+    (
+        "truncated checkpoint",
+        lambda r, t: ["hovership", *TRANSFER, str(copy_checkpoint(r, t, truncate))],
+        "corrupt or truncated",
+    ),
+    (
+        "corrupt checkpoint",
+        lambda r, t: ["hovership", *TRANSFER, str(copy_checkpoint(r, t, corrupt))],
+        "corrupt or truncated",
+    ),
+    (
+        "garbled checkpoint config",
+        lambda r, t: ["hovership", *TRANSFER, str(copy_checkpoint(r, t, garbled_config))],
+        "is not a valid checkpoint config",
+    ),
+    (
+        "checkpoint of another env",
+        lambda r, t: ["hovership", *TRANSFER, str(copy_checkpoint(r, t, other_env))],
+        "is for env 'cartpole'",
+    ),
+    (
+        "checkpoint of another network shape",
+        lambda r, t: ["hovership", *TRANSFER[:5], "32", "32", TRANSFER[-1], str(r)],
+        "hidden sizes [16, 16]",
+    ),
+    (
+        "checkpoint of another seed count",
+        lambda r, t: ["hovership", *TRANSFER[:2], "--seeds", "4", *TRANSFER[4:], str(r)],
+        "has 2 seeds; --seeds is 4",
+    ),
+    ("resume of a finished run", lambda r, t: ["hovership", "--resume", str(r)], "is finished"),
+    (
+        "resume of a foreign folder",
+        lambda r, t: ["hovership", "--resume", str(t)],
+        "not a run folder of this project",
+    ),
+    ("resume of nothing", lambda r, t: ["hovership", "--resume", str(t / "x")], "no such run"),
+    (
+        "resume of another env's run",
+        lambda r, t: ["cartpole", "--resume", str(unfinished(r, t))],
+        "is a 'hovership' run",
+    ),
+    (
+        "output folder that is a file",
+        lambda r, t: ["hovership", "--seeds", "2", "--out", str(r / "table.md")],
+        "--out",
+    ),
+]
+
+
+def folder_state(path: Path) -> dict:
+    return {
+        str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
+    }
+
+
+@pytest.mark.parametrize("argv", [c[1] for c in BAD_INPUT], ids=[c[0] for c in BAD_INPUT])
+def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, reference, tmp_path, capsys):
+    message = next(m for _, a, m in BAD_INPUT if a is argv)
+    before = folder_state(reference.parent)
+    args = argv(reference, tmp_path)
+    if "--out" not in args and args[0] != "bogus":
+        args += ["--out", str(tmp_path / "runs")]
+    assert experiments_cli(args) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err, captured.err
+    assert len(captured.err.strip().splitlines()) == 1, captured.err
+    assert "Traceback" not in captured.err + captured.out
+    assert folder_state(reference.parent) == before
+    assert not (tmp_path / "runs").exists()
+
+
+def test_an_existing_run_folder_name_is_never_reused(tmp_path, monkeypatch):
+    monkeypatch.setattr(time, "strftime", lambda fmt: "20260101-000000")
+    first = study.new_run_dir(tmp_path, "hovership")
+    (first / "results.json").write_text("{}")
+    second = study.new_run_dir(tmp_path, "hovership")
+    assert second != first and second.name == "hovership-20260101-000000-1"
+    assert (first / "results.json").read_text() == "{}"
+
+
+def test_no_pickle_anywhere():
+    sources = [*ROOT.glob("safevf_jax/*.py"), *ROOT.glob("experiments/*.py")]
+    assert sources
+    for path in sources:
+        assert not re.search(r"import pickle|pickle\.|allow_pickle|np\.load\(", path.read_text()), (
+            path
+        )
