@@ -181,6 +181,22 @@ def test_ctrl_c_in_the_runner_saves_a_checkpoint_that_resumes_bit_for_bit(tmp_pa
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_a_write_killed_midway_leaves_the_previous_checkpoint_the_latest(tmp_path):
+    state = {"w": jnp.arange(3.0), "key": jax.random.PRNGKey(1)}
+    record = {"metrics": {"failures": np.ones((1, 2), np.float32)}}
+    ChunkCheckpoints(tmp_path, every_steps=1, keep=2).save(100, state, record)
+    # What orbax leaves of a save that was killed: its unfinalized temporary folder.
+    partial = tmp_path / "200.orbax-checkpoint-tmp-1765584000"
+    partial.mkdir()
+    (partial / "state").mkdir()
+    (partial / "state" / "_METADATA").write_text("{trunc")
+    reopened = ChunkCheckpoints(tmp_path, every_steps=1, keep=2)
+    step, restored, restored_record = reopened.restore(state)
+    assert step == 100
+    np.testing.assert_array_equal(restored["w"], state["w"])
+    np.testing.assert_array_equal(restored_record["metrics"]["failures"], [[1, 1]])
+
+
 def test_seed_hparams_refuses_a_wrong_count_or_a_bad_value():
     cfg = TrainConfig()
     with pytest.raises(ValueError, match="one per seed needs 3"):
