@@ -11,6 +11,9 @@ STUDIES = ("hovership", "cartpole")
 
 def cli(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(f"usage: python -m experiments {{{','.join(STUDIES)}}} [options]\n{__doc__}")
+        return 0
     if not argv or argv[0] not in STUDIES:
         given = repr(argv[0]) if argv else "none"
         print(f"error: unknown env {given}: allowed {', '.join(STUDIES)}", file=sys.stderr)

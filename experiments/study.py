@@ -12,6 +12,7 @@ import ast
 import dataclasses
 import json
 import os
+import shlex
 import shutil
 import sys
 import time
@@ -51,10 +52,7 @@ class Phase:
     sweep: dict = field(default_factory=dict)
 
     def hparams(self, n_seeds: int):
-        try:
-            return self.cfg.seed_hparams(n_seeds, **self.sweep)
-        except ValueError as err:
-            raise UsageError(f"--sweep: {err}") from err
+        return self.cfg.seed_hparams(n_seeds, **self.sweep)
 
 
 def new_run_dir(root: Path, prefix: str) -> Path:
@@ -258,7 +256,7 @@ def load_safety_checkpoint(
     if (path / "checkpoints" / "lss").is_dir():
         path = path / "checkpoints" / "lss"
     try:
-        meta = checkpoint.read_meta(path)
+        meta = checkpoint.read_meta(path, verify=False)
     except checkpoint.CheckpointError as err:
         raise UsageError(f"{flag}: {err}") from err
     if meta["env"] != env_name:
@@ -426,6 +424,8 @@ def add_common_args(
 
 
 def check_common_args(args):
+    if args.resume is not None:
+        return
     if args.phase not in PHASES:
         raise UsageError(f"--phase {args.phase!r}: allowed {', '.join(PHASES)}")
     if args.phase == "transfer" and args.safety_checkpoint is None:
@@ -460,9 +460,11 @@ def resumed_args(args, env_name: str):
     if env != env_name:
         raise UsageError(f"--resume {str(run_dir)!r} is a {env!r} run; this study is {env_name!r}")
     try:
-        complete = json.loads((run_dir / "results.json").read_text()).get("complete", False)
-    except (OSError, ValueError):
-        complete = False
+        complete = json.loads((run_dir / "results.json").read_text())["complete"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise UsageError(
+            f"--resume {str(run_dir)!r}: its results.json is missing or unreadable"
+        ) from None
     if complete:
         raise UsageError(f"--resume {str(run_dir)!r}: that run is finished; start a new one")
     for name in _PATH_ARGS:
@@ -506,11 +508,18 @@ def apply_settings(spec: StudySpec, settings) -> StudySpec:
     for phases, name, value in settings:
         if name not in known:
             raise UsageError(f"--set: {name!r} is not a TrainConfig field")
+        if isinstance(value, list):
+            value = tuple(value)
         for phase in phases:
             try:
                 cfgs[phase] = dataclasses.replace(cfgs[phase], **{name: value}).validate()
             except (TypeError, ValueError) as err:
                 raise UsageError(f"--set {phase}.{name}: {err}") from err
+    if tuple(cfgs["lss"].hidden) != tuple(cfgs["tlss"].hidden):
+        raise UsageError(
+            f"--set: TL-SS starts from LSS's networks, so their hidden sizes must match; "
+            f"lss {list(cfgs['lss'].hidden)}, tlss {list(cfgs['tlss'].hidden)}"
+        )
     return dataclasses.replace(
         spec, lss_cfg=cfgs["lss"], tlss_cfg=cfgs["tlss"], sacpa_cfg=cfgs["sacpa"]
     )
@@ -530,8 +539,13 @@ def excluded_seeds(results: dict) -> dict:
     for key in PHASE_LABELS:
         if key in results:
             out[key] = {i for i, d in enumerate(results[key].get("diverged", [])) if d}
-    if "tlss" in out and "lss" in out:
-        out["tlss"] |= out["lss"]
+    if "tlss" in out:
+        supervisor = (
+            results["lss"]["diverged"]
+            if "lss" in results
+            else results.get("supervisor_diverged", [])
+        )
+        out["tlss"] |= {i for i, d in enumerate(supervisor) if d}
     return {k: sorted(v) for k, v in out.items()}
 
 
@@ -580,7 +594,7 @@ def table(results: dict) -> str:
     return "\n".join(rows + notes) + "\n"
 
 
-def _start_run(args, spec: StudySpec):
+def _start_run(args, spec: StudySpec, supervisor_diverged=None):
     """A new run folder with the run's arguments and a first, incomplete
     results.json; with ``--resume``, the run's folder and results so far."""
     if args.resume is not None:
@@ -589,7 +603,6 @@ def _start_run(args, spec: StudySpec):
         return run_dir, json.loads((run_dir / "results.json").read_text())
     run_dir = new_run_dir(args.out, spec.env_name)
     print(f"run folder: {run_dir}", flush=True)
-    write_json(run_dir / STUDY_FILE, {"env": spec.env_name, "args": _args_json(args)})
     results = {
         "complete": False,
         "config": {
@@ -604,7 +617,10 @@ def _start_run(args, spec: StudySpec):
     }
     if args.safety_checkpoint is not None:
         results["safety_checkpoint"] = str(args.safety_checkpoint)
+        results["supervisor_diverged"] = supervisor_diverged
     write_json(run_dir / "results.json", results)
+    # Written last: a folder with a study.json has a results.json to go on from.
+    write_json(run_dir / STUDY_FILE, {"env": spec.env_name, "args": _args_json(args)})
     return run_dir, results
 
 
@@ -624,10 +640,31 @@ def _finish_phase(run_dir: Path, results: dict, key: str, res: dict, curves: dic
     shutil.rmtree(run_dir / "progress" / key, ignore_errors=True)
 
 
+def _nonfinite_seeds(tree, n_seeds: int) -> list[bool]:
+    flat = [np.asarray(x).reshape(n_seeds, -1) for x in jax.tree.leaves(tree)]
+    return (~np.concatenate([np.isfinite(x) for x in flat], axis=1).all(axis=1)).tolist()
+
+
 def run_study(args, spec: StudySpec) -> int:
     """LSS (unless ``--safety-checkpoint``), then TL-SS and SAC-PA, into a new
     run folder, or on into ``--resume``'s. Each phase checkpoints between
     chunks; Ctrl-C saves one and prints the command that goes on."""
+    started = {}
+    try:
+        return _run_study(args, spec, started)
+    except KeyboardInterrupt:
+        if "run_dir" not in started:
+            print("\ninterrupted before the run folder was made", file=sys.stderr)
+            return 130
+        run_dir = started["run_dir"]
+        command = f"python -m experiments.{spec.env_name} --resume {shlex.quote(str(run_dir))}"
+        print(f"\ninterrupted; go on with:\n  {command}", file=sys.stderr, flush=True)
+        return 130
+    except checkpoint.CheckpointError as err:
+        raise UsageError(f"--resume: {err}") from err
+
+
+def _run_study(args, spec: StudySpec, started: dict) -> int:
     sharding.initialize_distributed()
     try:
         sharding.seed_sharding(args.seeds)
@@ -639,7 +676,7 @@ def run_study(args, spec: StudySpec) -> int:
             cfg.seed_hparams(args.seeds, **sweeps(args, key))
         except ValueError as err:
             raise UsageError(f"--sweep {key}: {err}") from err
-    learner = None
+    learner = supervisor_diverged = None
     if args.safety_checkpoint is not None:
         learner = load_safety_checkpoint(
             args.safety_checkpoint,
@@ -648,7 +685,9 @@ def run_study(args, spec: StudySpec) -> int:
             task_cfg=spec.tlss_cfg,
             env=spec.safety_env,
         )
-    run_dir, results = _start_run(args, spec)
+        supervisor_diverged = _nonfinite_seeds(learner.critic, args.seeds)
+    run_dir, results = _start_run(args, spec, supervisor_diverged)
+    started["run_dir"] = run_dir
     progress = not args.no_progress
     t_start = time.perf_counter()
 
@@ -659,34 +698,23 @@ def run_study(args, spec: StudySpec) -> int:
             keep=args.keep_checkpoints,
         )
 
-    try:
-        if learner is None and "lss" in results:
-            learner = load_safety_checkpoint(
-                run_dir,
-                env_name=spec.env_name,
-                n_seeds=args.seeds,
-                task_cfg=spec.tlss_cfg,
-                env=spec.safety_env,
-                flag="--resume",
-            )
-        elif learner is None:
-            learner = _run_lss_phase(args, spec, run_dir, results, checkpoints("lss"), progress)
-        if args.phase in ("all", "transfer"):
-            _run_task_phases(args, spec, run_dir, results, learner, checkpoints, progress)
-    except KeyboardInterrupt:
-        command = f"python -m experiments.{spec.env_name} --resume {run_dir}"
-        print(
-            f"\ninterrupted: the run is checkpointed in {run_dir}; go on with:\n  {command}",
-            file=sys.stderr,
-            flush=True,
+    if learner is None and "lss" in results:
+        learner = load_safety_checkpoint(
+            run_dir,
+            env_name=spec.env_name,
+            n_seeds=args.seeds,
+            task_cfg=spec.tlss_cfg,
+            env=spec.safety_env,
+            flag="--resume",
         )
-        return 130
-    except checkpoint.CheckpointError as err:
-        raise UsageError(f"--resume: {err}") from err
+    elif learner is None:
+        learner = _run_lss_phase(args, spec, run_dir, results, checkpoints("lss"), progress)
+    if args.phase in ("all", "transfer"):
+        _run_task_phases(args, spec, run_dir, results, learner, checkpoints, progress)
     shutil.rmtree(run_dir / "progress", ignore_errors=True)
-    results["wall_time_s"]["total"] = results["wall_time_s"].get("total", 0.0) + (
-        time.perf_counter() - t_start
-    )
+    # A resumed run's total counts only the session that finished it.
+    results["wall_time_s"]["total"] = time.perf_counter() - t_start
+    results["resumed"] = args.resume is not None
     results["devices"] = [str(d) for d in jax.devices()]
     results["complete"] = True
     (run_dir / "table.md").write_text(table(results))

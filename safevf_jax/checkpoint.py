@@ -70,7 +70,9 @@ def _verify(path: Path, recorded: dict) -> None:
             )
 
 
-def read_meta(path: Path) -> dict:
+def read_meta(path: Path, *, verify: bool = True) -> dict:
+    """The checkpoint's ``config.json``; with ``verify``, also checks every
+    state file against its recorded checksum."""
     path = Path(path)
     meta_file = path / CONFIG_FILE
     if not path.exists():
@@ -81,15 +83,18 @@ def read_meta(path: Path) -> dict:
         )
     try:
         meta = json.loads(meta_file.read_text())
+        # Each conversion raises on a missing or mistyped entry.
         TrainConfig.from_dict(meta["config"])
-        int(meta["seeds"]), str(meta["env"]), dict(meta["sha256"])
+        meta["seeds"], meta["env"] = int(meta["seeds"]), str(meta["env"])
+        meta["sha256"] = dict(meta["sha256"])
     except KeyError as err:
         raise CheckpointError(f"{str(meta_file)!r} has no {err.args[0]!r} entry") from err
     except (ValueError, TypeError) as err:
         raise CheckpointError(
             f"{str(meta_file)!r} is not a valid checkpoint config: {err}"
         ) from err
-    _verify(path, meta["sha256"])
+    if verify:
+        _verify(path, meta["sha256"])
     return meta
 
 
@@ -152,24 +157,28 @@ class ChunkCheckpoints:
         """``(steps_done, states, record)`` of the latest checkpoint, the states
         in the structure, dtypes and shardings of ``like_states``; None when
         there is none yet."""
-        step = self._manager.latest_step()
-        if step is None:
+        steps = sorted(self._manager.all_steps(), reverse=True)
+        if not steps:
             return None
         target = jax.tree.map(ocp.utils.to_shape_dtype_struct, like_states)
-        for item in ("state", "record"):
-            _check_complete(self.path / str(step) / item, self.path / str(step))
-        try:
-            out = self._manager.restore(
-                step,
-                args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(target), record=ocp.args.StandardRestore()
-                ),
-            )
-        except Exception as err:  # orbax raises many types for truncated or mismatched files
-            raise CheckpointError(
-                f"cannot restore {str(self.path / str(step))!r}: {_first_line(err)}"
-            ) from err
-        return step, out["state"], out["record"]
+        errors = []
+        # The newest that restores: an older one is kept for when the latest is damaged.
+        for step in steps:
+            try:
+                for item in ("state", "record"):
+                    _check_complete(self.path / str(step) / item, self.path / str(step))
+                out = self._manager.restore(
+                    step,
+                    args=ocp.args.Composite(
+                        state=ocp.args.StandardRestore(target), record=ocp.args.StandardRestore()
+                    ),
+                )
+                return step, out["state"], out["record"]
+            except Exception as err:  # orbax raises many types for truncated or mismatched files
+                errors.append(f"step {step}: {_first_line(err)}")
+        raise CheckpointError(
+            f"cannot restore any checkpoint in {str(self.path)!r}: {'; '.join(errors)}"
+        )
 
 
 def _first_line(err: Exception) -> str:

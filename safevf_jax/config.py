@@ -9,6 +9,7 @@ a sweep over them can be vmapped alongside the seeds.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax.numpy as jnp
 from flax import struct
@@ -125,6 +126,10 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r}: must be a positive integer")
+        for f in dataclasses.fields(HParams):
+            value = getattr(self, f.name)
+            if not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"{f.name}={value!r}: must be a finite number")
         for name in ("start_steps", "update_after"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)!r}: must be >= 0")

@@ -124,7 +124,10 @@ def test_a_diverged_seed_is_reported_and_left_out_of_the_means(reference):
     table = (reference / "table.md").read_text()
     assert "LSS: seeds [1] diverged" in table and "TL-SS: seeds [1] diverged" in table
     lss_row = next(line for line in table.splitlines() if line.startswith("| LSS |"))
-    assert f"{results['lss']['empty_set_rate'][0]:.4f} ± 0.0000" in lss_row
+    misclassified = results["lss"]["misclassified"]
+    # Seed 1's NaN critic calls nothing safe, so its error differs from seed 0's.
+    assert misclassified[1] != misclassified[0]
+    assert lss_row.endswith(f"| {misclassified[0]:.4f} ± 0.0000 |")
 
 
 def tiny_trainer():
@@ -195,6 +198,10 @@ def test_a_write_killed_midway_leaves_the_previous_checkpoint_the_latest(tmp_pat
     assert step == 100
     np.testing.assert_array_equal(restored["w"], state["w"])
     np.testing.assert_array_equal(restored_record["metrics"]["failures"], [[1, 1]])
+    # A damaged latest checkpoint falls back on the one kept before it.
+    reopened.save(300, {**state, "w": state["w"] + 1}, record)
+    (tmp_path / "300" / "state" / "manifest.ocdbt").unlink()
+    assert reopened.restore(state)[0] == 100
 
 
 def test_seed_hparams_refuses_a_wrong_count_or_a_bad_value():
@@ -256,6 +263,13 @@ def unfinished(reference: Path, tmp_path: Path) -> Path:
     return path
 
 
+def without_results(reference: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "no-results"
+    path.mkdir()
+    shutil.copy(reference / study.STUDY_FILE, path)
+    return path
+
+
 TRANSFER = ["--phase", "transfer", "--seeds", "2", "--hidden", "16", "16", "--safety-checkpoint"]
 
 # (name, argv builder(reference, tmp_path), text the one-line error must contain)
@@ -280,6 +294,22 @@ BAD_INPUT = [
         "sweep of the wrong length",
         lambda r, t: ["hovership", "--seeds", "3", "--sweep", "lss.lr=1e-3,2e-3"],
         "one per seed needs 3",
+    ),
+    ("NaN swept lr", lambda r, t: ["hovership", "--seeds", "1", "--sweep", "lss.lr=nan"], "lr=nan"),
+    (
+        "transfer without a checkpoint",
+        lambda r, t: ["hovership", "--phase", "transfer"],
+        "needs --safety-checkpoint",
+    ),
+    (
+        "lss with a checkpoint",
+        lambda r, t: ["hovership", "--phase", "lss", "--safety-checkpoint", str(r)],
+        "takes no --safety-checkpoint",
+    ),
+    (
+        "mismatched LSS and TL-SS networks",
+        lambda r, t: ["hovership", "--set", "lss.hidden=(8,8)"],
+        "hidden sizes must match",
     ),
     (
         "negative swept lr",
@@ -332,6 +362,11 @@ BAD_INPUT = [
         lambda r, t: ["hovership", "--resume", str(t)],
         "not a run folder of this project",
     ),
+    (
+        "resume of a folder without results",
+        lambda r, t: ["hovership", "--resume", str(without_results(r, t))],
+        "results.json is missing",
+    ),
     ("resume of nothing", lambda r, t: ["hovership", "--resume", str(t / "x")], "no such run"),
     (
         "resume of another env's run",
@@ -353,14 +388,14 @@ def folder_state(path: Path) -> dict:
 
 
 @pytest.mark.parametrize("argv", [c[1] for c in BAD_INPUT], ids=[c[0] for c in BAD_INPUT])
-def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, reference, tmp_path, capsys):
+def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, reference, tmp_path, capfd):
     message = next(m for _, a, m in BAD_INPUT if a is argv)
     before = folder_state(reference.parent)
     args = argv(reference, tmp_path)
     if "--out" not in args and args[0] != "bogus":
         args += ["--out", str(tmp_path / "runs")]
     assert experiments_cli(args) == 2
-    captured = capsys.readouterr()
+    captured = capfd.readouterr()
     assert message in captured.err, captured.err
     assert len(captured.err.strip().splitlines()) == 1, captured.err
     assert "Traceback" not in captured.err + captured.out
