@@ -21,14 +21,15 @@ from safevf_jax.config import TrainConfig
 
 ENV_NAME = "hovership"
 
-# The original code's hovership LSS settings, but for three changes that reach
+# The original code's hovership LSS settings, but for four changes that reach
 # the accuracy targets at the same 5,000 steps (README, "Method choices"):
-# lr 3e-3 (was 1e-3), polyak 0.98 (was 0.995) and the "bonus" penalty criterion;
-# the study also starts LSS episodes at random heights (--lss-fixed-start).
+# lr 3e-3 (was 1e-3), polyak 0.98 (was 0.995), the "bonus" penalty criterion and
+# 2 gradient steps per env step (was 1); the study also starts LSS episodes at
+# random heights (--lss-fixed-start).
 LSS = TrainConfig(
     total_steps=5_000, start_steps=10_000, update_after=1_000, update_every=50,
-    pi_update_every=2, batch_size=100, lr=3e-3, polyak=0.98, alpha=1.5, gamma=1.0,
-    penalty_init=10.0, penalty_criterion="bonus", penalty_lr=1.0, max_ep_len=1_000,
+    updates_per_step=2, pi_update_every=2, batch_size=100, lr=3e-3, polyak=0.98, alpha=1.5,
+    gamma=1.0, penalty_init=10.0, penalty_criterion="bonus", penalty_lr=1.0, max_ep_len=1_000,
     buffer_size=250_000,
 )  # fmt: skip
 # Section 5.1's task: γ 0.8, p₀ 50, and the original code's other settings but

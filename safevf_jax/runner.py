@@ -138,7 +138,6 @@ def run_seeds(
                 saved_at = done
             if stop.requested:
                 raise KeyboardInterrupt
-            bar.update(per * cfg.update_every)
             diverged = np.concatenate([m["nonfinite"] for m in collected], axis=1).any(axis=1)
             rate = (
                 (done - first_period * cfg.update_every) * n_seeds / (time.perf_counter() - start)
@@ -149,7 +148,9 @@ def run_seeds(
                 p=f"{float(np.nanmean(metrics['penalty'][:, -1])):.2f}",
                 failures=int(failures),
                 diverged=int(diverged.sum()),
+                refresh=False,
             )
+            bar.update(per * cfg.update_every)
     jax.block_until_ready(states)
     record = _record(collected, evals)
     return states, record["metrics"], record.get("evals", {}), time.perf_counter() - start
