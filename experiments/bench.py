@@ -2,6 +2,10 @@
 
     python -m experiments.bench [--only viability update env sgemm compile memory]
 
+Under ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` the update
+benchmark shards the seeds over N host devices, leaving out seed counts that
+do not divide evenly.
+
 Every figure is a median over repeats with its min and max, measured in this
 one run, so ratios between them are fair. Timings live here, never in tests.
 """
@@ -22,7 +26,7 @@ import numpy as np
 
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
-from safevf_jax import buffer, sac, viability
+from safevf_jax import buffer, sac, sharding, viability
 from safevf_jax.config import TrainConfig
 
 # vibly's own timings on this machine, from the issue: the transition map
@@ -147,7 +151,9 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
         return jax.lax.scan(body, learner, steps)[0]
 
     run = jax.jit(jax.vmap(one_seed))
-    return run, learners, keys
+    # Over several devices (e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2),
+    # the seeds are sharded as the studies shard them.
+    return run, sharding.shard_seeds(learners, n_seeds), sharding.shard_seeds(keys, n_seeds)
 
 
 def bench_update(
@@ -159,6 +165,8 @@ def bench_update(
         flops = update_flops(cfg, 1, 1)
         out[dtype] = {"flops_per_update": flops}
         for s in seeds:
+            if s % jax.device_count():
+                continue
             run, learners, keys = make_update_bench(cfg, s, n_steps)
             t = timed(lambda run=run, learners=learners, keys=keys: run(learners, keys), repeats)
             ups = s * n_steps / t["median"]
