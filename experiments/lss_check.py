@@ -10,8 +10,6 @@ empty-set and misjudgment rates, mean ± std over seeds, each beside its target.
 
 from __future__ import annotations
 
-import argparse
-import ast
 import dataclasses
 import sys
 
@@ -29,16 +27,6 @@ TARGETS = {
 }
 
 
-def parse_setting(text: str):
-    name, sep, value = text.partition("=")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
-    try:
-        return name, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return name, value
-
-
 def main(argv=None) -> int:
     p = study.Parser(
         prog="python -m experiments.lss_check",
@@ -49,7 +37,7 @@ def main(argv=None) -> int:
     p.add_argument("--base-seed", type=int, default=0, help="PRNG seed all seed keys derive from")
     p.add_argument(
         "--set",
-        type=parse_setting,
+        type=study.name_value,
         nargs="*",
         default=[],
         metavar="NAME=VALUE",

@@ -317,20 +317,27 @@ SETTING_PHASES = {
 }
 
 
+def name_value(text: str):
+    """``NAME=VALUE`` -> (name, value): VALUE as a Python literal, else the text."""
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    try:
+        return name, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return name, value
+
+
 def setting(text: str):
     """``PHASE.FIELD=VALUE`` -> (phases, field, value)."""
-    target, sep, value = text.partition("=")
-    phase, dot, name = target.partition(".")
-    if not sep or not dot:
+    if "." not in text.partition("=")[0] or "=" not in text:
         raise argparse.ArgumentTypeError(f"{text!r} is not PHASE.FIELD=VALUE")
+    target, value = name_value(text)
+    phase, _, name = target.partition(".")
     if phase not in SETTING_PHASES:
         raise argparse.ArgumentTypeError(
             f"{text!r}: phase {phase!r} is not one of {', '.join(SETTING_PHASES)}"
         )
-    try:
-        value = ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        pass
     return SETTING_PHASES[phase], name, value
 
 
