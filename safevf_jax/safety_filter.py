@@ -8,8 +8,27 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 
 from safevf_jax import networks
+
+
+@custom_vmap
+def any_over_batch(flag):
+    """``flag``, or under ``vmap`` (at any depth) its ``any`` over the mapped
+    axes, returned unbatched.
+
+    A ``lax.cond`` on a batched predicate becomes a select that runs both
+    branches; on this flag it stays a real cond, so a costly branch runs only
+    when some seed (or env) needs it.
+    """
+    return flag
+
+
+@any_over_batch.def_vmap
+def _any_over_batch_rule(axis_size, in_batched, flag):
+    (batched,) = in_batched
+    return any_over_batch(jnp.any(flag, axis=0) if batched else flag), False
 
 
 def _grid_1d(n: int):
@@ -55,11 +74,18 @@ def filter_action(key, supervisor, obs, proposals, grid, grid_logits, compute_dt
     proposal nor any grid action is safe: the empty set, answered by a
     virtual step.
 
+    The grid is scored only at steps where some seed has no safe proposal:
+    the grid is most of the filter's matmuls and is rarely needed.
+
     Returns ``(action, has_safe, intervened)``; ``intervened`` says the
     policy's own first sample was replaced.
     """
-    safe = safe_mask(supervisor, obs, jnp.concatenate([proposals, grid]), compute_dtype)
-    prop_safe, grid_safe = safe[: proposals.shape[0]], safe[proposals.shape[0] :]
+    prop_safe = safe_mask(supervisor, obs, proposals, compute_dtype)
+    grid_safe = jax.lax.cond(
+        any_over_batch(~prop_safe.any()),
+        lambda: safe_mask(supervisor, obs, grid, compute_dtype),
+        lambda: jnp.zeros(grid.shape[0], bool),
+    )
     any_grid = grid_safe.any()
     logits = jnp.where(grid_safe, grid_logits, -jnp.inf)
     pick = jax.random.categorical(key, jnp.where(any_grid, logits, 0.0))
