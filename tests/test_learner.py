@@ -153,6 +153,34 @@ def test_filter_takes_first_safe_proposal_then_safe_grid_action():
     assert not bool(has_safe)
 
 
+def test_any_over_batch_reduces_every_mapped_axis():
+    flags = jnp.zeros((3, 4), bool)
+    nested = jax.vmap(jax.vmap(safety_filter.any_over_batch))
+    np.testing.assert_array_equal(nested(flags), np.zeros((3, 4), bool))
+    np.testing.assert_array_equal(nested(flags.at[2, 1].set(True)), np.ones((3, 4), bool))
+    assert bool(safety_filter.any_over_batch(jnp.bool_(True)))
+
+
+def test_vmapped_filter_scores_the_grid_under_a_real_cond_and_matches_one_call():
+    sup = linear_supervisor(offset=0.0)  # safe iff a > 0
+    grid = safety_filter.action_grid(11)
+    logits = jnp.zeros((4, 11))
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    obs = jnp.zeros((4, 1))
+    # Seed 2 alone has no safe proposal, so the grid is scored for all four.
+    proposals = jnp.array([[[0.2], [0.5]], [[-0.1], [0.6]], [[-0.3], [-0.2]], [[0.9], [-0.9]]])
+    batched = jax.vmap(safety_filter.filter_action, in_axes=(0, None, 0, 0, None, 0))
+    a, has_safe, intervened = batched(keys, sup, obs, proposals, grid, logits)
+    for i in range(4):
+        one = safety_filter.filter_action(keys[i], sup, obs[i], proposals[i], grid, logits[i])
+        np.testing.assert_array_equal(a[i], one[0])
+        assert bool(has_safe[i]) == bool(one[1]) and bool(intervened[i]) == bool(one[2])
+    assert float(a[2, 0]) > 0
+    np.testing.assert_allclose(np.asarray(a)[[0, 1, 3], 0], [0.2, 0.6, 0.9])
+    jaxpr = str(jax.make_jaxpr(batched)(keys, sup, obs, proposals, grid, logits))
+    assert "cond[" in jaxpr
+
+
 def test_virtual_step_never_steps_the_env_and_stores_a_failure():
     cfg = TrainConfig(
         total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
