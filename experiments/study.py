@@ -56,7 +56,13 @@ class Phase:
 
 
 def new_run_dir(root: Path, prefix: str) -> Path:
-    """A fresh folder under ``root``; an existing name gets a numbered suffix."""
+    """A fresh folder under ``root``; an existing name gets a numbered suffix.
+    The primary process makes it; every process gets its name."""
+    made = _make_run_dir(root, prefix) if sharding.is_primary() else ""
+    return Path(sharding.primary_text(str(made)))
+
+
+def _make_run_dir(root: Path, prefix: str) -> Path:
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -149,7 +155,7 @@ def run_lss(
         )
     )
     esm_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-    empty, misjudged = jax.device_get(esm(esm_keys, states.learner.critic))
+    empty, misjudged = sharding.to_host(esm(esm_keys, states.learner.critic))
     results = {
         "empty_set_rate": empty.tolist(),
         "misjudgment_rate": misjudged.tolist(),
@@ -231,7 +237,9 @@ def save_checkpoint(run_dir: Path, name: str, learner, phase: Phase, n_seeds: in
     path = run_dir / "checkpoints" / name
     # Only a run killed after this save and before its results were written
     # leaves one behind; the resumed phase rewrites it identically.
-    shutil.rmtree(path, ignore_errors=True)
+    if sharding.is_primary():
+        shutil.rmtree(path, ignore_errors=True)
+    sharding.barrier(f"cleared {path}")
     return checkpoint.save_learner(
         path,
         learner,
@@ -273,11 +281,14 @@ def load_safety_checkpoint(
         )
     trainer = make_train(lss_cfg, env)
     abstract = jax.eval_shape(jax.vmap(trainer.init), jnp.zeros((n_seeds, 2), jnp.uint32))
+    seeds = sharding.seed_sharding(n_seeds)
+    target = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=seeds), abstract.learner
+    )
     try:
-        learner = checkpoint.load_learner(path, abstract.learner)
+        return checkpoint.load_learner(path, target)
     except checkpoint.CheckpointError as err:
         raise UsageError(f"{flag}: {err}") from err
-    return sharding.shard_seeds(learner, n_seeds)
 
 
 def _finite_or_none(obj):
@@ -291,9 +302,17 @@ def _finite_or_none(obj):
     return obj
 
 
+def say(text: str) -> None:
+    """Prints on the primary process only, so a multi-host run reports once."""
+    if sharding.is_primary():
+        print(text, flush=True)
+
+
 def write_json(path: Path, obj):
     """Writes through a temporary file and a rename, so a kill mid-write
-    leaves the previous file whole."""
+    leaves the previous file whole. Only the primary process writes."""
+    if not sharding.is_primary():
+        return
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(_finite_or_none(obj), indent=2, allow_nan=False))
     os.replace(tmp, path)
@@ -606,10 +625,10 @@ def _start_run(args, spec: StudySpec, supervisor_diverged=None):
     results.json; with ``--resume``, the run's folder and results so far."""
     if args.resume is not None:
         run_dir = args.resume
-        print(f"resuming run folder: {run_dir}", flush=True)
+        say(f"resuming run folder: {run_dir}")
         return run_dir, json.loads((run_dir / "results.json").read_text())
     run_dir = new_run_dir(args.out, spec.env_name)
-    print(f"run folder: {run_dir}", flush=True)
+    say(f"run folder: {run_dir}")
     results = {
         "complete": False,
         "config": {
@@ -637,18 +656,18 @@ def _finish_phase(run_dir: Path, results: dict, key: str, res: dict, curves: dic
     results["wall_time_s"][key] = wall
     diverged = [i for i, d in enumerate(res["diverged"]) if d]
     if diverged:
-        print(
+        say(
             f"{PHASE_LABELS[key]}: seeds {diverged} diverged (non-finite parameters, Q values or "
-            "penalty); they are left out of the means",
-            flush=True,
+            "penalty); they are left out of the means"
         )
     results["diverged_seeds"] = {k: v for k, v in excluded_seeds(results).items() if v}
     write_json(run_dir / "results.json", results)
-    shutil.rmtree(run_dir / "progress" / key, ignore_errors=True)
+    if sharding.is_primary():
+        shutil.rmtree(run_dir / "progress" / key, ignore_errors=True)
 
 
 def _nonfinite_seeds(tree, n_seeds: int) -> list[bool]:
-    flat = [np.asarray(x).reshape(n_seeds, -1) for x in jax.tree.leaves(tree)]
+    flat = [x.reshape(n_seeds, -1) for x in jax.tree.leaves(sharding.to_host(tree))]
     return (~np.concatenate([np.isfinite(x) for x in flat], axis=1).all(axis=1)).tolist()
 
 
@@ -672,7 +691,6 @@ def run_study(args, spec: StudySpec) -> int:
 
 
 def _run_study(args, spec: StudySpec, started: dict) -> int:
-    sharding.initialize_distributed()
     try:
         sharding.seed_sharding(args.seeds)
     except ValueError as err:
@@ -718,16 +736,17 @@ def _run_study(args, spec: StudySpec, started: dict) -> int:
         learner = _run_lss_phase(args, spec, run_dir, results, checkpoints("lss"), progress)
     if args.phase in ("all", "transfer"):
         _run_task_phases(args, spec, run_dir, results, learner, checkpoints, progress)
-    shutil.rmtree(run_dir / "progress", ignore_errors=True)
     # A resumed run's total counts only the session that finished it.
     results["wall_time_s"]["total"] = time.perf_counter() - t_start
     results["resumed"] = args.resume is not None
     results["devices"] = [str(d) for d in jax.devices()]
     results["complete"] = True
-    (run_dir / "table.md").write_text(table(results))
+    if sharding.is_primary():
+        shutil.rmtree(run_dir / "progress", ignore_errors=True)
+        (run_dir / "table.md").write_text(table(results))
     write_json(run_dir / "results.json", results)
-    print((run_dir / "table.md").read_text())
-    print(f"results saved in {run_dir}", flush=True)
+    say(table(results))
+    say(f"results saved in {run_dir}")
     return 0
 
 
@@ -753,7 +772,7 @@ def _run_lss_phase(args, spec: StudySpec, run_dir: Path, results: dict, checkpoi
         checkpoints=checkpoints,
     )
     save_checkpoint(run_dir, "lss", learner, lss, args.seeds)
-    if truth is not None:
+    if truth is not None and sharding.is_primary():
         s_grid, a_grid, q_v, _ = truth
         plots.viable_set_error(
             run_dir / "viable_set_error.png",
@@ -788,6 +807,8 @@ def _run_task_phases(args, spec: StudySpec, run_dir: Path, results, learner, che
         )
         save_checkpoint(run_dir, key, trained, phase, args.seeds)
         _finish_phase(run_dir, results, key, res, curves, wall)
+    if not sharding.is_primary():
+        return
     curves = results["curves"]
     plots.reward_curves(
         run_dir / "reward.png",
@@ -798,7 +819,11 @@ def _run_task_phases(args, spec: StudySpec, run_dir: Path, results, learner, che
 
 
 def cli(main: Callable, argv=None) -> int:
-    """Runs ``main(argv)``; bad input becomes one line on stderr and exit status 2."""
+    """Runs ``main(argv)``; bad input becomes one line on stderr and exit status 2.
+
+    A process launched as one of a multi-host job joins it first: jax allows
+    that only before its first computation."""
+    sharding.initialize_distributed()
     try:
         return main(argv)
     except UsageError as err:

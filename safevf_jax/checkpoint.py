@@ -16,6 +16,7 @@ from pathlib import Path
 import jax
 import orbax.checkpoint as ocp
 
+from safevf_jax import sharding
 from safevf_jax.config import TrainConfig
 
 CONFIG_FILE = "config.json"
@@ -29,19 +30,26 @@ class CheckpointError(ValueError):
 def save_learner(
     path: Path, learner, *, cfg: TrainConfig, env_name: str, n_seeds: int, extra: dict | None = None
 ) -> Path:
+    """Saves every seed's learner; across hosts every process calls it (each
+    writes its own seeds), and the primary writes ``config.json``."""
     path = Path(path).absolute()
-    path.mkdir(parents=True, exist_ok=False)
+    if sharding.is_primary():
+        path.mkdir(parents=True, exist_ok=False)
+    sharding.barrier(f"made {path}")
     checkpointer = ocp.StandardCheckpointer()
     checkpointer.save(path / STATE_DIR, learner)
     checkpointer.wait_until_finished()
-    meta = {
-        "env": env_name,
-        "seeds": n_seeds,
-        "config": cfg.to_dict(),
-        "sha256": _digests(path / STATE_DIR),
-        **(extra or {}),
-    }
-    (path / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
+    sharding.barrier(f"saved {path}")
+    if sharding.is_primary():
+        meta = {
+            "env": env_name,
+            "seeds": n_seeds,
+            "config": cfg.to_dict(),
+            "sha256": _digests(path / STATE_DIR),
+            **(extra or {}),
+        }
+        (path / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
+    sharding.barrier(f"described {path}")
     return path
 
 

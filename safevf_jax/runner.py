@@ -117,19 +117,19 @@ def run_seeds(
             initial=done,
             desc=desc,
             unit="step",
-            disable=disable_progress,
+            disable=disable_progress or not sharding.is_primary(),
             dynamic_ncols=True,
         ) as bar,
         _StopRequest(enabled=checkpoints is not None) as stop,
     ):
         for first in range(first_period, trainer.n_periods, per):
             states, metrics = run(states, jnp.arange(first, first + per))
-            metrics = jax.device_get(metrics)
+            metrics = sharding.to_host(metrics)
             collected.append(metrics)
             failures += float(np.sum(metrics["failures"]))
             done = (first + per) * cfg.update_every
             if on_chunk is not None and (out := on_chunk(states, done)) is not None:
-                evals.append(jax.device_get(out))
+                evals.append(sharding.to_host(out))
             due = first + per == trainer.n_periods or stop.requested
             if checkpoints is not None and (
                 due or done - (saved_at or 0) >= checkpoints.every_steps

@@ -6,7 +6,10 @@ jitted, vmapped chunk then runs each device's seeds where they live. On one
 device this is plain vmap.
 
 Across hosts, ``initialize_distributed()`` calls ``jax.distributed.initialize()``
-when the process was launched as one of several (see the README).
+when the process was launched as one of several (see the README). Every
+process then runs the same program on its own devices' seeds; ``to_host``
+gathers per-seed results onto every process, and only the primary process
+writes files.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import os
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 _MULTI_PROCESS_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES")
@@ -56,3 +60,43 @@ def seed_sharding(n_seeds: int) -> NamedSharding:
 def shard_seeds(tree, n_seeds: int):
     """Places every leaf's leading (seed) axis across the devices."""
     return jax.device_put(tree, seed_sharding(n_seeds))
+
+
+def is_primary() -> bool:
+    """Whether this process writes the run's files (always, on one host)."""
+    return jax.process_index() == 0
+
+
+def to_host(tree):
+    """Every leaf as a numpy array of its whole (all-seed) value, on every process.
+
+    An array whose seeds live partly on other hosts cannot be fetched with
+    ``device_get``; it is all-gathered instead.
+    """
+
+    def one(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+        return np.asarray(jax.device_get(x))
+
+    return jax.tree.map(one, tree)
+
+
+def barrier(name: str) -> None:
+    """Waits until every process gets here, e.g. until the primary has written a file."""
+    if jax.process_count() > 1:
+        multihost_utils.sync_global_devices(name)
+
+
+def primary_text(text: str) -> str:
+    """The primary process's ``text`` on every process (a run folder's name,
+    which carries a time stamp)."""
+    if jax.process_count() == 1:
+        return text
+    data = np.zeros(4096, np.uint8)
+    raw = text.encode()
+    if len(raw) > data.size:
+        raise ValueError(f"text of {len(raw)} bytes: at most {data.size} can be shared")
+    data[: len(raw)] = np.frombuffer(raw, np.uint8)
+    shared = np.asarray(multihost_utils.broadcast_one_to_all(data))
+    return bytes(shared[shared > 0]).decode()

@@ -1,6 +1,9 @@
-"""Seeds sharded over two (forced) CPU devices give the single-device results."""
+"""Seeds sharded over two (forced) CPU devices give the single-device results,
+and two processes of one multi-host job the two-device results."""
 
+import json
 import os
+import socket
 import subprocess
 import sys
 import textwrap
@@ -25,6 +28,11 @@ SCRIPT = textwrap.dedent("""
     np.savez(sys.argv[1], w=np.asarray(states.learner.actor[1]["w"]),
              p=metrics["penalty"], q=metrics["q_loss"])
 """)
+
+
+TINY_STUDY = ["--seeds", "2", "--lss-steps", "300", "--task-steps", "300", "--hidden", "16",
+              "16", "--eval-every", "100", "--eval-steps", "20", "--test-len", "20",
+              "--no-progress"]  # fmt: skip
 
 
 def run(tmp_path, devices: int):
@@ -65,3 +73,61 @@ def test_uneven_seeds_are_refused(tmp_path):
     assert proc.returncode == 2
     assert "--seeds 3 does not divide evenly over 2 devices" in proc.stderr
     assert not any(tmp_path.iterdir())
+
+
+def free_slurm_job_id() -> int:
+    """A SLURM job id whose coordinator port (jax derives it from the id) is free here."""
+    for job_id in range(1000, 4096):
+        with socket.socket() as s:
+            try:
+                s.bind(("localhost", 61440 + job_id))
+            except OSError:
+                continue
+            return job_id
+    raise RuntimeError("no free coordinator port")
+
+
+def study(out, env_extra: dict, n_processes: int = 1):
+    """The tiny hovership study as ``n_processes`` processes of one SLURM-style job."""
+    base = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")}
+    job = {"SLURM_JOB_ID": str(free_slurm_job_id()), "SLURM_STEP_NODELIST": "localhost",
+           "SLURM_NTASKS": str(n_processes), "SLURM_STEP_NUM_NODES": "1"}  # fmt: skip
+    cmd = [sys.executable, "-m", "experiments.hovership", *TINY_STUDY, "--out", str(out)]
+    procs = []
+    for rank in range(n_processes):
+        env = {**base, **env_extra}
+        if n_processes > 1:
+            env.update(job, SLURM_PROCID=str(rank), SLURM_LOCALID=str(rank))
+        procs.append(
+            subprocess.Popen(
+                cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+        )
+    outputs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, stderr) in zip(procs, outputs, strict=True):
+        assert p.returncode == 0, stderr[-2000:]
+    (run_dir,) = out.iterdir()
+    return run_dir, [stdout for stdout, _ in outputs]
+
+
+def per_seed_results(run_dir):
+    results = json.loads((run_dir / "results.json").read_text())
+    return {k: results[k] for k in ("lss", "tlss", "sacpa", "curves")}
+
+
+def test_two_processes_give_the_two_device_results(tmp_path):
+    two_devices, _ = study(
+        tmp_path / "devices", {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    )
+    two_hosts, stdouts = study(tmp_path / "hosts", {}, n_processes=2)
+    results = json.loads((two_hosts / "results.json").read_text())
+    assert results["complete"] and len(results["devices"]) == 2
+    # Each process runs one seed with the same ops as one of the two forced
+    # devices; the collectives between them only move values.
+    assert per_seed_results(two_hosts) == per_seed_results(two_devices)
+    for name in ("table.md", "reward.png", "viable_set.png"):
+        assert (two_hosts / name).is_file()
+    assert sorted(p.name for p in (two_hosts / "checkpoints").iterdir()) == ["lss", "sacpa", "tlss"]
+    # Only the primary process reports.
+    assert "results saved in" in stdouts[0]
+    assert "run folder" not in stdouts[1] and "results saved in" not in stdouts[1]
