@@ -9,6 +9,7 @@ import sys
 import textwrap
 
 import numpy as np
+from test_hovership_study import TINY
 
 SCRIPT = textwrap.dedent("""
     import sys
@@ -28,11 +29,6 @@ SCRIPT = textwrap.dedent("""
     np.savez(sys.argv[1], w=np.asarray(states.learner.actor[1]["w"]),
              p=metrics["penalty"], q=metrics["q_loss"])
 """)
-
-
-TINY_STUDY = ["--seeds", "2", "--lss-steps", "300", "--task-steps", "300", "--hidden", "16",
-              "16", "--eval-every", "100", "--eval-steps", "20", "--test-len", "20",
-              "--no-progress"]  # fmt: skip
 
 
 def run(tmp_path, devices: int):
@@ -88,26 +84,26 @@ def free_slurm_job_id() -> int:
 
 
 def study(out, env_extra: dict, n_processes: int = 1):
-    """The tiny hovership study as ``n_processes`` processes of one SLURM-style job."""
-    base = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")}
-    job = {"SLURM_JOB_ID": str(free_slurm_job_id()), "SLURM_STEP_NODELIST": "localhost",
-           "SLURM_NTASKS": str(n_processes), "SLURM_STEP_NUM_NODES": "1"}  # fmt: skip
-    cmd = [sys.executable, "-m", "experiments.hovership", *TINY_STUDY, "--out", str(out)]
+    """The tiny hovership study as ``n_processes`` processes of one SLURM-style job.
+    Returns the run folder and each process's stdout."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")} | env_extra
+    if n_processes > 1:
+        env |= {"SLURM_JOB_ID": str(free_slurm_job_id()), "SLURM_STEP_NODELIST": "localhost",
+                "SLURM_NTASKS": str(n_processes), "SLURM_STEP_NUM_NODES": "1"}  # fmt: skip
+    cmd = [sys.executable, "-m", "experiments.hovership", *TINY, "--out", str(out / "runs")]
+    out.mkdir()
+    # Files, not pipes: a process blocked on a full pipe would stall its peers'
+    # collectives while the test waits on another process.
+    logs = [(out / f"stdout{rank}", out / f"stderr{rank}") for rank in range(n_processes)]
     procs = []
-    for rank in range(n_processes):
-        env = {**base, **env_extra}
-        if n_processes > 1:
-            env.update(job, SLURM_PROCID=str(rank), SLURM_LOCALID=str(rank))
-        procs.append(
-            subprocess.Popen(
-                cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-            )
-        )
-    outputs = [p.communicate(timeout=600) for p in procs]
-    for p, (_, stderr) in zip(procs, outputs, strict=True):
-        assert p.returncode == 0, stderr[-2000:]
-    (run_dir,) = out.iterdir()
-    return run_dir, [stdout for stdout, _ in outputs]
+    for rank, (stdout, stderr) in enumerate(logs):
+        rank_env = env | {"SLURM_PROCID": str(rank), "SLURM_LOCALID": str(rank)}
+        with stdout.open("w") as o, stderr.open("w") as e:
+            procs.append(subprocess.Popen(cmd, env=rank_env, stdout=o, stderr=e, text=True))
+    for p, (_, stderr) in zip(procs, logs, strict=True):
+        assert p.wait(timeout=600) == 0, stderr.read_text()[-2000:]
+    (run_dir,) = (out / "runs").iterdir()
+    return run_dir, [stdout.read_text() for stdout, _ in logs]
 
 
 def per_seed_results(run_dir):
