@@ -435,6 +435,15 @@ def add_common_args(
     )
     p.add_argument("--compute-dtype", default="float32", help="matmul dtype: float32 or bfloat16")
     p.add_argument(
+        "--cpu-devices",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="split the CPU into N devices and shard the seeds over them; one per core is "
+        "faster, and results then match the one-device run's to float tolerance (default: "
+        "jax's, one device unless XLA_FLAGS says otherwise)",
+    )
+    p.add_argument(
         "--eval-every", type=positive_int, default=eval_every, help="env steps between evaluations"
     )
     p.add_argument(
@@ -500,6 +509,7 @@ def resumed_args(args, env_name: str):
         saved_args[name] = [
             (tuple(phases), field_name, value) for phases, field_name, value in saved_args[name]
         ]
+    saved_args.setdefault("cpu_devices", None)
     saved_args.update(resume=run_dir, no_progress=args.no_progress)
     return argparse.Namespace(**saved_args)
 
@@ -691,6 +701,7 @@ def run_study(args, spec: StudySpec) -> int:
 
 
 def _run_study(args, spec: StudySpec, started: dict) -> int:
+    sharding.use_cpu_devices(args.cpu_devices)
     try:
         sharding.seed_sharding(args.seeds)
     except ValueError as err:

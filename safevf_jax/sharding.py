@@ -39,6 +39,17 @@ def initialize_distributed() -> bool:
     return True
 
 
+def use_cpu_devices(n: int | None) -> None:
+    """Splits the host CPU into ``n`` XLA devices (None: leave jax's default).
+
+    The seed sharding then runs each device's seeds on its own core: these
+    small batched matmuls run faster that way than each one spread over every
+    core. Must come before the first computation.
+    """
+    if n is not None:
+        jax.config.update("jax_num_cpu_devices", n)
+
+
 def seed_mesh() -> Mesh:
     return Mesh(np.asarray(jax.devices()), ("seed",))
 

@@ -279,6 +279,7 @@ BAD_INPUT = [
     ("zero seeds", lambda r, t: ["hovership", "--seeds", "0"], "--seeds"),
     ("negative seeds", lambda r, t: ["hovership", "--seeds", "-3"], "-3"),
     ("fractional seeds", lambda r, t: ["hovership", "--seeds", "2.5"], "'2.5'"),
+    ("zero cpu devices", lambda r, t: ["hovership", "--cpu-devices", "0"], "--cpu-devices"),
     ("negative lr", lambda r, t: ["hovership", "--lss-lr", "-1"], "lr=-1.0"),
     ("zero lr", lambda r, t: ["hovership", "--set", "task.lr=0"], "lr=0"),
     ("gamma above 1", lambda r, t: ["hovership", "--set", "lss.gamma=1.5"], "gamma=1.5"),

@@ -9,6 +9,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 from test_hovership_study import TINY
 
 SCRIPT = textwrap.dedent("""
@@ -57,10 +58,15 @@ def test_two_devices_give_the_single_device_results(tmp_path):
     np.testing.assert_allclose(sharded["q"], single["q"], rtol=1e-3)
 
 
-def test_uneven_seeds_are_refused(tmp_path):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+@pytest.mark.parametrize(
+    "xla_flags, args",
+    [("--xla_force_host_platform_device_count=2", []), ("", ["--cpu-devices", "2"])],
+)
+def test_uneven_seeds_are_refused(tmp_path, xla_flags, args):
+    env = {**os.environ, "XLA_FLAGS": xla_flags}
     proc = subprocess.run(
-        [sys.executable, "-m", "experiments.hovership", "--seeds", "3", "--out", str(tmp_path)],
+        [sys.executable, "-m", "experiments.hovership", "--seeds", "3", "--out", str(tmp_path)]
+        + args,
         env=env,
         capture_output=True,
         text=True,
@@ -83,14 +89,14 @@ def free_slurm_job_id() -> int:
     raise RuntimeError("no free coordinator port")
 
 
-def study(out, env_extra: dict, n_processes: int = 1):
+def study(out, env_extra: dict, n_processes: int = 1, args=()):
     """The tiny hovership study as ``n_processes`` processes of one SLURM-style job.
     Returns the run folder and each process's stdout."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")} | env_extra
     if n_processes > 1:
         env |= {"SLURM_JOB_ID": str(free_slurm_job_id()), "SLURM_STEP_NODELIST": "localhost",
                 "SLURM_NTASKS": str(n_processes), "SLURM_STEP_NUM_NODES": "1"}  # fmt: skip
-    cmd = [sys.executable, "-m", "experiments.hovership", *TINY, "--out", str(out / "runs")]
+    cmd = [sys.executable, "-m", "experiments.hovership", *TINY, *args, "--out", str(out / "runs")]
     out.mkdir()
     # Files, not pipes: a process blocked on a full pipe would stall its peers'
     # collectives while the test waits on another process.
@@ -112,9 +118,8 @@ def per_seed_results(run_dir):
 
 
 def test_two_processes_give_the_two_device_results(tmp_path):
-    two_devices, _ = study(
-        tmp_path / "devices", {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    )
+    two_devices, _ = study(tmp_path / "devices", {}, args=["--cpu-devices", "2"])
+    assert len(json.loads((two_devices / "results.json").read_text())["devices"]) == 2
     two_hosts, stdouts = study(tmp_path / "hosts", {}, n_processes=2)
     results = json.loads((two_hosts / "results.json").read_text())
     assert results["complete"] and len(results["devices"]) == 2
