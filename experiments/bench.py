@@ -1,10 +1,10 @@
 """Benchmarks: prints one table and writes ``bench.json``.
 
-    python -m experiments.bench [--only viability update env sgemm compile memory]
+    python -m experiments.bench [--only sgemm viability env update gemm compile memory]
 
-Under ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` the update
-benchmark shards the seeds over N host devices, leaving out seed counts that
-do not divide evenly.
+With ``--cpu-devices N`` (or ``XLA_FLAGS=--xla_force_host_platform_device_count=N``)
+the update benchmark shards the seeds over N host devices, leaving out seed
+counts that do not divide evenly.
 
 Every figure is a median over repeats with its min and max, measured in this
 one run, so ratios between them are fair. Timings live here, never in tests.
@@ -33,7 +33,14 @@ from safevf_jax.config import TrainConfig
 # takes 5.5-10 s and the fixed point 0.7 s.
 VIBLY_MAP_S = (5.5, 10.0)
 VIBLY_FIXED_POINT_S = 0.7
-SECTIONS = ("sgemm", "viability", "env", "update", "compile", "memory")
+SECTIONS = ("sgemm", "viability", "env", "update", "gemm", "compile", "memory")
+# A hidden 256x256 layer's three matmuls in one SAC step, per (seed, twin):
+# (lhs shape, rhs shape, lhs contracting dim, rhs contracting dim).
+LAYER_GEMMS = {
+    "forward x·W": ((100, 256), (256, 256), 1, 0),
+    "input grad g·Wᵀ": ((100, 256), (256, 256), 1, 1),
+    "weight grad xᵀ·g": ((100, 256), (100, 256), 0, 0),
+}
 
 
 def timed(fn, repeats: int):
@@ -151,7 +158,7 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
         return jax.lax.scan(body, learner, steps)[0]
 
     run = jax.jit(jax.vmap(one_seed))
-    # Over several devices (e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2),
+    # Over several devices (--cpu-devices 2, or the same through XLA_FLAGS),
     # the seeds are sharded as the studies shard them.
     return run, sharding.shard_seeds(learners, n_seeds), sharding.shard_seeds(keys, n_seeds)
 
@@ -176,6 +183,49 @@ def bench_update(
                 "gflops": ups * flops / 1e9,
                 "ms_per_seed_update": 1e3 / ups,
             }
+    return out
+
+
+def bench_gemm(repeats: int, n_seeds: int = 50):
+    """The hidden layer's three matmuls alone, batched over ``n_seeds`` seeds
+    and the twin critics as in the update (sharded as its seeds are), and the
+    library XLA gave each.
+
+    Their combined rate bounds what the update's matmuls can reach here: the
+    weight gradient contracts over the batch of 100, a transposed operand that
+    XLA's YNNPACK fusion does not take, so it runs as a plain (Eigen) dot.
+    """
+    key = jax.random.PRNGKey(0)
+    batch = (n_seeds, 2)
+    out = {}
+    for dtype in ("float32", "bfloat16"):
+        out[dtype] = {}
+        seconds = []
+        for name, (lhs, rhs, lc, rc) in LAYER_GEMMS.items():
+            a, b = sharding.shard_seeds(
+                (
+                    jax.random.normal(key, batch + lhs).astype(dtype),
+                    jax.random.normal(key, batch + rhs).astype(dtype),
+                ),
+                n_seeds,
+            )
+            dims = (((2 + lc,), (2 + rc,)), ((0, 1), (0, 1)))
+            mm = jax.jit(
+                lambda x, y, dims=dims: jax.lax.dot_general(
+                    x, y, dims, preferred_element_type=jnp.float32
+                )
+            )
+            hlo = mm.lower(a, b).compile().as_text()
+            t = timed(lambda mm=mm, a=a, b=b: mm(a, b), repeats)
+            flops = 2 * np.prod(batch) * 100 * 256 * 256
+            seconds.append(t["median"])
+            out[dtype][name] = {
+                "seconds": t,
+                "gflops": flops / t["median"] / 1e9,
+                "library": "ynnpack" if "__ynn_fusion" in hlo else "eigen",
+            }
+        flops = 3 * 2 * np.prod(batch) * 100 * 256 * 256
+        out[dtype]["all three"] = {"gflops": flops / sum(seconds) / 1e9}
     return out
 
 
@@ -273,6 +323,14 @@ def report(res: dict) -> str:
                     f"  per-seed cost at 50 / at 10 seeds: "
                     f"{per['50']['ms_per_seed_update'] / per['10']['ms_per_seed_update']:.2f}"
                 )
+    if "gemm" in res:
+        peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
+        lines.append("a 256x256 layer's matmuls, 50 seeds x 2 twins of [100, 256]:")
+        for dtype, per in res["gemm"].items():
+            for name, v in per.items():
+                frac = f"  {v['gflops'] / peak:5.1%} of f32 peak" if peak else ""
+                lib = f" ({v['library']})" if "library" in v else ""
+                lines.append(f"  {dtype:8s} {name:17s}: {v['gflops']:7.1f} GFLOP/s{frac}{lib}")
     if "compile" in res:
         for k, v in res["compile"].items():
             lines.append(f"compile {k}: {v:.2f} s")
@@ -298,7 +356,17 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 50, 100])
     p.add_argument("--out", type=Path, default=Path("bench.json"))
+    p.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        metavar="N",
+        help="split the CPU into N devices; the update benchmark shards its seeds over them",
+    )
     args = p.parse_args(argv)
+    if args.cpu_devices is not None and args.cpu_devices < 1:
+        p.error(f"--cpu-devices {args.cpu_devices}: must be a positive integer")
+    sharding.use_cpu_devices(args.cpu_devices)
     res = {"devices": [str(d) for d in jax.devices()]}
     if "sgemm" in args.only:
         res["sgemm"] = bench_sgemm(args.repeats)
@@ -308,6 +376,8 @@ def main(argv=None) -> int:
         res["env"] = bench_env(args.repeats)
     if "update" in args.only:
         res["update"] = bench_update(args.repeats, tuple(args.seeds))
+    if "gemm" in args.only:
+        res["gemm"] = bench_gemm(args.repeats)
     if "compile" in args.only:
         res["compile"] = bench_compile()
     if "memory" in args.only:
