@@ -701,8 +701,8 @@ def run_study(args, spec: StudySpec) -> int:
 
 
 def _run_study(args, spec: StudySpec, started: dict) -> int:
-    sharding.use_cpu_devices(args.cpu_devices)
     try:
+        sharding.use_cpu_devices(args.cpu_devices)
         sharding.seed_sharding(args.seeds)
     except ValueError as err:
         raise UsageError(str(err)) from err

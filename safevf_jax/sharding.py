@@ -44,10 +44,19 @@ def use_cpu_devices(n: int | None) -> None:
 
     The seed sharding then runs each device's seeds on its own core: these
     small batched matmuls run faster that way than each one spread over every
-    core. Must come before the first computation.
+    core. jax fixes the count at its first computation; raises ValueError if
+    that has come and gave another count.
     """
-    if n is not None:
+    if n is None:
+        return
+    try:
         jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        if len(jax.devices("cpu")) != n:
+            raise ValueError(
+                f"--cpu-devices {n}: this process already runs jax on "
+                f"{len(jax.devices('cpu'))} CPU devices; start a new process"
+            ) from None
 
 
 def seed_mesh() -> Mesh:

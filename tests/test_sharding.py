@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 from test_hovership_study import TINY
@@ -74,6 +75,18 @@ def test_uneven_seeds_are_refused(tmp_path, xla_flags, args):
     )
     assert proc.returncode == 2
     assert "--seeds 3 does not divide evenly over 2 devices" in proc.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_cpu_devices_after_jax_started_are_refused(tmp_path, capsys):
+    from experiments import hovership
+
+    jax.devices()
+    argv = ["--seeds", "3", "--cpu-devices", "3", "--out", str(tmp_path)]
+    assert hovership.cli(argv) == 2
+    assert "--cpu-devices 3: this process already runs jax on 1 CPU devices" in (
+        capsys.readouterr().err
+    )
     assert not any(tmp_path.iterdir())
 
 
