@@ -26,6 +26,7 @@ import numpy as np
 
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
+from experiments.study import positive_int
 from safevf_jax import buffer, sac, sharding, viability
 from safevf_jax.config import TrainConfig
 
@@ -197,6 +198,7 @@ def bench_gemm(repeats: int, n_seeds: int = 50):
     """
     key = jax.random.PRNGKey(0)
     batch = (n_seeds, 2)
+    flops = 2 * np.prod(batch) * 100 * 256 * 256
     out = {}
     for dtype in ("float32", "bfloat16"):
         out[dtype] = {}
@@ -217,15 +219,13 @@ def bench_gemm(repeats: int, n_seeds: int = 50):
             )
             hlo = mm.lower(a, b).compile().as_text()
             t = timed(lambda mm=mm, a=a, b=b: mm(a, b), repeats)
-            flops = 2 * np.prod(batch) * 100 * 256 * 256
             seconds.append(t["median"])
             out[dtype][name] = {
                 "seconds": t,
                 "gflops": flops / t["median"] / 1e9,
                 "library": "ynnpack" if "__ynn_fusion" in hlo else "eigen",
             }
-        flops = 3 * 2 * np.prod(batch) * 100 * 256 * 256
-        out[dtype]["all three"] = {"gflops": flops / sum(seconds) / 1e9}
+        out[dtype]["all three"] = {"gflops": 3 * flops / sum(seconds) / 1e9}
     return out
 
 
@@ -358,14 +358,12 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("bench.json"))
     p.add_argument(
         "--cpu-devices",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="N",
         help="split the CPU into N devices; the update benchmark shards its seeds over them",
     )
     args = p.parse_args(argv)
-    if args.cpu_devices is not None and args.cpu_devices < 1:
-        p.error(f"--cpu-devices {args.cpu_devices}: must be a positive integer")
     sharding.use_cpu_devices(args.cpu_devices)
     res = {"devices": [str(d) for d in jax.devices()]}
     if "sgemm" in args.only:

@@ -52,10 +52,11 @@ def use_cpu_devices(n: int | None) -> None:
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError:
-        if len(jax.devices("cpu")) != n:
+        running = len(jax.devices("cpu"))
+        if running != n:
             raise ValueError(
                 f"--cpu-devices {n}: this process already runs jax on "
-                f"{len(jax.devices('cpu'))} CPU devices; start a new process"
+                f"{running} CPU devices; start a new process"
             ) from None
 
 

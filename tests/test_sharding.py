@@ -102,10 +102,10 @@ def free_slurm_job_id() -> int:
     raise RuntimeError("no free coordinator port")
 
 
-def study(out, env_extra: dict, n_processes: int = 1, args=()):
+def study(out, n_processes: int = 1, args=()):
     """The tiny hovership study as ``n_processes`` processes of one SLURM-style job.
     Returns the run folder and each process's stdout."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")} | env_extra
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")}
     if n_processes > 1:
         env |= {"SLURM_JOB_ID": str(free_slurm_job_id()), "SLURM_STEP_NODELIST": "localhost",
                 "SLURM_NTASKS": str(n_processes), "SLURM_STEP_NUM_NODES": "1"}  # fmt: skip
@@ -131,9 +131,9 @@ def per_seed_results(run_dir):
 
 
 def test_two_processes_give_the_two_device_results(tmp_path):
-    two_devices, _ = study(tmp_path / "devices", {}, args=["--cpu-devices", "2"])
+    two_devices, _ = study(tmp_path / "devices", args=["--cpu-devices", "2"])
     assert len(json.loads((two_devices / "results.json").read_text())["devices"]) == 2
-    two_hosts, stdouts = study(tmp_path / "hosts", {}, n_processes=2)
+    two_hosts, stdouts = study(tmp_path / "hosts", n_processes=2)
     results = json.loads((two_hosts / "results.json").read_text())
     assert results["complete"] and len(results["devices"]) == 2
     # Each process runs one seed with the same ops as one of the two forced
