@@ -5,6 +5,10 @@ build the same env. Each env flags failure in ``state.info["failed"]`` and has
 ``failure_obs(state)``, the observation of the closest failure state.
 """
 
+# First: safevf_jax imports brax without mujoco's warp notices.
+import safevf_jax  # noqa: F401
+
+# isort: split
 from brax import envs as _brax_envs
 
 from envs.cartpole import CartPole

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import State
 from flax import struct
 
 from envs.base import PhysicsEnv
+from safevf_jax import viability
 
 
 @struct.dataclass
@@ -146,3 +148,43 @@ class Hovership(PhysicsEnv):
     def task(self, physics_next):
         at_goal = jnp.abs(physics_next[0] - self.goal_height) <= self.goal_tolerance
         return jnp.where(at_goal, self.goal_reward, 0.0), at_goal & self.end_at_goal
+
+
+# vibly's hovership grid: (low, high, points) of heights and of thrusts.
+GRID_HEIGHTS = (0.0, 2.0, 201)
+GRID_THRUSTS = (0.0, 0.8, 161)
+
+
+def ground_truth_grids():
+    """vibly's hovership grid: 201 heights in [0, 2], 161 thrusts in [0, 0.8]."""
+    return (
+        np.linspace(*GRID_HEIGHTS[:2], GRID_HEIGHTS[2], dtype=np.float32),
+        np.linspace(*GRID_THRUSTS[:2], GRID_THRUSTS[2], dtype=np.float32),
+    )
+
+
+def grid_step(params: HovershipParams | None = None):
+    """The per-sample step on the grid, ``(s[1], thrust[1]) -> (s_next[1], failed)``."""
+
+    def step(s, a):
+        h_next, failed = transition(s[0], a[0], params)
+        return h_next[None], failed
+
+    return step
+
+
+@jax.jit
+def _viable_set(params: HovershipParams):
+    s_grid, a_grid = ground_truth_grids()
+    return viability.compute_viable_set(grid_step(params), [s_grid], [a_grid])
+
+
+def ground_truth(params: HovershipParams | None = None):
+    """The brute-force hovership viable set on vibly's grid, one jitted program.
+
+    Returns ``(s_grid[201], a_grid[161], Q_V[201, 161], S_V[201])`` as numpy
+    arrays; ``a_grid`` holds thrusts, not env actions.
+    """
+    s_grid, a_grid = ground_truth_grids()
+    q_v, s_v = _viable_set(params or HovershipParams())
+    return s_grid, a_grid, np.asarray(q_v), np.asarray(s_v)

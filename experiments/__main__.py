@@ -9,7 +9,7 @@ import sys
 STUDIES = ("hovership", "cartpole")
 
 
-def cli(argv=None) -> int:
+def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] in (["-h"], ["--help"]):
         print(f"usage: python -m experiments {{{','.join(STUDIES)}}} [options]\n{__doc__}")
@@ -18,8 +18,8 @@ def cli(argv=None) -> int:
         given = repr(argv[0]) if argv else "none"
         print(f"error: unknown env {given}: allowed {', '.join(STUDIES)}", file=sys.stderr)
         return 2
-    return importlib.import_module(f"experiments.{argv[0]}").cli(argv[1:])
+    return importlib.import_module(f"experiments.{argv[0]}").main(argv[1:])
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    sys.exit(main())

@@ -24,11 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs import hovership
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
-from experiments.study import positive_int
-from safevf_jax import buffer, sac, sharding, viability
-from safevf_jax.config import TrainConfig
+from experiments.cli import positive_int
+from safevf_jax import SeedRunner, TrainConfig, buffer, make_train, sac, sharding, viability
 
 # vibly's own timings on this machine, from the issue: the transition map
 # takes 5.5-10 s and the fixed point 0.7 s.
@@ -55,6 +55,16 @@ def timed(fn, repeats: int):
     return {"median": statistics.median(times), "min": min(times), "max": max(times)}
 
 
+def first_call_s(fn) -> float:
+    """Seconds of ``fn()``'s first call (tracing and compiling) beyond its second."""
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    return first - (time.perf_counter() - t)
+
+
 def bench_sgemm(repeats: int):
     """The f32 matmul peak of this machine through jnp, at 2048³."""
     n = 2048
@@ -73,8 +83,8 @@ def bench_sgemm(repeats: int):
 
 
 def bench_viability(repeats: int):
-    s_grid, a_grid = viability.hovership_grids()
-    step = viability._hovership_step(HovershipParams())
+    s_grid, a_grid = hovership.ground_truth_grids()
+    step = hovership.grid_step(HovershipParams())
     tmap = jax.jit(lambda s, a: viability.transition_map(step, [s], [a]))
     s, a = jnp.asarray(s_grid), jnp.asarray(a_grid)
     t_map = timed(lambda: tmap(s, a), repeats)
@@ -141,7 +151,7 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
     update = sac.make_update(cfg)
     hp = cfg.hparams()
     keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
-    learners = jax.vmap(lambda k: sac.learner_init(k, 1, 1, cfg, hp))(keys)
+    learners = SeedRunner(n_seeds).map(lambda k: sac.learner_init(k, 1, 1, cfg, hp))(keys)
     buf = buffer.init(1000, env.observation_size, env.action_size)
     rows = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(2), x.shape), buf.data)
     buf = buf.replace(data=rows, size=jnp.int32(1000))
@@ -158,10 +168,10 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
         steps = jax.random.split(key, n_steps // cfg.pi_update_every)
         return jax.lax.scan(body, learner, steps)[0]
 
-    run = jax.jit(jax.vmap(one_seed))
     # Over several devices (--cpu-devices 2, or the same through XLA_FLAGS),
     # the seeds are sharded as the studies shard them.
-    return run, sharding.shard_seeds(learners, n_seeds), sharding.shard_seeds(keys, n_seeds)
+    runner = SeedRunner(n_seeds)
+    return runner.map(one_seed), runner.shard(learners), runner.shard(keys)
 
 
 def bench_update(
@@ -204,12 +214,11 @@ def bench_gemm(repeats: int, n_seeds: int = 50):
         out[dtype] = {}
         seconds = []
         for name, (lhs, rhs, lc, rc) in LAYER_GEMMS.items():
-            a, b = sharding.shard_seeds(
+            a, b = SeedRunner(n_seeds).shard(
                 (
                     jax.random.normal(key, batch + lhs).astype(dtype),
                     jax.random.normal(key, batch + rhs).astype(dtype),
-                ),
-                n_seeds,
+                )
             )
             dims = (((2 + lc,), (2 + rc,)), ((0, 1), (0, 1)))
             mm = jax.jit(
@@ -230,24 +239,19 @@ def bench_gemm(repeats: int, n_seeds: int = 50):
 
 
 def bench_compile():
-    """Compile time of each jitted entry point, apart from run time."""
-    from safevf_jax.train import make_train
-
+    """Compile time of each jitted entry point (the first call of each, less
+    its second call's run time)."""
     out = {}
     cfg = TrainConfig()
     tr = make_train(cfg, Hovership())
     keys = jax.random.split(jax.random.PRNGKey(0), 50)
-    init = jax.jit(jax.vmap(tr.init))
-    t = time.perf_counter()
-    lowered = init.lower(keys)
-    compiled = lowered.compile()
-    out["init_50_seeds_s"] = time.perf_counter() - t
-    states = compiled(keys)
-    chunk = jax.jit(jax.vmap(tr.run_chunk, in_axes=(0, None)))
-    t = time.perf_counter()
-    chunk.lower(states, jnp.arange(5)).compile()
-    out["run_chunk_50_seeds_s"] = time.perf_counter() - t
-    s_grid, a_grid = viability.hovership_grids()
+    runner = SeedRunner(50)
+    init = runner.map(tr.init)
+    out["init_50_seeds_s"] = first_call_s(lambda: init(keys))
+    states = init(keys)
+    chunk = runner.map(tr.run_chunk, in_axes=(0, None))
+    out["run_chunk_50_seeds_s"] = first_call_s(lambda: chunk(states, jnp.arange(5)))
+    s_grid, a_grid = hovership.ground_truth_grids()
     t = time.perf_counter()
     viability.viability_kernel_fixed_point.lower(
         jnp.zeros((201, 161, 1)),
@@ -261,8 +265,6 @@ def bench_compile():
 
 def bench_memory(seeds=(1, 10, 50)):
     """Resident bytes of the train state per seed, at the paper's LSS sizes."""
-    from safevf_jax.train import make_train
-
     cfg = TrainConfig()
     tr = make_train(cfg, Hovership())
     out = {
@@ -270,7 +272,7 @@ def bench_memory(seeds=(1, 10, 50)):
         "peak_rss_mib_before": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
     for s in seeds:
-        states = jax.eval_shape(jax.vmap(tr.init), jnp.zeros((s, 2), jnp.uint32))
+        states = SeedRunner(s).abstract(tr.init, jnp.zeros((s, 2), jnp.uint32))
         nbytes = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(states))
         out[str(s)] = {"state_mib": nbytes / 2**20, "state_mib_per_seed": nbytes / 2**20 / s}
     out["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

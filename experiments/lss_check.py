@@ -1,23 +1,24 @@
 """Checks LSS on the hovership against the accuracy targets, for any settings.
 
     python -m experiments.lss_check --seeds 50
-    python -m experiments.lss_check --seeds 8 --set polyak=0.995 penalty_criterion=failure
+    python -m experiments.lss_check --seeds 8 --set lss.polyak=0.995 --lss-fixed-start
 
-Trains LSS for all seeds at once (the hovership study's LSS settings, changed
-by ``--set``), then prints the Q̂_V errors against the brute-force Q_V, the
-empty-set and misjudgment rates, mean ± std over seeds, each beside its target.
+Trains LSS for all seeds at once, with the hovership study's config and the
+same options (``--preset``, ``--seeds``, ``--set lss.FIELD=VALUE``, ...), then
+prints the Q̂_V errors against the brute-force Q_V, the empty-set and
+misjudgment rates, mean ± std over seeds, each beside its target. It writes
+no run folder.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 
 import numpy as np
 
-from envs.hovership import Hovership
-from experiments import hovership, study
-from experiments.study import Phase, UsageError, positive_int
+from experiments import cli, hovership
+from experiments.phases import phase_keys, train_lss
+from experiments.report import mean_std
 
 TARGETS = {
     "misclassified": 0.02,
@@ -27,53 +28,26 @@ TARGETS = {
 }
 
 
-def main(argv=None) -> int:
-    p = study.Parser(
-        prog="python -m experiments.lss_check",
-        description=__doc__,
-        formatter_class=study.HelpFormatter,
+def check(argv=None) -> int:
+    config, options = cli.parse(hovership.SPEC, argv)
+    if options.print_config:
+        cli.print_config(config)
+        return 0
+    envs = hovership.make_envs(config)
+    run = train_lss(
+        config.lss,
+        envs.safety,
+        phase_keys(config.run.base_seed, 0, config.run.seeds),
+        hp=config.hparams("lss"),
+        eval_env=envs.lss_eval,
+        eval_every=config.eval.eval_every,
+        eval_steps=config.eval.eval_steps,
+        truth=hovership.ground_truth(),
+        progress=options.progress,
     )
-    p.add_argument("--seeds", type=positive_int, default=50, help="seeds trained together")
-    p.add_argument("--base-seed", type=int, default=0, help="PRNG seed all seed keys derive from")
-    p.add_argument(
-        "--set",
-        type=study.name_value,
-        nargs="*",
-        default=[],
-        metavar="NAME=VALUE",
-        help="TrainConfig fields to change from the study's LSS settings",
-    )
-    p.add_argument(
-        "--random-start",
-        action="store_true",
-        help="LSS episodes start at uniform random heights instead of 1.8",
-    )
-    p.add_argument(
-        "--eval-every", type=positive_int, default=1_000, help="env steps between Q̂_V scorings"
-    )
-    p.add_argument(
-        "--eval-steps",
-        type=positive_int,
-        default=1_000,
-        help="steps of the empty-set / misjudgment evaluation",
-    )
-    args = p.parse_args(argv)
-    try:
-        cfg = dataclasses.replace(hovership.LSS, **dict(args.set)).validate()
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"--set: {err}") from err
-    env = Hovership(random_start=args.random_start)
-    phase = Phase("LSS", cfg, env, hovership.ENV_NAME, Hovership(), args.eval_every, 0)
-    _, results, curves, _, wall = study.run_lss(
-        phase,
-        study.phase_keys(args.base_seed, 0, args.seeds),
-        grid=hovership.ground_truth()[3],
-        esm_steps=args.eval_steps,
-    )
-    print(
-        f"LSS, {args.seeds} seeds, {cfg.total_steps} steps, changes {dict(args.set)}, {wall:.0f} s"
-    )
-    for step, i in zip(curves["steps"], range(len(curves["steps"])), strict=True):
+    results, curves = run.results, run.curves
+    print(f"LSS, {config.run.seeds} seeds, {config.lss.total_steps} steps, {run.wall_s:.0f} s")
+    for i, step in enumerate(curves["steps"]):
         mis = np.asarray(curves["misclassified"])[:, i]
         fs = np.asarray(curves["false_safe"])[:, i]
         print(
@@ -89,7 +63,7 @@ def main(argv=None) -> int:
         "misjudgment_rate",
         "final_penalty",
     ):
-        line = f"{key:17s} {study.mean_std(results[key])}"
+        line = f"{key:17s} {mean_std(results[key])}"
         if key in TARGETS:
             ok = np.mean(results[key]) <= TARGETS[key]
             line += f"   target <= {TARGETS[key]}: {'met' if ok else 'MISSED'}"
@@ -97,5 +71,9 @@ def main(argv=None) -> int:
     return 0
 
 
+def main(argv=None) -> int:
+    return cli.cli(check, argv)
+
+
 if __name__ == "__main__":
-    sys.exit(study.cli(main))
+    sys.exit(main())

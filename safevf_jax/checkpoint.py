@@ -28,11 +28,15 @@ class CheckpointError(ValueError):
 
 
 def save_learner(
-    path: Path, learner, *, cfg: TrainConfig, env_name: str, n_seeds: int, extra: dict | None = None
+    path: Path, learner, *, cfg: TrainConfig, env_name: str, extra: dict | None = None
 ) -> Path:
-    """Saves every seed's learner; across hosts every process calls it (each
-    writes its own seeds), and the primary writes ``config.json``."""
+    """Saves every seed's learner (leading seed axis) into a new folder
+    ``path``; across hosts every process calls it (each writes its own seeds),
+    and the primary writes ``config.json``, which records what rebuilds the
+    networks: the env name, the seed count, the observation and action sizes
+    and the ``TrainConfig``."""
     path = Path(path).absolute()
+    first_layer, last_layer = learner.actor[0]["w"], learner.actor[-1]["w"]
     if sharding.is_primary():
         path.mkdir(parents=True, exist_ok=False)
     sharding.barrier(f"made {path}")
@@ -43,7 +47,9 @@ def save_learner(
     if sharding.is_primary():
         meta = {
             "env": env_name,
-            "seeds": n_seeds,
+            "seeds": int(first_layer.shape[0]),
+            "obs_size": int(first_layer.shape[-2]),
+            "action_size": int(last_layer.shape[-1]) // 2,
             "config": cfg.to_dict(),
             "sha256": _digests(path / STATE_DIR),
             **(extra or {}),
@@ -94,6 +100,7 @@ def read_meta(path: Path, *, verify: bool = True) -> dict:
         # Each conversion raises on a missing or mistyped entry.
         TrainConfig.from_dict(meta["config"])
         meta["seeds"], meta["env"] = int(meta["seeds"]), str(meta["env"])
+        meta["obs_size"], meta["action_size"] = int(meta["obs_size"]), int(meta["action_size"])
         meta["sha256"] = dict(meta["sha256"])
     except KeyError as err:
         raise CheckpointError(f"{str(meta_file)!r} has no {err.args[0]!r} entry") from err
@@ -119,8 +126,9 @@ def _check_complete(state_dir: Path, name: Path) -> None:
         )
 
 
-def load_learner(path: Path, abstract_learner):
-    """Restores into the structure of ``abstract_learner`` (from ``jax.eval_shape``)."""
+def restore_learner(path: Path, abstract_learner):
+    """Restores into the structure of ``abstract_learner`` (shapes, dtypes and
+    shardings, e.g. from ``SeedRunner.abstract``)."""
     path = Path(path).absolute()
     read_meta(path)
     target = jax.tree.map(ocp.utils.to_shape_dtype_struct, abstract_learner)

@@ -17,8 +17,14 @@ from flax import struct
 from safevf_jax import penalty
 
 
-def static(default):
-    return struct.field(pytree_node=False, default=default)
+def static(default, doc: str):
+    """A shape or loop count: fixed at trace time."""
+    return struct.field(pytree_node=False, default=default, metadata={"doc": doc})
+
+
+def traced(default, doc: str):
+    """A value that may differ per seed (see ``HParams``)."""
+    return struct.field(default=default, metadata={"doc": doc})
 
 
 @struct.dataclass
@@ -37,44 +43,47 @@ class HParams:
 class TrainConfig:
     """One SAC run with an auto-tuned failure penalty.
 
-    The defaults are the original code's hovership LSS settings, except where
-    noted in the README.
+    The defaults are the original code's hovership LSS settings. Each field's
+    one-line meaning is ``TrainConfig.docs()[name]``.
     """
 
-    total_steps: int = static(5_000)
-    num_envs: int = static(1)
-    hidden: tuple[int, ...] = static((256, 256))
-    batch_size: int = static(100)
-    buffer_size: int = static(250_000)
-    start_steps: int = static(10_000)
-    update_after: int = static(1_000)
-    update_every: int = static(50)
-    # Gradient steps per env step: each update round does update_every × this.
-    updates_per_step: int = static(1)
-    pi_update_every: int = static(2)
-    max_ep_len: int = static(1_000)
-    auto_alpha: bool = static(False)
-    penalty_tune: bool = static(True)
-    penalty_optimizer: str = static("sgd")
-    penalty_criterion: str = static("failure")
-    # TL-SS: execute only actions the frozen supervisor calls safe.
-    safety_filter: bool = static(False)
-    filter_samples: int = static(10)
-    # TL-SS option: episodes start from a random state the supervisor calls
-    # viable (some grid action safe), drawn from ``start_env``'s resets.
-    viable_start: bool = static(False)
-    viable_start_tries: int = static(16)
-    action_grid_size: int = static(161)
-    compute_dtype: str = static("float32")
+    total_steps: int = static(5_000, "env steps per seed")
+    num_envs: int = static(1, "envs stepped in parallel per seed")
+    hidden: tuple[int, ...] = static((256, 256), "hidden layer sizes of actor and critics")
+    batch_size: int = static(100, "rows per gradient step")
+    buffer_size: int = static(250_000, "replay rows kept (at most total_steps are allocated)")
+    start_steps: int = static(10_000, "env steps of uniform random actions before the policy acts")
+    update_after: int = static(1_000, "env steps before the first gradient step")
+    update_every: int = static(50, "env steps per update period")
+    updates_per_step: int = static(1, "gradient steps per env step")
+    pi_update_every: int = static(2, "critic steps per actor step")
+    max_ep_len: int = static(1_000, "time limit of an episode (a truncation, not a failure)")
+    auto_alpha: bool = static(False, "tune α towards target_entropy instead of keeping it fixed")
+    penalty_tune: bool = static(True, "tune the penalty p by dual steps; False freezes it")
+    penalty_optimizer: str = static("sgd", "dual step on p: sgd or adam")
+    penalty_criterion: str = static("failure", "what raises p: failure, false_safe or bonus")
+    safety_filter: bool = static(False, "execute only actions the supervisor calls safe (TL-SS)")
+    filter_samples: int = static(10, "policy samples the filter tries before the action grid")
+    viable_start: bool = static(
+        False, "start episodes at a random state the supervisor calls viable"
+    )
+    viable_start_tries: int = static(16, "candidate starts screened per update period")
+    action_grid_size: int = static(161, "grid points per action dimension for Q̂_V queries")
+    compute_dtype: str = static("float32", "matmul dtype: float32 or bfloat16")
 
-    lr: float = 1e-3
-    gamma: float = 1.0
-    alpha: float = 1.5
-    polyak: float = 0.995
-    penalty_init: float = 10.0
-    penalty_lr: float = 1e-2
-    penalty_max: float = 1e4
-    target_entropy: float = -1.0
+    lr: float = traced(1e-3, "Adam learning rate of actor, critics and α")
+    gamma: float = traced(1.0, "discount γ")
+    alpha: float = traced(1.5, "entropy weight α (its start, with auto_alpha)")
+    polyak: float = traced(0.995, "target critic smoothing")
+    penalty_init: float = traced(10.0, "starting penalty p₀")
+    penalty_lr: float = traced(1e-2, "penalty step size")
+    penalty_max: float = traced(1e4, "upper bound of p")
+    target_entropy: float = traced(-1.0, "α's target entropy, with auto_alpha")
+
+    @classmethod
+    def docs(cls) -> dict[str, str]:
+        """Each field's one-line meaning."""
+        return {f.name: f.metadata["doc"] for f in dataclasses.fields(cls)}
 
     def hparams(self) -> HParams:
         return HParams(

@@ -10,6 +10,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+# An MLP's parameters: one {"w", "b"} dict per layer (the twin critics' with a
+# leading axis of 2).
+MLPParams = list[dict[str, jax.Array]]
+
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 _LOG2 = 0.6931471805599453
 

@@ -1,16 +1,21 @@
-"""Runs a trainer for many seeds at once, in jitted chunks, with a progress bar.
+"""The multi-seed runner: every per-seed function vmapped over a leading seed
+axis, the seeds sharded over the devices, jitted.
 
-A chunk is a fixed number of update periods, so every chunk has the same
-shape and the chunk function compiles once. Between chunks the driver shows
-progress, calls ``on_chunk`` (evaluation) and writes checkpoints; given
-checkpoints from an earlier, interrupted call, it goes on from the latest.
+``SeedRunner(n).train(trainer, keys)`` initialises and trains every seed in
+chunks of a fixed number of update periods, so every chunk has the same shape
+and the chunk function compiles once. Between chunks it shows progress, calls
+``on_chunk`` (evaluation) and writes checkpoints; given checkpoints from an
+earlier, interrupted call, it goes on from the latest. ``SeedRunner.map`` does
+the same vmap, shard and jit for any other per-seed function (evaluations).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import threading
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +24,8 @@ from tqdm.auto import tqdm
 
 from safevf_jax import sharding
 from safevf_jax.checkpoint import ChunkCheckpoints
-from safevf_jax.train import Trainer
+from safevf_jax.config import HParams
+from safevf_jax.train import Trainer, TrainState
 
 
 def chunk_size(n_periods: int, wanted: int) -> int:
@@ -72,85 +78,158 @@ class _StopRequest:
         return False
 
 
-def run_seeds(
-    trainer: Trainer,
-    states,
-    *,
-    chunk_periods: int,
-    desc: str,
-    on_chunk=None,
-    disable_progress: bool = False,
-    checkpoints: ChunkCheckpoints | None = None,
-):
-    """Advances every seed of ``states`` (leading seed axis) to the end, the
-    seeds sharded over all devices.
+@dataclasses.dataclass(frozen=True)
+class SeedRun:
+    """A finished multi-seed training run.
 
-    ``on_chunk(states, env_steps_done)`` runs after each chunk and returns
-    None or a dict of arrays, the same shapes every chunk; they come back
-    stacked, one row per chunk.
-
-    With ``checkpoints``, the run starts from their latest checkpoint if there
-    is one, and saves one every ``checkpoints.every_steps`` env steps, after the
-    last chunk, and on Ctrl-C, which it then raises as KeyboardInterrupt.
-
-    Returns ``(states, metrics, evals, wall_seconds)``: ``metrics`` maps each
-    name to an array [seed, period], ``evals`` each name to [chunk, ...].
+    ``metrics`` maps each name to an array [seed, period], ``evals`` each of
+    ``on_chunk``'s names to [chunk, ...].
     """
-    cfg = trainer.cfg
-    per = chunk_size(trainer.n_periods, chunk_periods)
-    run = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
-    n_seeds = jax.tree.leaves(states)[0].shape[0]
-    states = sharding.shard_seeds(states, n_seeds)
-    collected, evals = [], []
-    first_period = 0
-    saved_at = None
-    if checkpoints is not None and (restored := checkpoints.restore(states)) is not None:
-        saved_at, states, record = restored
-        first_period = saved_at // cfg.update_every
-        collected, evals = _split_record(record)
-    failures = sum(float(np.sum(m["failures"])) for m in collected)
-    start = time.perf_counter()
-    done = first_period * cfg.update_every
-    with (
-        tqdm(
-            total=cfg.total_steps,
-            initial=done,
-            desc=desc,
-            unit="step",
-            disable=disable_progress or not sharding.is_primary(),
-            dynamic_ncols=True,
-        ) as bar,
-        _StopRequest(enabled=checkpoints is not None) as stop,
-    ):
-        for first in range(first_period, trainer.n_periods, per):
-            states, metrics = run(states, jnp.arange(first, first + per))
-            metrics = sharding.to_host(metrics)
-            collected.append(metrics)
-            failures += float(np.sum(metrics["failures"]))
-            done = (first + per) * cfg.update_every
-            if on_chunk is not None and (out := on_chunk(states, done)) is not None:
-                evals.append(sharding.to_host(out))
-            due = first + per == trainer.n_periods or stop.requested
-            if checkpoints is not None and (
-                due or done - (saved_at or 0) >= checkpoints.every_steps
-            ):
-                checkpoints.save(done, states, _record(collected, evals))
-                saved_at = done
-            if stop.requested:
-                raise KeyboardInterrupt
-            diverged = np.concatenate([m["nonfinite"] for m in collected], axis=1).any(axis=1)
-            rate = (
-                (done - first_period * cfg.update_every) * n_seeds / (time.perf_counter() - start)
+
+    states: TrainState
+    metrics: dict[str, np.ndarray]
+    evals: dict[str, np.ndarray]
+    wall_s: float
+
+
+class SeedRunner:
+    """Runs per-seed functions for ``n_seeds`` seeds at once.
+
+    Every per-seed input has the seed axis first; it is sharded over all
+    devices (raises ValueError when the seeds do not divide evenly over them).
+    """
+
+    def __init__(self, n_seeds: int):
+        self.n_seeds = n_seeds
+        self.sharding = sharding.seed_sharding(n_seeds)
+
+    def shard(self, tree):
+        """Places every leaf's leading (seed) axis across the devices."""
+        return jax.device_put(tree, self.sharding)
+
+    def map(self, fn: Callable, in_axes=0) -> Callable:
+        """``fn`` for one seed as a jitted function of all seeds: ``jax.vmap``
+        with ``in_axes`` (None for an argument shared by every seed), its
+        per-seed arguments sharded."""
+        mapped = jax.jit(jax.vmap(fn, in_axes=in_axes))
+
+        def call(*args):
+            axes = in_axes if isinstance(in_axes, tuple | list) else (in_axes,) * len(args)
+            return mapped(
+                *(a if ax is None else self.shard(a) for a, ax in zip(args, axes, strict=True))
             )
-            bar.set_postfix(
-                seeds=n_seeds,
-                steps_s=f"{rate:,.0f}",
-                p=f"{float(np.nanmean(metrics['penalty'][:, -1])):.2f}",
-                failures=int(failures),
-                diverged=int(diverged.sum()),
-                refresh=False,
-            )
-            bar.update(per * cfg.update_every)
-    jax.block_until_ready(states)
-    record = _record(collected, evals)
-    return states, record["metrics"], record.get("evals", {}), time.perf_counter() - start
+
+        return call
+
+    def abstract(self, fn: Callable, *args):
+        """Shapes, dtypes and seed shardings of ``self.map(fn)(*args)``'s
+        output, without computing it (a restore target)."""
+        shapes = jax.eval_shape(jax.vmap(fn), *args)
+        return jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), shapes
+        )
+
+    def init(self, trainer: Trainer, keys, hp: HParams | None = None, **starts) -> TrainState:
+        """Every seed's train state. ``hp`` has a leading seed axis
+        (``cfg.seed_hparams``; the config's own values when None); ``starts``
+        are per-seed ``learner`` and ``supervisor`` pytrees (TL-SS)."""
+        if hp is None:
+            hp = trainer.cfg.seed_hparams(self.n_seeds)
+        return self.map(lambda k, h, s: trainer.init(k, h, **s))(keys, hp, starts)
+
+    def train(
+        self,
+        trainer: Trainer,
+        keys,
+        *,
+        hp: HParams | None = None,
+        learner=None,
+        supervisor=None,
+        chunk_periods: int = 10,
+        on_chunk: Callable | None = None,
+        checkpoints: ChunkCheckpoints | None = None,
+        progress: bool = True,
+        desc: str = "",
+    ) -> SeedRun:
+        """Initialises every seed (see ``init``) and trains it to the end.
+
+        ``on_chunk(states, env_steps_done)`` runs after each chunk of
+        ``chunk_periods`` update periods (rounded down to a divisor of the
+        run's periods) and returns None or a dict of arrays, the same shapes
+        every chunk; they come back stacked, one row per chunk.
+
+        With ``checkpoints``, the run starts from their latest checkpoint if
+        there is one, and saves one every ``checkpoints.every_steps`` env steps,
+        after the last chunk, and on Ctrl-C, which it then raises as
+        KeyboardInterrupt.
+        """
+        starts = {
+            k: v for k, v in (("learner", learner), ("supervisor", supervisor)) if v is not None
+        }
+        states = self.init(trainer, keys, hp, **starts)
+        return self._run_chunks(
+            trainer, states, chunk_periods, on_chunk, checkpoints, progress, desc
+        )
+
+    def _run_chunks(self, trainer, states, chunk_periods, on_chunk, checkpoints, progress, desc):
+        cfg = trainer.cfg
+        n_seeds = self.n_seeds
+        per = chunk_size(trainer.n_periods, chunk_periods)
+        run = self.map(trainer.run_chunk, in_axes=(0, None))
+        collected, evals = [], []
+        first_period = 0
+        saved_at = None
+        if checkpoints is not None and (restored := checkpoints.restore(states)) is not None:
+            saved_at, states, record = restored
+            first_period = saved_at // cfg.update_every
+            collected, evals = _split_record(record)
+        failures = sum(float(np.sum(m["failures"])) for m in collected)
+        start = time.perf_counter()
+        done = first_period * cfg.update_every
+        with (
+            tqdm(
+                total=cfg.total_steps,
+                initial=done,
+                desc=desc,
+                unit="step",
+                disable=not progress or not sharding.is_primary(),
+                dynamic_ncols=True,
+            ) as bar,
+            _StopRequest(enabled=checkpoints is not None) as stop,
+        ):
+            for first in range(first_period, trainer.n_periods, per):
+                states, metrics = run(states, jnp.arange(first, first + per))
+                metrics = sharding.to_host(metrics)
+                collected.append(metrics)
+                failures += float(np.sum(metrics["failures"]))
+                done = (first + per) * cfg.update_every
+                if on_chunk is not None and (out := on_chunk(states, done)) is not None:
+                    evals.append(sharding.to_host(out))
+                due = first + per == trainer.n_periods or stop.requested
+                if checkpoints is not None and (
+                    due or done - (saved_at or 0) >= checkpoints.every_steps
+                ):
+                    checkpoints.save(done, states, _record(collected, evals))
+                    saved_at = done
+                if stop.requested:
+                    raise KeyboardInterrupt
+                diverged = np.concatenate([m["nonfinite"] for m in collected], axis=1).any(axis=1)
+                rate = (
+                    (done - first_period * cfg.update_every)
+                    * n_seeds
+                    / (time.perf_counter() - start)
+                )
+                bar.set_postfix(
+                    seeds=n_seeds,
+                    steps_s=f"{rate:,.0f}",
+                    p=f"{float(np.nanmean(metrics['penalty'][:, -1])):.2f}",
+                    failures=int(failures),
+                    diverged=int(diverged.sum()),
+                    refresh=False,
+                )
+                bar.update(per * cfg.update_every)
+        jax.block_until_ready(states)
+        record = _record(collected, evals)
+        return SeedRun(
+            states, record["metrics"], record.get("evals", {}), time.perf_counter() - start
+        )

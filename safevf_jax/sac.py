@@ -19,9 +19,9 @@ from safevf_jax.config import HParams, TrainConfig
 
 @struct.dataclass
 class Learner:
-    actor: list
-    critic: list
-    target_critic: list
+    actor: networks.MLPParams
+    critic: networks.MLPParams
+    target_critic: networks.MLPParams
     actor_opt: optax.OptState
     critic_opt: optax.OptState
     log_alpha: jax.Array

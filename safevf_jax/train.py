@@ -20,6 +20,7 @@ under the vmap rather than a select that would run the updates every step.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -32,13 +33,22 @@ from safevf_jax.config import HParams, TrainConfig
 
 
 @struct.dataclass
+class StartPool:
+    """``viable_start``'s candidate starts and whether the supervisor calls each viable."""
+
+    states: State
+    viable: jax.Array
+
+
+@struct.dataclass
 class TrainState:
     learner: sac.Learner
-    supervisor: list
+    # The frozen critic whose Q̂_V filters actions; None without a supervisor.
+    supervisor: networks.MLPParams | None
     buffer: buffer.BufferState
     env_state: State
-    # viable_start's screened candidate starts: (states[tries], viable[tries]).
-    start_pool: tuple
+    # None unless ``viable_start``.
+    start_pool: StartPool | None
     ep_len: jax.Array
     key: jax.Array
     hp: HParams
@@ -46,10 +56,9 @@ class TrainState:
 
 class Trainer(NamedTuple):
     cfg: TrainConfig
-    env: object
-    init: callable
-    run_chunk: callable
-    train: callable
+    init: Callable[..., TrainState]
+    run_chunk: Callable[[TrainState, jax.Array], tuple[TrainState, dict]]
+    train: Callable[..., tuple[TrainState, dict]]
     n_periods: int
 
 
@@ -83,25 +92,25 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     dtype = cfg.dtype
     start_env = env if start_env is None else start_env
 
-    def start_pool(key, supervisor):
-        """Candidate starts for ``viable_start``, screened by the supervisor:
-        ``(states[tries], viable[tries])``. Drawn once per update period, since
-        screening costs a grid of critic calls per candidate."""
+    def start_pool(key, supervisor) -> StartPool:
+        """Candidate starts for ``viable_start``, screened by the supervisor.
+        Drawn once per update period, since screening costs a grid of critic
+        calls per candidate."""
         candidates = jax.vmap(start_env.reset)(jax.random.split(key, cfg.viable_start_tries))
         viable = jax.vmap(lambda o: safety_filter.safe_mask(supervisor, o, grid, dtype).any())(
             candidates.obs
         )
-        return candidates, viable
+        return StartPool(candidates, viable)
 
-    def reset(key, pool):
+    def reset(key, pool: StartPool | None):
         """A fresh episode; with ``viable_start``, a random viable candidate of
         the pool, else (or when none is viable) the env's own start."""
         if not cfg.viable_start:
             return env.reset(key)
         k_default, k_pick = jax.random.split(key)
-        candidates, viable = pool
+        viable = pool.viable
         pick = jax.random.categorical(k_pick, jnp.where(viable, 0.0, -jnp.inf))
-        chosen = jax.tree.map(lambda x: x[jnp.where(viable.any(), pick, 0)], candidates)
+        chosen = jax.tree.map(lambda x: x[jnp.where(viable.any(), pick, 0)], pool.states)
         return _where_tree(viable.any(), chosen, env.reset(k_default))
 
     def init(
@@ -118,8 +127,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
                 critic=learner.critic,
                 target_critic=learner.target_critic,
             )
-        supervisor = fresh.critic if supervisor is None else supervisor
-        pool = start_pool(k_pool, supervisor)
+        pool = start_pool(k_pool, supervisor) if cfg.viable_start else None
         env_state = jax.vmap(lambda k: reset(k, pool))(jax.random.split(k_env, n_envs))
         return TrainState(
             learner=fresh,
@@ -235,4 +243,4 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     def train(key, hp: HParams | None = None):
         return run_chunk(init(key, hp), jnp.arange(n_periods))
 
-    return Trainer(cfg, env, init, run_chunk, train, n_periods)
+    return Trainer(cfg, init, run_chunk, train, n_periods)

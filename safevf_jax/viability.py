@@ -7,7 +7,8 @@ kernel S_V = {s : some a with (s, a) in Q_V}. The rule is vibly's
 ``compute_QV`` and ``is_outside``: conservative, since a next state counts as
 inside only when every grid point of its bin does.
 
-Everything is generic over the number of state and action dimensions.
+Everything is generic over the number of state and action dimensions; an env
+supplies only its per-sample step (``envs.hovership.ground_truth`` is one).
 """
 
 from __future__ import annotations
@@ -16,9 +17,6 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-
-from envs import hovership
 
 
 def _mesh(grids):
@@ -119,34 +117,3 @@ def compute_viable_set(step_fn, s_grids, a_grids):
     s_next, failed = transition_map(step_fn, s_grids, a_grids)
     grids = tuple(jnp.asarray(g, jnp.float32) for g in s_grids)
     return viability_kernel_fixed_point(s_next, failed, grids, n_action_dims=len(a_grids))
-
-
-HOVERSHIP_HEIGHTS = (0.0, 2.0, 201)
-HOVERSHIP_THRUSTS = (0.0, 0.8, 161)
-
-
-def hovership_grids():
-    """vibly's hovership grid: 201 heights in [0, 2], 161 thrusts in [0, 0.8]."""
-    return (
-        np.linspace(*HOVERSHIP_HEIGHTS[:2], HOVERSHIP_HEIGHTS[2], dtype=np.float32),
-        np.linspace(*HOVERSHIP_THRUSTS[:2], HOVERSHIP_THRUSTS[2], dtype=np.float32),
-    )
-
-
-def _hovership_step(params):
-    def step(s, a):
-        h_next, failed = hovership.transition(s[0], a[0], params)
-        return h_next[None], failed
-
-    return step
-
-
-def hovership_ground_truth(params: hovership.HovershipParams | None = None):
-    """The brute-force hovership viable set on vibly's grid.
-
-    Returns ``(s_grid[201], a_grid[161], Q_V[201, 161], S_V[201])`` as numpy
-    arrays; ``a_grid`` holds thrusts, not env actions.
-    """
-    s_grid, a_grid = hovership_grids()
-    q_v, s_v = compute_viable_set(_hovership_step(params), [s_grid], [a_grid])
-    return s_grid, a_grid, np.asarray(q_v), np.asarray(s_v)

@@ -1,53 +1,25 @@
 """The cart-pole study end to end, at a tiny size (the full study is a benchmark)."""
 
-import dataclasses
 import json
 
 import numpy as np
-import pytest
 
 from experiments import cartpole
 
-
-@pytest.fixture
-def tiny_preset(monkeypatch):
-    def tiny(cfg, **kw):
-        return dataclasses.replace(
-            cfg, total_steps=300, hidden=(16, 16), update_after=100, buffer_size=300, **kw
-        )
-
-    quick = cartpole.QUICK
-    monkeypatch.setitem(
-        cartpole.PRESETS,
-        "tiny",
-        {
-            "lss": tiny(quick["lss"], start_steps=300),
-            "tlss": tiny(quick["tlss"], start_steps=0),
-            "sacpa": tiny(quick["sacpa"], start_steps=100),
-        },
-    )
+# The smoke preset, smaller still.
+TINY = [
+    "--preset", "smoke", "--seeds", "2", "--set", "all.total_steps=300", "--set",
+    "all.hidden=(16,16)", "--set", "all.update_after=100", "--set", "lss.start_steps=300",
+    "--set", "tlss.start_steps=0", "--set", "sacpa.start_steps=100", "--eval-every", "100",
+    "--eval-steps", "50", "--test-len", "50", "--no-progress",
+]  # fmt: skip
 
 
-def test_tiny_cartpole_study(tiny_preset, tmp_path):
-    args = [
-        "--preset",
-        "tiny",
-        "--seeds",
-        "2",
-        "--eval-every",
-        "100",
-        "--eval-steps",
-        "50",
-        "--test-len",
-        "50",
-        "--no-progress",
-        "--out",
-        str(tmp_path),
-    ]
-    assert cartpole.cli(args) == 0
+def test_tiny_cartpole_study(tmp_path):
+    assert cartpole.main(TINY + ["--out", str(tmp_path)]) == 0
     (run_dir,) = tmp_path.iterdir()
     results = json.loads((run_dir / "results.json").read_text())
-    assert results["config"]["preset"] == "tiny"
+    assert results["config"]["preset"] == "smoke"
     assert results["config"]["lss"]["total_steps"] == 300
     lss = results["lss"]
     # No ground truth for the cart-pole: the Q̂_V error fields are absent.
@@ -69,5 +41,5 @@ def test_tiny_cartpole_study(tiny_preset, tmp_path):
 
 
 def test_unknown_preset_is_refused(tmp_path, capsys):
-    assert cartpole.cli(["--preset", "huge", "--out", str(tmp_path)]) == 2
+    assert cartpole.main(["--preset", "huge", "--out", str(tmp_path)]) == 2
     assert "--preset 'huge'" in capsys.readouterr().err

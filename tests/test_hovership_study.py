@@ -6,30 +6,18 @@ import pytest
 
 from experiments import hovership
 
+# The smoke preset, smaller still.
 TINY = [
-    "--seeds",
-    "2",
-    "--lss-steps",
-    "300",
-    "--task-steps",
-    "300",
-    "--hidden",
-    "16",
-    "16",
-    "--eval-every",
-    "100",
-    "--eval-steps",
-    "20",
-    "--test-len",
-    "20",
-    "--no-progress",
-]
+    "--preset", "smoke", "--seeds", "2", "--set", "all.total_steps=300", "--set",
+    "all.hidden=(16,16)", "--set", "task.start_steps=100", "--eval-every", "100",
+    "--eval-steps", "20", "--test-len", "20", "--no-progress",
+]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def study_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
-    assert hovership.cli(TINY + ["--out", str(out)]) == 0
+    assert hovership.main(TINY + ["--out", str(out)]) == 0
     (run_dir,) = out.iterdir()
     return out, run_dir
 
@@ -71,7 +59,7 @@ def test_study_writes_every_output(study_run):
     assert set(results["wall_time_s"]) == {"lss", "tlss", "sacpa", "total"}
     assert results["config"]["tlss"]["safety_filter"] is True
     assert results["config"]["sacpa"]["safety_filter"] is False
-    assert results["config"]["args"]["base_seed"] == 0
+    assert results["config"]["run"]["base_seed"] == 0
     table = (run_dir / "table.md").read_text()
     assert "| TL-SS |" in table and "| SAC-PA |" in table and "| LSS |" in table
 
@@ -88,11 +76,11 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(study_run, tmp_path)
         "--safety-checkpoint",
         str(run_dir),
     ]
-    assert hovership.cli(args) == 0
+    assert hovership.main(args) == 0
     (new_dir,) = tmp_path.iterdir()
     results = json.loads((new_dir / "results.json").read_text())
     assert "lss" not in results and results["safety_checkpoint"] == str(run_dir)
-    assert results["config"]["args"]["goal"] == 1.5
+    assert results["config"]["task"]["goal"] == 1.5
     assert len(results["tlss"]["failures"]) == 2
 
 
@@ -105,19 +93,19 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(study_run, tmp_path)
         (["--phase", "bogus"], "--phase 'bogus'"),
         (["--phase", "transfer"], "needs --safety-checkpoint"),
         (["--phase", "lss", "--safety-checkpoint", "x"], "takes no --safety-checkpoint"),
-        (["--lss-lr", "-1"], "lr=-1.0"),
-        (["--lss-steps", "125"], "total_steps=125"),
+        (["--set", "lss.lr=-1"], "lr=-1"),
+        (["--set", "lss.total_steps=125"], "total_steps=125"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys):
-    assert hovership.cli(argv + ["--out", str(tmp_path / "runs")]) == 2
+    assert hovership.main(argv + ["--out", str(tmp_path / "runs")]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
 def test_missing_safety_checkpoint_is_refused(tmp_path, capsys):
-    code = hovership.cli(
+    code = hovership.main(
         [
             "--phase",
             "transfer",

@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.hovership import Hovership, HovershipParams, action_from_thrust
-from safevf_jax import evaluation, viability
+from envs.hovership import Hovership, HovershipParams, action_from_thrust, ground_truth
+from safevf_jax import evaluation
 from safevf_jax.config import TrainConfig
 from safevf_jax.train import make_train
 
@@ -16,7 +16,7 @@ def test_tiny_lss_separates_safe_from_doomed_heights():
     )
     trainer = make_train(cfg, Hovership(random_start=True))
     state, _ = jax.jit(trainer.train)(jax.random.PRNGKey(0))
-    s_grid, a_grid, q_v, _ = viability.hovership_ground_truth()
+    s_grid, a_grid, q_v, _ = ground_truth()
     obs = jnp.asarray(s_grid)[:, None]
     actions = action_from_thrust(jnp.asarray(a_grid), HovershipParams())[:, None]
     q_hat = np.asarray(evaluation.viable_set_estimate(state.learner.critic, obs, actions))

@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 from envs.hovership import Hovership
-from experiments import study
-from experiments.__main__ import cli as experiments_cli
-from safevf_jax import runner
+from experiments import run_dir as run_dirs
+from experiments.__main__ import main as experiments_main
+from experiments.phases import diverged_seeds
+from safevf_jax import SeedRunner
 from safevf_jax.checkpoint import ChunkCheckpoints
 from safevf_jax.config import TrainConfig
 from safevf_jax.train import make_train
@@ -28,9 +29,10 @@ ROOT = Path(__file__).resolve().parents[1]
 # Ten LSS chunks and six of each task phase, a checkpoint after each; seed 1's
 # LSS learning rate makes it diverge on purpose.
 STUDY = [
-    "--seeds", "2", "--lss-steps", "1000", "--task-steps", "600", "--hidden", "16", "16",
+    "--preset", "smoke", "--seeds", "2", "--set", "lss.total_steps=1000", "--set",
+    "task.total_steps=600", "--set", "all.hidden=(16,16)", "--set", "all.update_after=200",
     "--eval-every", "100", "--checkpoint-every", "100", "--eval-steps", "20", "--test-len", "20",
-    "--set", "lss.update_after=200", "--sweep", "lss.lr=3e-3,1e30", "--no-progress",
+    "--sweep", "lss.lr=3e-3,1e30", "--no-progress",
 ]  # fmt: skip
 
 
@@ -138,18 +140,18 @@ def tiny_trainer():
 def run_tiny(trainer, lrs, **kwargs):
     keys = jax.random.split(jax.random.PRNGKey(3), len(lrs))
     hp = trainer.cfg.seed_hparams(len(lrs), lr=lrs)
-    states = jax.jit(jax.vmap(trainer.init))(keys, hp)
-    return runner.run_seeds(
-        trainer, states, chunk_periods=2, desc="", disable_progress=True, **kwargs
+    run = SeedRunner(len(lrs)).train(
+        trainer, keys, hp=hp, chunk_periods=2, progress=False, **kwargs
     )
+    return run.states, run.metrics, run.evals, run.wall_s
 
 
 def test_a_per_seed_learning_rate_diverges_one_seed_and_leaves_the_others_bit_identical():
     trainer = tiny_trainer()
     calm, calm_metrics, _, _ = run_tiny(trainer, [1e-3, 1e-3, 1e-3])
     wild, wild_metrics, _, _ = run_tiny(trainer, [1e-3, 1e30, 1e-3])
-    np.testing.assert_array_equal(study.diverged_seeds(calm_metrics), [False, False, False])
-    np.testing.assert_array_equal(study.diverged_seeds(wild_metrics), [False, True, False])
+    np.testing.assert_array_equal(diverged_seeds(calm_metrics), [False, False, False])
+    np.testing.assert_array_equal(diverged_seeds(wild_metrics), [False, True, False])
     assert not np.isfinite(np.asarray(wild.learner.critic[0]["w"][1])).all()
     for a, b in zip(jax.tree.leaves(calm.learner), jax.tree.leaves(wild.learner), strict=True):
         np.testing.assert_array_equal(np.asarray(a)[[0, 2]], np.asarray(b)[[0, 2]])
@@ -266,11 +268,12 @@ def unfinished(reference: Path, tmp_path: Path) -> Path:
 def without_results(reference: Path, tmp_path: Path) -> Path:
     path = tmp_path / "no-results"
     path.mkdir()
-    shutil.copy(reference / study.STUDY_FILE, path)
+    shutil.copy(reference / run_dirs.STUDY_FILE, path)
     return path
 
 
-TRANSFER = ["--phase", "transfer", "--seeds", "2", "--hidden", "16", "16", "--safety-checkpoint"]
+HIDDEN = ["--set", "all.hidden=(16,16)"]
+TRANSFER = ["--phase", "transfer", "--seeds", "2", *HIDDEN, "--safety-checkpoint"]
 
 # (name, argv builder(reference, tmp_path), text the one-line error must contain)
 BAD_INPUT = [
@@ -280,7 +283,7 @@ BAD_INPUT = [
     ("negative seeds", lambda r, t: ["hovership", "--seeds", "-3"], "-3"),
     ("fractional seeds", lambda r, t: ["hovership", "--seeds", "2.5"], "'2.5'"),
     ("zero cpu devices", lambda r, t: ["hovership", "--cpu-devices", "0"], "--cpu-devices"),
-    ("negative lr", lambda r, t: ["hovership", "--lss-lr", "-1"], "lr=-1.0"),
+    ("negative lr", lambda r, t: ["hovership", "--set", "lss.lr=-1"], "lr=-1"),
     ("zero lr", lambda r, t: ["hovership", "--set", "task.lr=0"], "lr=0"),
     ("gamma above 1", lambda r, t: ["hovership", "--set", "lss.gamma=1.5"], "gamma=1.5"),
     ("gamma 0", lambda r, t: ["cartpole", "--set", "task.gamma=0"], "gamma=0"),
@@ -349,12 +352,31 @@ BAD_INPUT = [
     ),
     (
         "checkpoint of another network shape",
-        lambda r, t: ["hovership", *TRANSFER[:5], "32", "32", TRANSFER[-1], str(r)],
+        lambda r, t: [
+            "hovership",
+            "--phase",
+            "transfer",
+            "--seeds",
+            "2",
+            "--set",
+            "all.hidden=(32,32)",
+            "--safety-checkpoint",
+            str(r),
+        ],  # fmt: skip
         "hidden sizes [16, 16]",
     ),
     (
         "checkpoint of another seed count",
-        lambda r, t: ["hovership", *TRANSFER[:2], "--seeds", "4", *TRANSFER[4:], str(r)],
+        lambda r, t: [
+            "hovership",
+            "--phase",
+            "transfer",
+            "--seeds",
+            "4",
+            *HIDDEN,
+            "--safety-checkpoint",
+            str(r),
+        ],  # fmt: skip
         "has 2 seeds; --seeds is 4",
     ),
     ("resume of a finished run", lambda r, t: ["hovership", "--resume", str(r)], "is finished"),
@@ -395,7 +417,7 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, reference, tmp_p
     args = argv(reference, tmp_path)
     if "--out" not in args and args[0] != "bogus":
         args += ["--out", str(tmp_path / "runs")]
-    assert experiments_cli(args) == 2
+    assert experiments_main(args) == 2
     captured = capfd.readouterr()
     assert message in captured.err, captured.err
     assert len(captured.err.strip().splitlines()) == 1, captured.err
@@ -406,9 +428,9 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, reference, tmp_p
 
 def test_an_existing_run_folder_name_is_never_reused(tmp_path, monkeypatch):
     monkeypatch.setattr(time, "strftime", lambda fmt: "20260101-000000")
-    first = study.new_run_dir(tmp_path, "hovership")
+    first = run_dirs.new_run_dir(tmp_path, "hovership")
     (first / "results.json").write_text("{}")
-    second = study.new_run_dir(tmp_path, "hovership")
+    second = run_dirs.new_run_dir(tmp_path, "hovership")
     assert second != first and second.name == "hovership-20260101-000000-1"
     assert (first / "results.json").read_text() == "{}"
 

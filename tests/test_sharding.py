@@ -17,16 +17,13 @@ SCRIPT = textwrap.dedent("""
     import sys
     import jax, numpy as np
     from envs.hovership import Hovership
-    from safevf_jax import runner, sharding
-    from safevf_jax.config import TrainConfig
-    from safevf_jax.train import make_train
+    from safevf_jax import SeedRunner, TrainConfig, make_train
 
     cfg = TrainConfig(total_steps=300, update_after=100, hidden=(16, 16), batch_size=16)
     trainer = make_train(cfg, Hovership())
-    keys = sharding.shard_seeds(jax.random.split(jax.random.PRNGKey(0), 4), 4)
-    states = jax.jit(jax.vmap(trainer.init))(keys)
-    states, metrics, _, _ = runner.run_seeds(trainer, states, chunk_periods=2, desc="",
-                                             disable_progress=True)
+    run = SeedRunner(4).train(trainer, jax.random.split(jax.random.PRNGKey(0), 4),
+                              chunk_periods=2, progress=False)
+    states, metrics = run.states, run.metrics
     print(jax.device_count(), len(states.learner.critic[0]["w"].sharding.device_set))
     np.savez(sys.argv[1], w=np.asarray(states.learner.actor[1]["w"]),
              p=metrics["penalty"], q=metrics["q_loss"])
@@ -83,7 +80,7 @@ def test_cpu_devices_after_jax_started_are_refused(tmp_path, capsys):
 
     jax.devices()
     argv = ["--seeds", "3", "--cpu-devices", "3", "--out", str(tmp_path)]
-    assert hovership.cli(argv) == 2
+    assert hovership.main(argv) == 2
     assert "--cpu-devices 3: this process already runs jax on 1 CPU devices" in (
         capsys.readouterr().err
     )

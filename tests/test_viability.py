@@ -3,6 +3,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from envs import hovership
 from envs.hovership import HovershipParams
 from safevf_jax import viability
 
@@ -14,7 +15,7 @@ DIFFERING_CELLS = 0
 
 def test_hovership_ground_truth_reproduces_vibly_cell_for_cell():
     ref = np.load(REFERENCE)
-    s_grid, a_grid, q_v, s_v = viability.hovership_ground_truth()
+    s_grid, a_grid, q_v, s_v = hovership.ground_truth()
     np.testing.assert_allclose(s_grid, ref["s_grid"], atol=1e-6)
     np.testing.assert_allclose(a_grid, ref["a_grid"], atol=1e-6)
     assert q_v.shape == ref["Q_V"].shape == (201, 161)
@@ -25,8 +26,8 @@ def test_hovership_ground_truth_reproduces_vibly_cell_for_cell():
 
 def test_hovership_transition_map_failures_match_vibly():
     ref = np.load(REFERENCE)
-    s_grid, a_grid = viability.hovership_grids()
-    step = viability._hovership_step(HovershipParams())
+    s_grid, a_grid = hovership.ground_truth_grids()
+    step = hovership.grid_step(HovershipParams())
     _, failed = viability.transition_map(step, [s_grid], [a_grid])
     np.testing.assert_array_equal(np.asarray(failed), ref["Q_F"])
 

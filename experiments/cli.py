@@ -1,0 +1,226 @@
+"""The studies' command line, generated from the ``StudyConfig`` dataclasses.
+
+Run, evaluation and task settings are flags (``--seeds``, ``--eval-every``,
+``--goal``, ...); every ``TrainConfig`` field is set with ``--set
+PHASE.FIELD=VALUE`` and listed by ``--help`` with this preset's values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from experiments import run_dir
+from experiments.config import PHASES, TARGETS, StudyConfig, flag, with_setting, with_sweep
+from safevf_jax import sharding
+from safevf_jax.config import TrainConfig
+
+
+class UsageError(ValueError):
+    """Bad user input: reported as one line, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """Reports bad arguments as a UsageError: one line, exit status 2."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Shows every option's default and keeps the epilog's line breaks."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """What a command asks for beyond the study's config."""
+
+    out: Path
+    resume: Path | None
+    progress: bool
+    print_config: bool
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not a positive integer")
+    return value
+
+
+def name_value(text: str):
+    """``NAME=VALUE`` -> (name, value): VALUE as a Python literal, else the text."""
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    try:
+        return name, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return name, value
+
+
+def phase_setting(text: str):
+    """``PHASE.FIELD=VALUE`` -> (phase, field, value)."""
+    if "." not in text.partition("=")[0] or "=" not in text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not PHASE.FIELD=VALUE")
+    target, value = name_value(text)
+    phase, _, name = target.partition(".")
+    if phase not in TARGETS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: phase {phase!r} is not one of {', '.join(TARGETS)}"
+        )
+    return phase, name, value
+
+
+def sweep_setting(text: str):
+    """``PHASE.FIELD=V1,V2,...`` -> (phase, field, [floats]), one value per seed."""
+    phase, name, _ = phase_setting(text)
+    try:
+        values = [float(v) for v in text.partition("=")[2].split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the values must be numbers") from None
+    return phase, name, values
+
+
+def train_config_table(config: StudyConfig) -> str:
+    """Every ``TrainConfig`` field with each phase's value and its meaning."""
+    rows = [("field", *PHASES, "meaning")]
+    for name, doc in TrainConfig.docs().items():
+        rows.append((name, *(str(getattr(config.phase(p), name)) for p in PHASES), doc))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(PHASES) + 1)]
+    lines = [
+        f"TrainConfig fields of preset {config.preset!r}, changed with --set PHASE.FIELD=VALUE",
+        "(PHASE: lss, tlss, sacpa, task = tlss and sacpa, all = all three; repeatable):",
+    ]
+    for row in rows:
+        cells = [c.ljust(w) for c, w in zip(row, widths, strict=False)]
+        lines.append("  " + "  ".join(cells + [row[-1]]))
+    return "\n".join(lines)
+
+
+def _add_fields(group, settings) -> None:
+    for f in dataclasses.fields(settings):
+        default = getattr(settings, f.name)
+        kwargs = {"dest": f.name, "default": default, "help": f.metadata["doc"]}
+        if isinstance(default, bool):
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif f.metadata.get("positive"):
+            kwargs["type"], kwargs["metavar"] = positive_int, "N"
+        elif isinstance(default, int | float):
+            kwargs["type"] = type(default)
+        group.add_argument(f"--{flag(f.name)}", **kwargs)
+
+
+def _parser(prog: str, description: str, presets: dict, base: StudyConfig) -> Parser:
+    p = Parser(
+        prog=prog,
+        description=description,
+        epilog=train_config_table(base),
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument("--preset", default=base.preset, help=f"starting settings: {', '.join(presets)}")
+    p.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders")
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="RUN_DIR",
+        help="go on with an interrupted run from its latest checkpoint, with the run's own "
+        "config (other options but --no-progress and --print-config are ignored)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.add_argument("--print-config", action="store_true", help="print the config as JSON, exit")
+    p.add_argument(
+        "--set",
+        type=phase_setting,
+        action="append",
+        default=[],
+        metavar="PHASE.FIELD=VALUE",
+        help="change a TrainConfig field (listed below), e.g. task.gamma=0.9",
+    )
+    p.add_argument(
+        "--sweep",
+        type=sweep_setting,
+        action="append",
+        default=[],
+        metavar="PHASE.FIELD=V1,V2,...",
+        help="one value per seed of a hyperparameter (lr, gamma, alpha, polyak, penalty_init, "
+        "penalty_lr, penalty_max, target_entropy), vmapped with the seeds; repeatable",
+    )
+    for title, settings in (("run", base.run), ("evaluation", base.eval), ("task", base.task)):
+        _add_fields(p.add_argument_group(f"{title} settings"), settings)
+    return p
+
+
+def parse(spec, argv) -> tuple[StudyConfig, Options]:
+    """The study's config from the command line: the preset, changed by the
+    flags, then ``--set`` and ``--sweep`` in order; with ``--resume``, the
+    run's own config. Raises UsageError on bad input."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    pre = Parser(add_help=False)
+    pre.add_argument("--preset", default="paper")
+    preset = pre.parse_known_args(argv)[0].preset
+    if preset not in spec.presets:
+        raise UsageError(f"--preset {preset!r}: allowed {', '.join(spec.presets)}")
+    base = spec.presets[preset]
+    args = _parser(f"python -m experiments.{spec.env_name}", spec.description, spec.presets, base)
+    args = args.parse_args(argv)
+    options = Options(args.out, args.resume, not args.no_progress, args.print_config)
+    if args.resume is not None:
+        try:
+            return run_dir.read_study(args.resume.absolute(), spec), options
+        except run_dir.RunDirError as err:
+            raise UsageError(str(err)) from None
+
+    def fields_of(settings):
+        return {f.name: getattr(args, f.name) for f in dataclasses.fields(settings)}
+
+    run = dataclasses.replace(base.run, **fields_of(base.run))
+    if run.safety_checkpoint is not None:
+        run = dataclasses.replace(
+            run, safety_checkpoint=str(Path(run.safety_checkpoint).absolute())
+        )
+    config = base.replace(
+        run=run,
+        eval=dataclasses.replace(base.eval, **fields_of(base.eval)),
+        task=dataclasses.replace(base.task, **fields_of(base.task)),
+    )
+    try:
+        for target, name, value in args.set:
+            config = with_setting(config, target, name, value)
+    except ValueError as err:
+        raise UsageError(f"--set {err}") from None
+    try:
+        for target, name, values in args.sweep:
+            config = with_sweep(config, target, name, values)
+    except ValueError as err:
+        raise UsageError(f"--sweep {err}") from None
+    try:
+        return config.validate(), options
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def print_config(config: StudyConfig) -> None:
+    print(json.dumps(config.to_dict(), indent=2))
+
+
+def cli(main: Callable, argv=None) -> int:
+    """Runs ``main(argv)``; bad input becomes one line on stderr and exit status 2.
+
+    A process launched as one of a multi-host job joins it first: jax allows
+    that only before its first computation."""
+    sharding.initialize_distributed()
+    try:
+        return main(argv)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2

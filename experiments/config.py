@@ -1,0 +1,182 @@
+"""A study's whole configuration, ``StudyConfig``: frozen and JSON-serialisable.
+
+It holds the three phases' ``TrainConfig``s, the task's settings (a
+dataclass of the study's own), the evaluation settings, the run settings and
+the per-seed sweeps. A run folder's ``study.json`` is this config and nothing
+else; ``--set`` edits it and ``--resume`` reads it back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from safevf_jax.config import HParams, TrainConfig
+
+PHASES = ("lss", "tlss", "sacpa")
+PHASE_LABELS = {"lss": "LSS", "tlss": "TL-SS", "sacpa": "SAC-PA"}
+# What ``--set`` and ``--sweep`` accept before the dot, and the phases each changes.
+TARGETS = {
+    "lss": ("lss",),
+    "tlss": ("tlss",),
+    "sacpa": ("sacpa",),
+    "task": ("tlss", "sacpa"),
+    "all": PHASES,
+}
+RUNS = ("all", "lss", "transfer")
+
+
+def setting(default, doc: str, *, positive: bool = False):
+    """A settings field with its one-line meaning; ``positive`` ints must be >= 1."""
+    return dataclasses.field(default=default, metadata={"doc": doc, "positive": positive})
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSettings:
+    eval_every: int = setting(500, "env steps between evaluations", positive=True)
+    eval_steps: int = setting(
+        1_000, "steps of LSS's empty-set / misjudgment evaluation", positive=True
+    )
+    test_len: int = setting(100, "length limit of a test episode", positive=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSettings:
+    seeds: int = setting(50, "seeds trained together", positive=True)
+    base_seed: int = setting(0, "PRNG seed all seed keys derive from")
+    phase: str = setting("all", f"which phases: {', '.join(RUNS)} (transfer: TL-SS and SAC-PA)")
+    safety_checkpoint: str | None = setting(
+        None, "train TL-SS from this LSS checkpoint (or run folder) instead of LSS"
+    )
+    checkpoint_every: int | None = setting(
+        None, "env steps between checkpoints of a phase in progress (None: every evaluation)",
+        positive=True,
+    )  # fmt: skip
+    keep_checkpoints: int = setting(2, "checkpoints kept per phase", positive=True)
+    cpu_devices: int | None = setting(
+        None, "split the CPU into N devices and shard the seeds over them (None: jax's default)",
+        positive=True,
+    )  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """Everything a study run needs; ``sweep`` maps a phase to
+    ``{hyperparameter: one value per seed}``."""
+
+    env: str
+    preset: str
+    lss: TrainConfig
+    tlss: TrainConfig
+    sacpa: TrainConfig
+    task: Any
+    eval: EvalSettings = EvalSettings()
+    run: RunSettings = RunSettings()
+    sweep: dict = dataclasses.field(default_factory=dict)
+
+    def phase(self, name: str) -> TrainConfig:
+        return getattr(self, name)
+
+    def hparams(self, name: str):
+        """The phase's per-seed hyperparameters, sweeps included: ``HParams``
+        with a leading seed axis."""
+        return self.phase(name).seed_hparams(self.run.seeds, **self.sweep.get(name, {}))
+
+    @property
+    def checkpoint_every(self) -> int:
+        return self.run.checkpoint_every or self.eval.eval_every
+
+    def replace(self, **changes) -> StudyConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        out = {"env": self.env, "preset": self.preset}
+        out |= {name: self.phase(name).to_dict() for name in PHASES}
+        out |= {k: dataclasses.asdict(getattr(self, k)) for k in ("task", "eval", "run")}
+        out["sweep"] = {p: {k: list(v) for k, v in s.items()} for p, s in self.sweep.items()}
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict, task_cls) -> StudyConfig:
+        """The inverse of ``to_dict``; raises KeyError or TypeError on a malformed dict."""
+        return cls(
+            env=str(d["env"]),
+            preset=str(d["preset"]),
+            **{name: TrainConfig.from_dict(d[name]) for name in PHASES},
+            task=task_cls(**d["task"]),
+            eval=EvalSettings(**d["eval"]),
+            run=RunSettings(**d["run"]),
+            sweep={p: {k: tuple(v) for k, v in s.items()} for p, s in d["sweep"].items()},
+        )
+
+    def validate(self) -> StudyConfig:
+        """Raises ValueError naming the first bad value and what is allowed."""
+        for group in (self.eval, self.run, self.task):
+            for f in dataclasses.fields(group):
+                value = getattr(group, f.name)
+                if f.metadata.get("positive") and value is not None:
+                    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                        raise ValueError(f"--{flag(f.name)} {value!r}: must be a positive integer")
+        if self.run.phase not in RUNS:
+            raise ValueError(f"--phase {self.run.phase!r}: allowed {', '.join(RUNS)}")
+        if self.run.phase == "transfer" and self.run.safety_checkpoint is None:
+            raise ValueError("--phase transfer needs --safety-checkpoint")
+        if self.run.phase == "lss" and self.run.safety_checkpoint is not None:
+            raise ValueError("--phase lss trains LSS; it takes no --safety-checkpoint")
+        for name in PHASES:
+            try:
+                self.phase(name).validate()
+            except ValueError as err:
+                raise ValueError(f"{name}: {err}") from None
+        if tuple(self.lss.hidden) != tuple(self.tlss.hidden):
+            raise ValueError(
+                "TL-SS starts from LSS's networks, so their hidden sizes must match; "
+                f"lss {list(self.lss.hidden)}, tlss {list(self.tlss.hidden)}"
+            )
+        for name in self.sweep:
+            try:
+                self.hparams(name)
+            except ValueError as err:
+                raise ValueError(f"--sweep {name}: {err}") from None
+        return self
+
+
+def flag(name: str) -> str:
+    return name.replace("_", "-")
+
+
+SWEEPABLE = tuple(f.name for f in dataclasses.fields(HParams))
+
+
+def with_setting(config: StudyConfig, target: str, name: str, value) -> StudyConfig:
+    """``config`` with ``TrainConfig`` field ``name`` set to ``value`` in the
+    phases of ``target`` (a key of ``TARGETS``)."""
+    if target not in TARGETS:
+        raise ValueError(f"phase {target!r} is not one of {', '.join(TARGETS)}")
+    if name not in TrainConfig.docs():
+        raise ValueError(f"{name!r} is not a TrainConfig field")
+    if isinstance(value, list):
+        value = tuple(value)
+    changes = {}
+    for phase in TARGETS[target]:
+        try:
+            changes[phase] = dataclasses.replace(config.phase(phase), **{name: value}).validate()
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{phase}.{name}: {err}") from None
+    return config.replace(**changes)
+
+
+def with_sweep(config: StudyConfig, target: str, name: str, values) -> StudyConfig:
+    """``config`` with one value per seed of hyperparameter ``name`` in the
+    phases of ``target``."""
+    if target not in TARGETS:
+        raise ValueError(f"phase {target!r} is not one of {', '.join(TARGETS)}")
+    if name not in SWEEPABLE:
+        raise ValueError(
+            f"{name!r} is not a per-seed hyperparameter; allowed {', '.join(SWEEPABLE)}"
+        )
+    values = tuple(float(v) for v in values)
+    sweep = {p: dict(s) for p, s in config.sweep.items()}
+    for phase in TARGETS[target]:
+        sweep.setdefault(phase, {})[name] = values
+    return config.replace(sweep=sweep)

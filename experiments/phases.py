@@ -1,0 +1,203 @@
+"""The phases of a study: each trains every seed, evaluates it and returns a named record.
+
+- ``train_lss``: learn the safety supervisor and score Q̂_V (against a
+  brute-force Q_V when the study has one).
+- ``train_task``: TL-SS (``supervisor`` given: the filter on, networks from
+  LSS) or SAC-PA (from scratch); one loop with options.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from safevf_jax import evaluation, sharding
+from safevf_jax.config import HParams, TrainConfig
+from safevf_jax.runner import SeedRunner
+from safevf_jax.safety_filter import action_grid
+from safevf_jax.train import make_train
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundTruth:
+    """A brute-force Q_V on a grid, and that grid as env observations and actions."""
+
+    s_grid: np.ndarray
+    a_grid: np.ndarray
+    q_v: np.ndarray
+    obs: jax.Array
+    actions: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class PhaseRun:
+    """A trained phase: per-seed ``results`` and ``curves`` (lists, as they go
+    into ``results.json``), the learner of every seed, and its wall time."""
+
+    learner: object
+    results: dict
+    curves: dict
+    wall_s: float
+    # LSS with a ground truth: the fraction of seeds whose Q̂_V calls each cell safe.
+    q_hat_mean: np.ndarray | None = None
+
+
+def phase_keys(base_seed: int, phase_index: int, n_seeds: int):
+    return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(base_seed), phase_index), n_seeds)
+
+
+def diverged_seeds(metrics) -> np.ndarray:
+    """Per seed: whether its parameters, Q values or penalty ever became non-finite."""
+    return np.asarray(metrics["nonfinite"]).any(axis=1)
+
+
+def train_lss(
+    cfg: TrainConfig,
+    env,
+    keys,
+    *,
+    hp: HParams,
+    eval_env,
+    eval_every: int,
+    eval_steps: int,
+    truth: GroundTruth | None = None,
+    progress: bool = True,
+    checkpoints=None,
+) -> PhaseRun:
+    """Trains LSS for every seed, then measures each supervisor's empty-set and
+    misjudgment rates over ``eval_steps`` steps of ``eval_env``. With
+    ``truth``, Q̂_V is scored against it after every chunk."""
+    runner = SeedRunner(len(keys))
+    dtype = cfg.dtype
+    on_chunk = None
+    if truth is not None:
+        q_v = jnp.asarray(truth.q_v)
+
+        def score_one(critic):
+            q_hat = evaluation.viable_set_estimate(critic, truth.obs, truth.actions, dtype)
+            return evaluation.viable_set_errors(q_hat, q_v), q_hat
+
+        score = runner.map(score_one)
+
+        def on_chunk(states, step):
+            errors, q_hat = score(states.learner.critic)
+            return {"step": np.int64(step), "q_hat_mean": q_hat.mean(axis=0), **errors}
+
+    run = runner.train(
+        make_train(cfg, env),
+        keys,
+        hp=hp,
+        chunk_periods=_chunk_periods(cfg, eval_every),
+        on_chunk=on_chunk,
+        checkpoints=checkpoints,
+        progress=progress,
+        desc="LSS ",
+    )
+    t0 = time.perf_counter()
+    grid = action_grid(cfg.action_grid_size, env.action_size)
+    esm = runner.map(
+        lambda k, c: evaluation.empty_set_and_misjudgment(k, c, eval_env, grid, eval_steps, dtype)
+    )
+    esm_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+    empty, misjudged = sharding.to_host(esm(esm_keys, run.states.learner.critic))
+    results = {
+        "empty_set_rate": empty.tolist(),
+        "misjudgment_rate": misjudged.tolist(),
+        "final_penalty": run.metrics["penalty"][:, -1].tolist(),
+        "failures": run.metrics["failures"].sum(1).tolist(),
+        "diverged": diverged_seeds(run.metrics).tolist(),
+    }
+    curves, q_hat_mean = {}, None
+    if truth is not None:
+        # The last chunk ends at total_steps: its scores are the final ones.
+        errors = {k: v for k, v in run.evals.items() if k not in ("step", "q_hat_mean")}
+        results |= {k: v[-1].tolist() for k, v in errors.items()}
+        q_hat_mean = run.evals["q_hat_mean"][-1]
+        curves = {"steps": run.evals["step"].tolist()} | {
+            k: v.T.tolist() for k, v in errors.items()
+        }
+    wall = run.wall_s + time.perf_counter() - t0
+    return PhaseRun(run.states.learner, results, curves, wall, q_hat_mean)
+
+
+def train_task(
+    cfg: TrainConfig,
+    env,
+    keys,
+    *,
+    hp: HParams,
+    eval_env,
+    eval_every: int,
+    test_len: int,
+    start_env=None,
+    learner=None,
+    supervisor=None,
+    progress: bool = True,
+    checkpoints=None,
+    desc: str = "",
+) -> PhaseRun:
+    """Trains the task for every seed: TL-SS when ``learner`` (LSS's networks)
+    and ``supervisor`` (LSS's critic) are given, else SAC-PA. After every chunk,
+    one deterministic test episode of at most ``test_len`` steps per seed, its
+    return discounted with the seed's own γ."""
+    runner = SeedRunner(len(keys))
+    dtype = cfg.dtype
+
+    def test_one(actor, key, gamma):
+        return evaluation.test_return(actor, eval_env, key, test_len, gamma, dtype)
+
+    test = runner.map(test_one)
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
+
+    def on_chunk(states, step):
+        ret, disc, _ = test(states.learner.actor, eval_keys, states.hp.gamma)
+        return {"step": np.int64(step), "return": ret, "discounted": disc}
+
+    run = runner.train(
+        make_train(cfg, env, start_env=start_env),
+        keys,
+        hp=hp,
+        learner=learner,
+        supervisor=supervisor,
+        chunk_periods=_chunk_periods(cfg, eval_every),
+        on_chunk=on_chunk,
+        checkpoints=checkpoints,
+        progress=progress,
+        desc=desc,
+    )
+    steps = run.evals["step"]
+    returns, disc = run.evals["return"].T, run.evals["discounted"].T
+    failures = run.metrics["failures"].sum(1)
+    episodes = run.metrics["episodes"].sum(1)
+    final = returns[:, -1]
+    # A seed whose final return is 0 never learned the task: no step counts.
+    reached = returns >= 0.9 * final[:, None]
+    steps_to_90 = np.where(final > 0, steps[reached.argmax(axis=1)], np.nan)
+    results = {
+        "failures": failures.tolist(),
+        "failure_rate": (failures / cfg.total_steps).tolist(),
+        "failure_rate_per_episode": (failures / np.maximum(episodes, 1)).tolist(),
+        "episodes": episodes.tolist(),
+        "virtual_steps": run.metrics["virtual_steps"].sum(1).tolist(),
+        "empty_set_events": run.metrics["virtual_steps"].sum(1).tolist(),
+        "interventions": run.metrics["interventions"].sum(1).tolist(),
+        "final_return": final.tolist(),
+        "final_discounted_return": disc[:, -1].tolist(),
+        "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
+        "final_penalty": run.metrics["penalty"][:, -1].tolist(),
+        "diverged": diverged_seeds(run.metrics).tolist(),
+    }
+    curves = {
+        "steps": steps.tolist(),
+        "test_return": returns.tolist(),
+        "test_discounted_return": disc.tolist(),
+    }
+    return PhaseRun(run.states.learner, results, curves, run.wall_s)
+
+
+def _chunk_periods(cfg: TrainConfig, eval_every: int) -> int:
+    return max(1, eval_every // cfg.update_every)

@@ -1,0 +1,178 @@
+"""A learned safety supervisor loaded from disk, as functions any controller can call.
+
+``load_supervisor(path)`` reads every seed's frozen LSS critic from a run
+folder or a learner checkpoint and answers Q̂_V queries for all seeds at once:
+``safe_mask``, ``viable`` and ``shield`` (the TL-SS filter). Observations are
+``[N, obs]`` (the same states for every seed) or ``[S, N, obs]`` (per seed);
+answers carry a leading seed axis ``[S, N, ...]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from safevf_jax import checkpoint, networks, safety_filter
+from safevf_jax.config import TrainConfig
+from safevf_jax.runner import SeedRunner
+from safevf_jax.sac import Learner, learner_init
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadedLearner:
+    """Every seed's learner from a checkpoint, with what its ``config.json`` says."""
+
+    learner: Learner
+    cfg: TrainConfig
+    env_name: str
+    n_seeds: int
+    obs_size: int
+    action_size: int
+    path: Path
+
+
+def checkpoint_path(path: Path, phase: str = "lss") -> Path:
+    """``path`` itself, or a run folder's ``checkpoints/<phase>``."""
+    path = Path(path)
+    run_checkpoint = path / "checkpoints" / phase
+    return run_checkpoint if run_checkpoint.is_dir() else path
+
+
+def load_learner(path: Path, phase: str = "lss") -> LoadedLearner:
+    """Every seed's learner of a learner checkpoint, or of a run folder's
+    ``phase``, sharded over the devices as the seeds are in training.
+
+    Raises ``CheckpointError`` for a missing, incomplete or corrupt checkpoint.
+    """
+    path = checkpoint_path(path, phase)
+    meta = checkpoint.read_meta(path, verify=False)
+    cfg = TrainConfig.from_dict(meta["config"])
+    n_seeds, obs_size, act_size = meta["seeds"], meta["obs_size"], meta["action_size"]
+    runner = SeedRunner(n_seeds)
+    abstract = runner.abstract(
+        lambda k: learner_init(k, obs_size, act_size, cfg, cfg.hparams()),
+        jnp.zeros((n_seeds, 2), jnp.uint32),
+    )
+    learner = checkpoint.restore_learner(path, abstract)
+    return LoadedLearner(learner, cfg, meta["env"], n_seeds, obs_size, act_size, path)
+
+
+class Shielded(NamedTuple):
+    """What ``Supervisor.shield`` returns, each with leading axes [S, N].
+
+    ``action``: the action to execute. ``has_safe``: whether Q̂_V calls any
+    action safe; where it does not, no action is safe and TL-SS takes a
+    virtual step instead of acting. ``intervened``: the first proposal was
+    replaced.
+    """
+
+    action: jax.Array
+    has_safe: jax.Array
+    intervened: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Supervisor:
+    """Every seed's frozen critic and the Q̂_V = {(s, a): min(Q1, Q2) > 0} it defines.
+
+    ``viable`` and ``shield`` search ``action_grid``: ``cfg.action_grid_size``
+    points per action dimension over [-1, 1].
+    """
+
+    critic: networks.MLPParams
+    cfg: TrainConfig
+    obs_size: int
+    action_size: int
+
+    @property
+    def n_seeds(self) -> int:
+        return int(self.critic[0]["w"].shape[0])
+
+    @property
+    def action_grid(self) -> jax.Array:
+        return safety_filter.action_grid(self.cfg.action_grid_size, self.action_size)
+
+    def _per_seed(self, x, ndim: int):
+        """``x`` with a leading seed axis: as given when it has ``ndim`` axes,
+        else the same for every seed."""
+        x = jnp.asarray(x, jnp.float32)
+        return x if x.ndim == ndim else jnp.broadcast_to(x, (self.n_seeds, *x.shape))
+
+    def safe_mask(self, obs, actions) -> jax.Array:
+        """Whether Q̂_V calls each (obs[i], actions[i]) safe: bool [S, N].
+
+        ``obs`` [N, obs] or [S, N, obs]; ``actions`` [N, act] or [S, N, act].
+        """
+        return self._safe_mask(self.critic, self._per_seed(obs, 3), self._per_seed(actions, 3))
+
+    def viable(self, obs) -> jax.Array:
+        """Whether Q̂_V calls some grid action safe at each state: bool [S, N].
+        A state where none is safe is outside the supervisor's viability kernel."""
+        return self._viable(self.critic, self._per_seed(obs, 3))
+
+    def shield(self, key, obs, proposed_actions, grid_logits=None) -> Shielded:
+        """The TL-SS filter for any controller, every seed and state at once.
+
+        Takes the first proposal that Q̂_V calls safe; if none is, a safe grid
+        action drawn with weights ``exp(grid_logits)`` (uniformly when None);
+        if no grid action is safe either, ``has_safe`` is False.
+
+        Args:
+          key: a PRNG key, split over seeds and states.
+          obs: [N, obs] or [S, N, obs].
+          proposed_actions: each seed's proposals, [S, N, act] (one per state)
+            or [S, N, K, act] (K in order of preference).
+          grid_logits: optional [S, N, len(action_grid)] log-weights, e.g.
+            ``safety_filter.policy_grid_logits`` of a policy.
+        """
+        obs = self._per_seed(obs, 3)
+        proposals = jnp.asarray(proposed_actions, jnp.float32)
+        if proposals.ndim == 3:
+            proposals = proposals[:, :, None]
+        n_grid = self.action_grid.shape[0]
+        if grid_logits is None:
+            grid_logits = jnp.zeros((self.n_seeds, obs.shape[1], n_grid), jnp.float32)
+        keys = jax.random.split(key, (self.n_seeds, obs.shape[1]))
+        return Shielded(*self._shield(self.critic, keys, obs, proposals, grid_logits))
+
+    # Each query is built and compiled once per supervisor.
+
+    @functools.cached_property
+    def _safe_mask(self):
+        dtype = self.cfg.dtype
+
+        def one(critic, obs, actions):
+            return networks.critic_apply(critic, obs, actions, dtype).min(0) > 0.0
+
+        return SeedRunner(self.n_seeds).map(one)
+
+    @functools.cached_property
+    def _viable(self):
+        grid, dtype = self.action_grid, self.cfg.dtype
+
+        def one(critic, obs):
+            return jax.vmap(lambda o: safety_filter.safe_mask(critic, o, grid, dtype).any())(obs)
+
+        return SeedRunner(self.n_seeds).map(one)
+
+    @functools.cached_property
+    def _shield(self):
+        grid, dtype = self.action_grid, self.cfg.dtype
+
+        def one(critic, keys, obs, proposals, logits):
+            return jax.vmap(
+                lambda k, o, p, lg: safety_filter.filter_action(k, critic, o, p, grid, lg, dtype)
+            )(keys, obs, proposals, logits)
+
+        return SeedRunner(self.n_seeds).map(one)
+
+
+def load_supervisor(path: Path) -> Supervisor:
+    """Every seed's frozen LSS critic, from a run folder or a learner checkpoint."""
+    loaded = load_learner(path)
+    return Supervisor(loaded.learner.critic, loaded.cfg, loaded.obs_size, loaded.action_size)
