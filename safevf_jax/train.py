@@ -42,6 +42,8 @@ class StartPool:
 
 @struct.dataclass
 class TrainState:
+    """One seed's whole run: the scan's carry, and what a chunk checkpoint holds."""
+
     learner: sac.Learner
     # The frozen critic whose Q̂_V filters actions; None without a supervisor.
     supervisor: networks.MLPParams | None
@@ -55,6 +57,8 @@ class TrainState:
 
 
 class Trainer(NamedTuple):
+    """``make_train``'s pure functions of one seed (see the module docstring)."""
+
     cfg: TrainConfig
     init: Callable[..., TrainState]
     run_chunk: Callable[[TrainState, jax.Array], tuple[TrainState, dict]]
@@ -80,6 +84,9 @@ def _all_finite(tree):
 
 
 def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
+    """The training run of ``cfg`` on ``env`` (a Brax env that flags failure in
+    ``state.info["failed"]`` and has ``failure_obs``), as pure functions of one
+    seed; raises ValueError for a config that ``cfg.validate`` refuses."""
     cfg.validate()
     n_envs = cfg.num_envs
     obs_size, act_size = env.observation_size, env.action_size

@@ -257,3 +257,17 @@ def test_filter_without_a_supervisor_is_refused():
     cfg = TrainConfig(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
     with pytest.raises(ValueError, match="need a supervisor"):
         make_train(cfg, Hovership()).init(jax.random.PRNGKey(0))
+
+
+@pytest.mark.parametrize("auto_alpha", [False, True])
+def test_alpha_moves_towards_its_target_entropy_only_with_auto_alpha(auto_alpha):
+    # A target entropy far above what a tanh-Gaussian reaches: α's loss pushes it up.
+    cfg = TrainConfig(
+        total_steps=600, start_steps=0, alpha=0.2, auto_alpha=auto_alpha, target_entropy=5.0, **TINY
+    )
+    _, metrics = jax.jit(make_train(cfg, OneStepEnv()).train)(jax.random.PRNGKey(2))
+    alpha = np.asarray(metrics["alpha"])
+    if auto_alpha:
+        assert alpha[-1] > 0.2 and np.all(np.diff(alpha) >= 0)
+    else:
+        np.testing.assert_allclose(alpha, 0.2, rtol=1e-6)

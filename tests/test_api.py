@@ -1,0 +1,131 @@
+"""The public API: every exported name is documented and does what it says."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from probe_envs import linear_supervisor
+
+import safevf_jax as sv
+from envs.hovership import Hovership
+from safevf_jax import networks
+
+TINY = dict(total_steps=200, update_after=100, hidden=(8, 8), batch_size=16)
+
+
+def test_every_public_name_has_a_docstring():
+    assert sv.__all__
+    for name in sv.__all__:
+        doc = getattr(sv, name).__doc__
+        assert doc and doc.strip(), name
+
+
+@pytest.fixture(scope="module")
+def tiny_run():
+    cfg = sv.TrainConfig(**TINY)
+    run = sv.SeedRunner(3).train(
+        sv.make_train(cfg, Hovership(random_start=True)),
+        jax.random.split(jax.random.PRNGKey(0), 3),
+        chunk_periods=2,
+        progress=False,
+        on_chunk=lambda states, step: {"step": np.int64(step), "p": states.learner.penalty.value},
+    )
+    return cfg, run
+
+
+def test_seed_runner_trains_every_seed_and_stacks_metrics(tiny_run):
+    cfg, run = tiny_run
+    n_periods = cfg.total_steps // cfg.update_every
+    assert run.metrics["penalty"].shape == (3, n_periods)
+    assert run.metrics["failures"].shape == (3, n_periods)
+    # on_chunk ran after each chunk of 2 periods: its outputs stack one row per chunk.
+    np.testing.assert_array_equal(run.evals["step"], [100, 200])
+    assert run.evals["p"].shape == (2, 3)
+    np.testing.assert_array_equal(run.evals["p"][-1], run.metrics["penalty"][:, -1])
+    w = np.asarray(run.states.learner.actor[0]["w"])
+    assert not np.allclose(w[0], w[1]) and run.wall_s > 0
+
+
+def test_seed_runner_map_matches_one_call_per_seed():
+    runner = sv.SeedRunner(4)
+    x = jnp.arange(8.0).reshape(4, 2)
+    out = runner.map(lambda a, b: a * b + a.sum(), in_axes=(0, None))(x, jnp.float32(3.0))
+    for i in range(4):
+        np.testing.assert_allclose(out[i], x[i] * 3.0 + x[i].sum())
+    abstract = runner.abstract(lambda a: {"y": a[:1]}, x)
+    assert abstract["y"].shape == (4, 1) and abstract["y"].sharding == runner.sharding
+
+
+def test_save_then_load_learner_round_trips(tiny_run, tmp_path):
+    cfg, run = tiny_run
+    sv.save_learner(tmp_path / "lss", run.states.learner, cfg=cfg, env_name="hovership")
+    loaded = sv.load_learner(tmp_path / "lss")
+    assert (loaded.env_name, loaded.n_seeds, loaded.obs_size, loaded.action_size) == (
+        "hovership", 3, 1, 1,
+    )  # fmt: skip
+    assert loaded.cfg == cfg
+    for a, b in zip(
+        jax.tree.leaves(run.states.learner), jax.tree.leaves(loaded.learner), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(sv.CheckpointError, match="does not exist"):
+        sv.load_learner(tmp_path / "nothing")
+
+
+def test_loaded_supervisor_answers_as_its_critic(tiny_run, tmp_path):
+    cfg, run = tiny_run
+    sv.save_learner(tmp_path / "lss", run.states.learner, cfg=cfg, env_name="hovership")
+    supervisor = sv.load_supervisor(tmp_path / "lss")
+    assert supervisor.n_seeds == 3
+    obs = jnp.linspace(0.0, 2.0, 7)[:, None]
+    actions = jnp.linspace(-1.0, 1.0, 7)[:, None]
+    mask = np.asarray(supervisor.safe_mask(obs, actions))
+    viable = np.asarray(supervisor.viable(obs))
+    assert mask.shape == viable.shape == (3, 7)
+    grid = supervisor.action_grid
+    for i in range(3):
+        critic = jax.tree.map(lambda x, i=i: x[i], run.states.learner.critic)
+        q = networks.critic_apply(critic, obs, actions).min(0)
+        np.testing.assert_array_equal(mask[i], np.asarray(q > 0))
+        for j in range(7):
+            q_grid = networks.critic_apply(critic, jnp.broadcast_to(obs[j], grid.shape), grid)
+            assert viable[i, j] == bool((q_grid.min(0) > 0).any())
+
+
+def linear(offsets):
+    """One supervisor seed per offset, each with min(Q1, Q2)(s, a) = a + offset."""
+    seeds = [linear_supervisor(o) for o in offsets]
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *seeds)
+
+
+def test_shield_keeps_safe_proposals_and_replaces_unsafe_ones():
+    # Seed 0 calls a > 0 safe; seed 1 nothing.
+    sup = sv.Supervisor(linear([0.0, -5.0]), sv.TrainConfig(action_grid_size=21), 1, 1)
+    obs = jnp.zeros((3, 1))
+    proposed = jnp.array([[[0.4], [-0.5], [-0.9]]] * 2)  # [seed, state, action]
+    out = sup.shield(jax.random.PRNGKey(0), obs, proposed)
+    assert out.action.shape == (2, 3, 1) and out.has_safe.shape == (2, 3)
+    assert float(out.action[0, 0, 0]) == pytest.approx(0.4) and not bool(out.intervened[0, 0])
+    # An unsafe proposal becomes a safe grid action.
+    assert bool(out.intervened[0, 1]) and float(out.action[0, 1, 0]) > 0
+    assert bool(out.has_safe[0].all()) and not bool(out.has_safe[1].any())
+    np.testing.assert_array_equal(sup.viable(obs), [[True] * 3, [False] * 3])
+    # K proposals per state: the first safe one is taken.
+    several = jnp.array([[[[-0.2], [0.7], [0.3]]] * 3] * 2)
+    np.testing.assert_allclose(sup.shield(jax.random.PRNGKey(1), obs, several).action[0], 0.7)
+
+
+def test_policy_acts_for_every_seed(tiny_run):
+    _, run = tiny_run
+    obs = jnp.linspace(0.0, 2.0, 5)[:, None]
+    act = sv.policy(run.states.learner)
+    actions = np.asarray(act(obs))
+    assert actions.shape == (3, 5, 1)
+    for i in range(3):
+        actor = jax.tree.map(lambda x, i=i: x[i], run.states.learner.actor)
+        np.testing.assert_allclose(actions[i], networks.actor_deterministic(actor, obs), rtol=1e-6)
+    sample = sv.policy(run.states.learner, deterministic=False)
+    a1, a2 = sample(obs, jax.random.PRNGKey(1)), sample(obs, jax.random.PRNGKey(2))
+    assert a1.shape == (3, 5, 1) and not np.allclose(a1, a2) and np.abs(a1).max() <= 1
+    with pytest.raises(ValueError, match="needs a key"):
+        sample(obs)

@@ -1,0 +1,95 @@
+"""The study config: one source of truth for --help, --print-config, --set,
+--sweep and --resume."""
+
+import dataclasses
+import json
+
+import jax
+import pytest
+from test_cartpole_study import TINY
+
+from envs.cartpole import CartPole
+from experiments import cartpole, hovership
+from experiments.config import StudyConfig
+from safevf_jax import evaluation, load_learner
+from safevf_jax.config import TrainConfig
+
+
+def test_help_lists_every_train_config_field_with_its_value_and_meaning(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        hovership.main(["--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    for name, doc in TrainConfig.docs().items():
+        line = next(line for line in text.splitlines() if line.strip().startswith(name + " "))
+        assert doc in line, name
+        lss, tlss, sacpa = (
+            str(getattr(hovership.PAPER.phase(p), name)) for p in ("lss", "tlss", "sacpa")
+        )
+        assert line.split()[1:4] == [lss, tlss, sacpa] or name == "hidden", line
+    for flag in ("--seeds", "--base-seed", "--goal", "--eval-every", "--lss-fixed-start"):
+        assert flag in text
+
+
+def test_print_config_is_the_resolved_config_as_json(capsys, tmp_path):
+    argv = [
+        "--preset", "smoke", "--seeds", "3", "--goal", "1.5", "--set", "task.alpha=0.3",
+        "--set", "lss.hidden=[32,32]", "--set", "tlss.hidden=[32,32]",
+        "--sweep", "lss.lr=1e-3,2e-3,3e-3", "--print-config", "--out", str(tmp_path),
+    ]  # fmt: skip
+    assert hovership.main(argv) == 0
+    printed = json.loads(capsys.readouterr().out)
+    config = StudyConfig.from_dict(printed, hovership.HovershipTask)
+    assert config.to_dict() == printed
+    assert config.preset == "smoke" and config.run.seeds == 3 and config.task.goal == 1.5
+    assert config.tlss.alpha == config.sacpa.alpha == 0.3 and config.lss.alpha == 1.5
+    assert config.lss.hidden == (32, 32) and config.sacpa.hidden == (64, 64)
+    assert config.sweep == {"lss": {"lr": (1e-3, 2e-3, 3e-3)}}
+    assert dataclasses.replace(config, sweep={}) != config
+    # The rest is the smoke preset's, and no run folder was made.
+    assert config.tlss.total_steps == hovership.SMOKE.tlss.total_steps
+    assert not any(tmp_path.iterdir())
+
+
+def test_removed_flags_are_refused(capsys):
+    assert hovership.main(["--lss-lr", "1e-3"]) == 2
+    assert "unrecognized arguments: --lss-lr" in capsys.readouterr().err
+
+
+def test_each_seed_discounts_its_test_return_with_its_own_gamma(tmp_path):
+    argv = TINY + ["--sweep", "task.gamma=0.9,0.5", "--out", str(tmp_path)]
+    assert cartpole.main(argv) == 0
+    (run_dir,) = tmp_path.iterdir()
+    results = json.loads((run_dir / "results.json").read_text())
+    env = CartPole(init_std=0.0, task_reward=True)
+    for phase in ("tlss", "sacpa"):
+        actors = load_learner(run_dir, phase=phase).learner.actor
+        for seed, gamma in enumerate((0.9, 0.5)):
+            actor = jax.tree.map(lambda x, s=seed: x[s], actors)
+            # The cart-pole task starts at rest, so the test episode ignores its key.
+            ret, disc, _ = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, gamma)
+            assert results[phase]["final_return"][seed] == pytest.approx(float(ret), rel=1e-5)
+            recorded = results[phase]["final_discounted_return"][seed]
+            assert recorded == pytest.approx(float(disc), rel=1e-5)
+            # The phase's own, un-swept γ of 0.99 gives another return.
+            _, unswept, _ = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, 0.99)
+            assert recorded != pytest.approx(float(unswept), rel=1e-3)
+    assert results["config"]["sweep"]["tlss"] == {"gamma": [0.9, 0.5]}
+
+
+@pytest.mark.slow
+def test_the_smoke_presets_write_every_output(tmp_path):
+    for module, files in (
+        (hovership, ("reward.png", "viable_set.png", "viable_set_error.png")),
+        (cartpole, ("reward.png",)),
+    ):
+        out = tmp_path / module.ENV_NAME
+        assert module.main(["--preset", "smoke", "--no-progress", "--out", str(out)]) == 0
+        (run_dir,) = out.iterdir()
+        results = json.loads((run_dir / "results.json").read_text())
+        assert results["complete"] and len(results["tlss"]["failures"]) == 4
+        for name in ("results.json", "table.md", "study.json", *files):
+            assert (run_dir / name).is_file(), name
+        for phase in ("lss", "tlss", "sacpa"):
+            assert (run_dir / "checkpoints" / phase / "config.json").is_file()
+        assert sum(results["tlss"]["failures"]) < sum(results["sacpa"]["failures"])
