@@ -7,6 +7,8 @@ the height ``h`` in [0, 2]; the action is a thrust. Touching the ground
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -179,12 +181,20 @@ def _viable_set(params: HovershipParams):
     return viability.compute_viable_set(grid_step(params), [s_grid], [a_grid])
 
 
-def ground_truth(params: HovershipParams | None = None):
-    """The brute-force hovership viable set on vibly's grid, one jitted program.
+@dataclasses.dataclass(frozen=True)
+class ViableSet:
+    """A brute-force viable set on a grid, as numpy arrays: ``q_v[201, 161]``
+    over ``s_grid[201]`` heights and ``a_grid[161]`` thrusts (not env actions),
+    and the viability kernel ``s_v[201]``."""
 
-    Returns ``(s_grid[201], a_grid[161], Q_V[201, 161], S_V[201])`` as numpy
-    arrays; ``a_grid`` holds thrusts, not env actions.
-    """
+    s_grid: np.ndarray
+    a_grid: np.ndarray
+    q_v: np.ndarray
+    s_v: np.ndarray
+
+
+def ground_truth(params: HovershipParams | None = None) -> ViableSet:
+    """The brute-force hovership viable set on vibly's grid, one jitted program."""
     s_grid, a_grid = ground_truth_grids()
     q_v, s_v = _viable_set(params or HovershipParams())
-    return s_grid, a_grid, np.asarray(q_v), np.asarray(s_v)
+    return ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))

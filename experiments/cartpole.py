@@ -13,10 +13,14 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 from envs.cartpole import CartPole
 from experiments import cli, study
 from experiments.config import EvalSettings, RunSettings, StudyConfig
-from safevf_jax.config import TrainConfig
+from safevf_jax import Supervisor, TrainConfig
 
 ENV_NAME = "cartpole"
 
@@ -79,6 +83,34 @@ SMOKE = _shrunk(
 )
 
 
+# Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
+# (ẋ = 0) at these cart positions.
+SLICE_X = (0.0, 1.5)
+SLICE_THETA = np.linspace(-1.2, 1.2, 61, dtype=np.float32)
+SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 61, dtype=np.float32)
+
+
+def viable_slices(critic, config: StudyConfig) -> dict:
+    """The fraction of seeds whose Q̂_V calls some action safe at each (θ, θ̇)
+    of each slice: ``slices`` [len(SLICE_X), θ, θ̇], with the grids."""
+    env = CartPole()
+    supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
+    theta, theta_dot = np.meshgrid(SLICE_THETA, SLICE_THETA_DOT, indexing="ij")
+    slices = []
+    for x in SLICE_X:
+        physics = np.stack([np.full_like(theta, x), np.zeros_like(theta), theta, theta_dot], -1)
+        obs = jax.vmap(env.observe)(jnp.asarray(physics.reshape(-1, 4)))
+        viable = np.asarray(supervisor.viable(obs)).mean(axis=0)
+        slices.append(viable.reshape(theta.shape))
+    return {
+        "slices": np.stack(slices),
+        "slice_x": np.asarray(SLICE_X),
+        "slice_theta": SLICE_THETA,
+        "slice_theta_dot": SLICE_THETA_DOT,
+        "theta_limit": np.float32(env.params.theta_limit),
+    }
+
+
 def make_envs(config: StudyConfig) -> study.StudyEnvs:
     task_env = CartPole(init_std=0.0, task_reward=True)
     return study.StudyEnvs(safety=CartPole(), lss_eval=CartPole(), task=task_env, start=task_env)
@@ -91,6 +123,7 @@ SPEC = study.StudySpec(
     task_cls=CartPoleTask,
     make_envs=make_envs,
     reward_title=lambda config: "cart-pole, move to x = 1.5 with the pole up",
+    lss_arrays=viable_slices,
 )
 
 

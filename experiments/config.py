@@ -53,6 +53,9 @@ class RunSettings:
         positive=True,
     )  # fmt: skip
     keep_checkpoints: int = setting(2, "checkpoints kept per phase", positive=True)
+    tensorboard: bool = setting(
+        True, "write TensorBoard events under RUN_DIR/tb/ after every chunk"
+    )
     cpu_devices: int | None = setting(
         None, "split the CPU into N devices and shard the seeds over them (None: jax's default)",
         positive=True,

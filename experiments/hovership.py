@@ -92,10 +92,10 @@ def make_envs(config: StudyConfig) -> study.StudyEnvs:
 
 def ground_truth() -> GroundTruth:
     """vibly's brute-force Q_V, with its grid as env observations and actions."""
-    s_grid, a_grid, q_v, _ = hovership.ground_truth()
-    obs = jnp.asarray(s_grid)[:, None]
-    actions = hovership.action_from_thrust(jnp.asarray(a_grid), HovershipParams())[:, None]
-    return GroundTruth(s_grid, a_grid, q_v, obs, actions)
+    truth = hovership.ground_truth()
+    obs = jnp.asarray(truth.s_grid)[:, None]
+    actions = hovership.action_from_thrust(jnp.asarray(truth.a_grid), HovershipParams())[:, None]
+    return GroundTruth(truth.s_grid, truth.a_grid, truth.q_v, obs, actions)
 
 
 SPEC = study.StudySpec(
@@ -106,6 +106,7 @@ SPEC = study.StudySpec(
     make_envs=make_envs,
     reward_title=lambda config: f"hovership, goal h = {config.task.goal}",
     ground_truth=ground_truth,
+    task_has_goal=True,
 )
 
 

@@ -33,17 +33,32 @@ class GroundTruth:
     actions: jax.Array
 
 
+# The per-period metrics kept for metrics.npz and the live log, each [seed, period].
+PERIOD_METRICS = (
+    "penalty", "q_loss", "violation", "alpha",
+    "failures", "virtual_steps", "interventions", "episodes",
+)  # fmt: skip
+
+
 @dataclasses.dataclass(frozen=True)
 class PhaseRun:
     """A trained phase: per-seed ``results`` and ``curves`` (lists, as they go
-    into ``results.json``), the learner of every seed, and its wall time."""
+    into ``results.json``), the learner of every seed, its wall time, and
+    ``arrays`` for ``metrics.npz``: ``PERIOD_METRICS`` [seed, period] with
+    ``env_steps`` [period], the evaluations [seed, evaluation] with
+    ``eval_steps`` [evaluation], and what the phase adds (LSS: Q̂_V maps)."""
 
     learner: object
     results: dict
     curves: dict
     wall_s: float
-    # LSS with a ground truth: the fraction of seeds whose Q̂_V calls each cell safe.
-    q_hat_mean: np.ndarray | None = None
+    arrays: dict
+
+
+def _period_arrays(cfg: TrainConfig, metrics: dict) -> dict:
+    n_periods = metrics["penalty"].shape[1]
+    env_steps = (np.arange(n_periods) + 1) * cfg.update_every
+    return {"env_steps": env_steps} | {k: metrics[k] for k in PERIOD_METRICS}
 
 
 def phase_keys(base_seed: int, phase_index: int, n_seeds: int):
@@ -67,6 +82,7 @@ def train_lss(
     truth: GroundTruth | None = None,
     progress: bool = True,
     checkpoints=None,
+    on_log=None,
 ) -> PhaseRun:
     """Trains LSS for every seed, then measures each supervisor's empty-set and
     misjudgment rates over ``eval_steps`` steps of ``eval_env``. With
@@ -93,6 +109,7 @@ def train_lss(
         hp=hp,
         chunk_periods=_chunk_periods(cfg, eval_every),
         on_chunk=on_chunk,
+        on_log=on_log,
         checkpoints=checkpoints,
         progress=progress,
         desc="LSS ",
@@ -103,25 +120,27 @@ def train_lss(
         lambda k, c: evaluation.empty_set_and_misjudgment(k, c, eval_env, grid, eval_steps, dtype)
     )
     esm_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-    empty, misjudged = sharding.to_host(esm(esm_keys, run.states.learner.critic))
+    rates = sharding.to_host(esm(esm_keys, run.states.learner.critic))
     results = {
-        "empty_set_rate": empty.tolist(),
-        "misjudgment_rate": misjudged.tolist(),
+        "empty_set_rate": rates.empty_set.tolist(),
+        "misjudgment_rate": rates.misjudgment.tolist(),
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         "failures": run.metrics["failures"].sum(1).tolist(),
         "diverged": diverged_seeds(run.metrics).tolist(),
     }
-    curves, q_hat_mean = {}, None
+    curves, arrays = {}, _period_arrays(cfg, run.metrics)
     if truth is not None:
         # The last chunk ends at total_steps: its scores are the final ones.
         errors = {k: v for k, v in run.evals.items() if k not in ("step", "q_hat_mean")}
         results |= {k: v[-1].tolist() for k, v in errors.items()}
-        q_hat_mean = run.evals["q_hat_mean"][-1]
         curves = {"steps": run.evals["step"].tolist()} | {
             k: v.T.tolist() for k, v in errors.items()
         }
+        arrays |= {"eval_steps": run.evals["step"]} | {k: v.T for k, v in errors.items()}
+        arrays |= {"q_hat_mean": run.evals["q_hat_mean"][-1], "q_v": truth.q_v}
+        arrays |= {"s_grid": truth.s_grid, "a_grid": truth.a_grid}
     wall = run.wall_s + time.perf_counter() - t0
-    return PhaseRun(run.states.learner, results, curves, wall, q_hat_mean)
+    return PhaseRun(run.states.learner, results, curves, wall, arrays)
 
 
 def train_task(
@@ -138,6 +157,7 @@ def train_task(
     supervisor=None,
     progress: bool = True,
     checkpoints=None,
+    on_log=None,
     desc: str = "",
 ) -> PhaseRun:
     """Trains the task for every seed: TL-SS when ``learner`` (LSS's networks)
@@ -154,8 +174,8 @@ def train_task(
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
 
     def on_chunk(states, step):
-        ret, disc, _ = test(states.learner.actor, eval_keys, states.hp.gamma)
-        return {"step": np.int64(step), "return": ret, "discounted": disc}
+        episode = test(states.learner.actor, eval_keys, states.hp.gamma)
+        return {"step": np.int64(step)} | episode._asdict()
 
     run = runner.train(
         make_train(cfg, env, start_env=start_env),
@@ -165,12 +185,14 @@ def train_task(
         supervisor=supervisor,
         chunk_periods=_chunk_periods(cfg, eval_every),
         on_chunk=on_chunk,
+        on_log=on_log,
         checkpoints=checkpoints,
         progress=progress,
         desc=desc,
     )
     steps = run.evals["step"]
-    returns, disc = run.evals["return"].T, run.evals["discounted"].T
+    returns, disc = run.evals["ret"].T, run.evals["discounted"].T
+    test_failed, test_goal = run.evals["failed"].T, run.evals["reached_goal"].T
     failures = run.metrics["failures"].sum(1)
     episodes = run.metrics["episodes"].sum(1)
     final = returns[:, -1]
@@ -187,16 +209,21 @@ def train_task(
         "interventions": run.metrics["interventions"].sum(1).tolist(),
         "final_return": final.tolist(),
         "final_discounted_return": disc[:, -1].tolist(),
+        "final_reached_goal": test_goal[:, -1].tolist(),
+        "test_failures": test_failed.sum(1).tolist(),
         "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         "diverged": diverged_seeds(run.metrics).tolist(),
     }
-    curves = {
-        "steps": steps.tolist(),
-        "test_return": returns.tolist(),
-        "test_discounted_return": disc.tolist(),
+    tests = {
+        "test_return": returns,
+        "test_discounted_return": disc,
+        "test_reached_goal": test_goal,
+        "test_failed": test_failed,
     }
-    return PhaseRun(run.states.learner, results, curves, run.wall_s)
+    curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
+    arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
+    return PhaseRun(run.states.learner, results, curves, run.wall_s, arrays)
 
 
 def _chunk_periods(cfg: TrainConfig, eval_every: int) -> int:

@@ -1,4 +1,9 @@
-"""The study's report: Tables 5.3 / 5.4 from the per-seed results, and the seeds left out."""
+"""The study's report: Tables 5.3 / 5.4 and the per-seed figures behind them.
+
+Every figure is a mean over seeds with a 95 % bootstrap interval; counts of
+seeds are whole numbers; every rate names its unit. Seeds that diverged are
+left out. Under ``--sweep``, each sweep value gets its own rows.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +11,39 @@ import numpy as np
 
 from experiments.config import PHASE_LABELS
 
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+def finite(values) -> np.ndarray:
+    v = np.asarray([np.nan if x is None else x for x in values], float)
+    return v[np.isfinite(v)]
+
+
+def mean_ci(values, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float, float] | None:
+    """The mean over seeds and its 95 % percentile-bootstrap interval, leaving
+    out seeds without a value (None, NaN); None when no seed has one. The
+    resampling is seeded, so a table is the same each time it is made."""
+    v = finite(values)
+    if not v.size:
+        return None
+    rng = np.random.default_rng(0)
+    means = v[rng.integers(0, v.size, (resamples, v.size))].mean(axis=1)
+    low, high = np.percentile(means, (2.5, 97.5))
+    return float(v.mean()), float(low), float(high)
+
 
 def mean_std(values) -> str:
     """Mean ± std over seeds, leaving out seeds without a value (None, NaN)."""
-    v = np.asarray([np.nan if x is None else x for x in values], float)
-    v = v[np.isfinite(v)]
+    v = finite(values)
     return f"{v.mean():.4f} ± {v.std():.4f}" if v.size else "n/a"
+
+
+def fmt_ci(values, digits: int = 4) -> str:
+    stats = mean_ci(values)
+    if stats is None:
+        return "n/a"
+    mean, low, high = stats
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def excluded_seeds(results: dict) -> dict:
@@ -31,46 +63,109 @@ def excluded_seeds(results: dict) -> dict:
     return {k: sorted(v) for k, v in out.items()}
 
 
-def table(results: dict) -> str:
-    """Tables 5.3 / 5.4: failure rates of TL-SS and SAC-PA, LSS's Q̂_V metrics,
-    mean ± std over the seeds that did not diverge."""
+def seed_groups(config: dict, phase: str) -> list[tuple[str, list[int]]]:
+    """The seeds of ``phase`` split by their sweep values (TL-SS also by its
+    supervisor's, LSS's): ``[(label, seeds)]``; one unlabelled group without a sweep."""
+    sweep = config["sweep"]
+    swept = dict(sweep.get(phase, {}))
+    if phase == "tlss":
+        swept |= {f"lss.{k}": v for k, v in sweep.get("lss", {}).items()}
+    n = config["run"]["seeds"]
+    labels = [", ".join(f"{k}={v[i]:g}" for k, v in sorted(swept.items())) for i in range(n)]
+    return [(lab, [i for i in range(n) if labels[i] == lab]) for lab in dict.fromkeys(labels)]
+
+
+def _columns(results: dict, phases) -> list[tuple[str, str, list[int]]]:
+    """(phase, label, kept seeds) for each phase in ``results`` and sweep group."""
     excluded = excluded_seeds(results)
+    out = []
+    for phase in phases:
+        if phase not in results:
+            continue
+        for group, seeds in seed_groups(results["config"], phase):
+            label = PHASE_LABELS[phase] + (f" ({group})" if group else "")
+            out.append((phase, label, [i for i in seeds if i not in excluded[phase]]))
+    return out
 
-    def stat(key, name):
-        values = list(results[key][name])
-        for i in excluded[key]:
-            values[i] = None
-        return mean_std(values)
 
+def _values(results, phase, name, seeds):
+    return [results[phase][name][i] for i in seeds]
+
+
+def main_table(results: dict) -> list[str]:
+    """Tables 5.3 / 5.4: the failure rates of TL-SS and SAC-PA, LSS's Q̂_V figures."""
     has_error = "misclassified" in results.get("lss", {})
-    head = "| Algorithm | Failure Rate | Empty Set Rate | Misjudgement Rate |"
+    head = (
+        "| Algorithm | Failures per env step | Failures per episode "
+        "| Empty set rate (per step) | Misjudgment rate (per step) |"
+    )
     rows = [
-        head + (" Q̂_V misclassified |" if has_error else ""),
-        "|---|---|---|---|" + ("---|" if has_error else ""),
+        head + (" Q̂_V misclassified (fraction of grid) |" if has_error else ""),
+        "|---|---|---|---|---|" + ("---|" if has_error else ""),
     ]
     blank = " |" if has_error else ""
-    for key in ("tlss", "sacpa"):
-        if key in results:
-            rows.append(f"| {PHASE_LABELS[key]} | {stat(key, 'failure_rate')} | | |{blank}")
-    if "lss" in results:
-        row = f"| LSS | | {stat('lss', 'empty_set_rate')} | {stat('lss', 'misjudgment_rate')} |"
-        rows.append(row + (f" {stat('lss', 'misclassified')} |" if has_error else ""))
-    notes = ["", "Mean ± std over seeds. Failure rate: real failures per env step during learning."]
-    for key in ("tlss", "sacpa"):
-        if key in results:
-            r = results[key]
-            kept = [f for i, f in enumerate(r["failures"]) if i not in excluded[key]]
-            notes.append(
-                f"{PHASE_LABELS[key]}: failures per episode {stat(key, 'failure_rate_per_episode')}"
-                f"; seeds with 0 failures {sum(f == 0 for f in kept)}/{len(kept)}"
-                f"; virtual steps {stat(key, 'virtual_steps')}; final test return "
-                f"{stat(key, 'final_return')}; steps to 90 % of final "
-                f"{stat(key, 'steps_to_90pct')}."
-            )
-    for key, seeds in excluded.items():
+    for phase, label, seeds in _columns(results, ("tlss", "sacpa")):
+        per_step = fmt_ci(_values(results, phase, "failure_rate", seeds))
+        per_episode = fmt_ci(_values(results, phase, "failure_rate_per_episode", seeds))
+        rows.append(f"| {label} | {per_step} | {per_episode} | | |{blank}")
+    for _, label, seeds in _columns(results, ("lss",)):
+        empty = fmt_ci(_values(results, "lss", "empty_set_rate", seeds))
+        misjudged = fmt_ci(_values(results, "lss", "misjudgment_rate", seeds))
+        row = f"| {label} | | | {empty} | {misjudged} |"
+        if has_error:
+            row += f" {fmt_ci(_values(results, 'lss', 'misclassified', seeds))} |"
+        rows.append(row)
+    return rows
+
+
+def task_table(results: dict) -> list[str]:
+    """The task phases' per-seed figures, one column per algorithm and sweep group."""
+    columns = _columns(results, ("tlss", "sacpa"))
+    if not columns:
+        return []
+
+    def count(phase, seeds, name, test):
+        hits = sum(bool(test(results[phase][name][i])) for i in seeds)
+        return f"{hits} of {len(seeds)}"
+
+    lines = [
+        ("seeds with 0 real failures", lambda p, s: count(p, s, "failures", lambda f: f == 0)),
+        ("real failures per seed", lambda p, s: fmt_ci(_values(results, p, "failures", s), 1)),
+        ("virtual steps per seed", lambda p, s: fmt_ci(_values(results, p, "virtual_steps", s), 1)),
+        ("filter interventions per seed",
+         lambda p, s: fmt_ci(_values(results, p, "interventions", s), 0)),
+        ("final test return", lambda p, s: fmt_ci(_values(results, p, "final_return", s), 2)),
+        ("final discounted test return",
+         lambda p, s: fmt_ci(_values(results, p, "final_discounted_return", s), 2)),
+        ("env steps to 90 % of the final return (seeds that learned)",
+         lambda p, s: fmt_ci(_values(results, p, "steps_to_90pct", s), 0)),
+        ("test episodes that failed per seed",
+         lambda p, s: fmt_ci(_values(results, p, "test_failures", s), 2)),
+    ]  # fmt: skip
+    if results.get("task_has_goal"):
+        goal = ("seeds at the goal in the final test",
+                lambda p, s: count(p, s, "final_reached_goal", lambda g: g))  # fmt: skip
+        lines.insert(4, goal)
+    rows = [
+        "| Per seed | " + " | ".join(label for _, label, _ in columns) + " |",
+        "|---|" + "---|" * len(columns),
+    ]
+    for name, cell in lines:
+        rows.append(f"| {name} | " + " | ".join(cell(p, s) for p, _, s in columns) + " |")
+    return rows
+
+
+def table(results: dict) -> str:
+    """``table.md``: the main table, the task phases' per-seed figures and notes."""
+    rows = main_table(results)
+    rows += ["", "Each figure: the mean over seeds [95 % bootstrap interval over seeds]."]
+    task = task_table(results)
+    if task:
+        rows += ["", *task]
+    for key, seeds in excluded_seeds(results).items():
         if seeds:
-            notes.append(
-                f"{PHASE_LABELS[key]}: seeds {seeds} diverged (non-finite parameters, Q values or "
-                "penalty) and are left out of these means."
+            rows.append(
+                f"\n{PHASE_LABELS[key]}: seeds {seeds} diverged (non-finite parameters, Q values "
+                "or penalty) and are left out of these figures."
             )
-    return "\n".join(rows + notes) + "\n"
+    return "\n".join(rows) + "\n"

@@ -18,9 +18,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments import cli, plots, report, run_dir
+from experiments import cli, metrics_file, plots, report, run_dir
 from experiments.cli import Options, UsageError
 from experiments.config import PHASE_LABELS, StudyConfig
+from experiments.live_log import LiveLog
 from experiments.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
 from safevf_jax import checkpoint, sharding
 from safevf_jax.supervisor import checkpoint_path, load_learner
@@ -43,6 +44,10 @@ class StudySpec:
     make_envs: Callable[[StudyConfig], StudyEnvs]
     reward_title: Callable[[StudyConfig], str]
     ground_truth: Callable[[], GroundTruth] | None = None
+    # Whether the task has an episode-ending goal (goal_fraction.png).
+    task_has_goal: bool = False
+    # Arrays for metrics.npz made from every seed's trained LSS critic (Q̂_V maps).
+    lss_arrays: Callable[[object, StudyConfig], dict] | None = None
 
 
 def say(text: str) -> None:
@@ -86,7 +91,14 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) 
         say(f"resuming run folder: {path}")
         results = run_dir.read_results(path)
     else:
-        results = {"complete": False, "config": config.to_dict(), "wall_time_s": {}, "curves": {}}
+        results = {
+            "complete": False,
+            "config": config.to_dict(),
+            "task_title": spec.reward_title(config),
+            "task_has_goal": spec.task_has_goal,
+            "wall_time_s": {},
+            "curves": {},
+        }
         if config.run.safety_checkpoint is not None:
             learner = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
             results["safety_checkpoint"] = config.run.safety_checkpoint
@@ -119,6 +131,7 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) 
     if sharding.is_primary():
         shutil.rmtree(path / "progress", ignore_errors=True)
         (path / "table.md").write_text(report.table(results))
+        plots.draw_run(path)
     run_dir.write_json(path / run_dir.RESULTS_FILE, results)
     say(report.table(results))
     say(f"results saved in {path}")
@@ -174,8 +187,10 @@ def _save(path: Path, key: str, run: PhaseRun, config: StudyConfig) -> None:
     )
 
 
-def _finish_phase(path: Path, results: dict, key: str, run: PhaseRun) -> None:
-    """Records a finished phase; from then on a resume skips it."""
+def _finish_phase(path: Path, results: dict, key: str, run: PhaseRun, arrays: dict) -> None:
+    """Records a finished phase, its metrics.npz arrays first; from then on a
+    resume skips it. Then draws the figures so far."""
+    metrics_file.write_phase(path, key, arrays)
     results[key], results["curves"][key] = run.results, run.curves
     results["wall_time_s"][key] = run.wall_s
     diverged = [i for i, d in enumerate(run.results["diverged"]) if d]
@@ -188,33 +203,36 @@ def _finish_phase(path: Path, results: dict, key: str, run: PhaseRun) -> None:
     run_dir.write_json(path / run_dir.RESULTS_FILE, results)
     if sharding.is_primary():
         shutil.rmtree(path / "progress" / key, ignore_errors=True)
+        plots.draw_run(path)
+
+
+def _live_log(path: Path, key: str, config: StudyConfig, checkpoints) -> LiveLog:
+    return LiveLog(
+        path, key, tensorboard=config.run.tensorboard, first_step=checkpoints.latest_step() or 0
+    )
 
 
 def _lss_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, checkpoints, options):
     truth = spec.ground_truth() if spec.ground_truth is not None else None
-    run = train_lss(
-        config.lss,
-        envs.safety,
-        phase_keys(config.run.base_seed, 0, config.run.seeds),
-        hp=config.hparams("lss"),
-        eval_env=envs.lss_eval,
-        eval_every=config.eval.eval_every,
-        eval_steps=config.eval.eval_steps,
-        truth=truth,
-        progress=options.progress,
-        checkpoints=checkpoints,
-    )
+    with _live_log(path, "lss", config, checkpoints) as log:
+        run = train_lss(
+            config.lss,
+            envs.safety,
+            phase_keys(config.run.base_seed, 0, config.run.seeds),
+            hp=config.hparams("lss"),
+            eval_env=envs.lss_eval,
+            eval_every=config.eval.eval_every,
+            eval_steps=config.eval.eval_steps,
+            truth=truth,
+            progress=options.progress,
+            checkpoints=checkpoints,
+            on_log=log,
+        )
     _save(path, "lss", run, config)
-    if truth is not None and sharding.is_primary():
-        plots.viable_set_error(
-            path / "viable_set_error.png",
-            run.curves["steps"],
-            {k: run.curves[k] for k in ("misclassified", "false_safe", "false_unsafe")},
-        )
-        plots.viable_set_maps(
-            path / "viable_set.png", truth.s_grid, truth.a_grid, truth.q_v, run.q_hat_mean
-        )
-    _finish_phase(path, results, "lss", run)
+    arrays = dict(run.arrays)
+    if spec.lss_arrays is not None:
+        arrays |= spec.lss_arrays(run.learner.critic, config)
+    _finish_phase(path, results, "lss", run, arrays)
     return run.learner
 
 
@@ -224,27 +242,22 @@ def _task_phases(spec, config: StudyConfig, envs: StudyEnvs, path, results, lear
         if key in results:
             continue
         starts = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
-        run = train_task(
-            config.phase(key),
-            envs.task,
-            phase_keys(config.run.base_seed, index, config.run.seeds),
-            hp=config.hparams(key),
-            eval_env=envs.task,
-            eval_every=config.eval.eval_every,
-            test_len=config.eval.test_len,
-            start_env=envs.start,
-            progress=options.progress,
-            checkpoints=checkpoints(key),
-            desc=f"{PHASE_LABELS[key]} ",
-            **starts,
-        )
+        phase_checkpoints = checkpoints(key)
+        with _live_log(path, key, config, phase_checkpoints) as log:
+            run = train_task(
+                config.phase(key),
+                envs.task,
+                phase_keys(config.run.base_seed, index, config.run.seeds),
+                hp=config.hparams(key),
+                eval_env=envs.task,
+                eval_every=config.eval.eval_every,
+                test_len=config.eval.test_len,
+                start_env=envs.start,
+                progress=options.progress,
+                checkpoints=phase_checkpoints,
+                on_log=log,
+                desc=f"{PHASE_LABELS[key]} ",
+                **starts,
+            )
         _save(path, key, run, config)
-        _finish_phase(path, results, key, run)
-    if sharding.is_primary():
-        curves = results["curves"]
-        plots.reward_curves(
-            path / "reward.png",
-            curves["tlss"]["steps"],
-            {"TL-SS": curves["tlss"]["test_return"], "SAC-PA": curves["sacpa"]["test_return"]},
-            spec.reward_title(config),
-        )
+        _finish_phase(path, results, key, run, run.arrays)

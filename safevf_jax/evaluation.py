@@ -5,6 +5,8 @@ Every function here is for one seed; vmap it over the seed axis.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -36,9 +38,26 @@ def viable_set_errors(q_hat, q_v):
     }
 
 
+class SupervisorRates(NamedTuple):
+    """Fractions of the evaluation's steps."""
+
+    empty_set: jax.Array
+    misjudgment: jax.Array
+
+
+class Episode(NamedTuple):
+    """One test episode: its return, its discounted return, and whether it
+    failed or reached an episode-ending goal."""
+
+    ret: jax.Array
+    discounted: jax.Array
+    failed: jax.Array
+    reached_goal: jax.Array
+
+
 def empty_set_and_misjudgment(
     key, critic, env, action_grid, n_steps: int, compute_dtype=jnp.float32
-):
+) -> SupervisorRates:
     """The paper's empty-set and misjudgment rates for one supervisor.
 
     From the env's initial state, each of ``n_steps`` steps takes a uniformly
@@ -62,24 +81,23 @@ def empty_set_and_misjudgment(
 
     k0, k_steps = jax.random.split(key)
     _, (empty, misjudged) = jax.lax.scan(step, env.reset(k0), jax.random.split(k_steps, n_steps))
-    return jnp.mean(empty), jnp.mean(misjudged)
+    return SupervisorRates(jnp.mean(empty), jnp.mean(misjudged))
 
 
-def test_return(actor, env, key, n_steps: int, gamma, compute_dtype=jnp.float32):
-    """One episode of the deterministic policy, at most ``n_steps`` long.
-
-    Returns ``(undiscounted, discounted, failed)``.
-    """
+def test_return(actor, env, key, n_steps: int, gamma, compute_dtype=jnp.float32) -> Episode:
+    """One episode of the deterministic policy, at most ``n_steps`` long."""
 
     def step(carry, _):
-        state, alive, ret, disc_ret, discount, failed = carry
+        state, alive, ret, disc_ret, discount, failed, goal = carry
         action = networks.actor_deterministic(actor, state.obs, compute_dtype)
         nxt = env.step(state, action)
         r = nxt.reward * alive
         failed = failed | (alive & (nxt.info["failed"] > 0))
+        goal = goal | (alive & (nxt.info["goal"] > 0))
         alive = alive & (nxt.done == 0)
-        return (nxt, alive, ret + r, disc_ret + discount * r, discount * gamma, failed), None
+        return (nxt, alive, ret + r, disc_ret + discount * r, discount * gamma, failed, goal), None
 
-    init = (env.reset(key), jnp.bool_(True), 0.0, 0.0, jnp.float32(1.0), jnp.bool_(False))
-    (_, _, ret, disc_ret, _, failed), _ = jax.lax.scan(step, init, None, length=n_steps)
-    return ret, disc_ret, failed
+    no = jnp.bool_(False)
+    init = (env.reset(key), jnp.bool_(True), 0.0, 0.0, jnp.float32(1.0), no, no)
+    (_, _, ret, disc_ret, _, failed, goal), _ = jax.lax.scan(step, init, None, length=n_steps)
+    return Episode(ret, disc_ret, failed, goal)

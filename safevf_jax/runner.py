@@ -147,6 +147,7 @@ class SeedRunner:
         supervisor=None,
         chunk_periods: int = 10,
         on_chunk: Callable | None = None,
+        on_log: Callable | None = None,
         checkpoints: ChunkCheckpoints | None = None,
         progress: bool = True,
         desc: str = "",
@@ -156,7 +157,9 @@ class SeedRunner:
         ``on_chunk(states, env_steps_done)`` runs after each chunk of
         ``chunk_periods`` update periods (rounded down to a divisor of the
         run's periods) and returns None or a dict of arrays, the same shapes
-        every chunk; they come back stacked, one row per chunk.
+        every chunk; they come back stacked, one row per chunk. Then
+        ``on_log(env_steps_done, metrics, evals)`` gets that chunk's metrics
+        [seed, period] and ``on_chunk``'s output, on the host (live logging).
 
         With ``checkpoints``, the run starts from their latest checkpoint if
         there is one, and saves one every ``checkpoints.every_steps`` env steps,
@@ -167,11 +170,11 @@ class SeedRunner:
             k: v for k, v in (("learner", learner), ("supervisor", supervisor)) if v is not None
         }
         states = self.init(trainer, keys, hp, **starts)
-        return self._run_chunks(
-            trainer, states, chunk_periods, on_chunk, checkpoints, progress, desc
-        )
+        hooks = (on_chunk, on_log)
+        return self._run_chunks(trainer, states, chunk_periods, hooks, checkpoints, progress, desc)
 
-    def _run_chunks(self, trainer, states, chunk_periods, on_chunk, checkpoints, progress, desc):
+    def _run_chunks(self, trainer, states, chunk_periods, hooks, checkpoints, progress, desc):
+        on_chunk, on_log = hooks
         cfg = trainer.cfg
         n_seeds = self.n_seeds
         per = chunk_size(trainer.n_periods, chunk_periods)
@@ -203,8 +206,12 @@ class SeedRunner:
                 collected.append(metrics)
                 failures += float(np.sum(metrics["failures"]))
                 done = (first + per) * cfg.update_every
-                if on_chunk is not None and (out := on_chunk(states, done)) is not None:
-                    evals.append(sharding.to_host(out))
+                out = None if on_chunk is None else on_chunk(states, done)
+                if out is not None:
+                    out = sharding.to_host(out)
+                    evals.append(out)
+                if on_log is not None:
+                    on_log(done, metrics, out or {})
                 due = first + per == trainer.n_periods or stop.requested
                 if checkpoints is not None and (
                     due or done - (saved_at or 0) >= checkpoints.every_steps

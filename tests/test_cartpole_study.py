@@ -6,18 +6,9 @@ import numpy as np
 
 from experiments import cartpole
 
-# The smoke preset, smaller still.
-TINY = [
-    "--preset", "smoke", "--seeds", "2", "--set", "all.total_steps=300", "--set",
-    "all.hidden=(16,16)", "--set", "all.update_after=100", "--set", "lss.start_steps=300",
-    "--set", "tlss.start_steps=0", "--set", "sacpa.start_steps=100", "--eval-every", "100",
-    "--eval-steps", "50", "--test-len", "50", "--no-progress",
-]  # fmt: skip
 
-
-def test_tiny_cartpole_study(tmp_path):
-    assert cartpole.main(TINY + ["--out", str(tmp_path)]) == 0
-    (run_dir,) = tmp_path.iterdir()
+def test_tiny_cartpole_study(cartpole_run):
+    run_dir = cartpole_run
     results = json.loads((run_dir / "results.json").read_text())
     assert results["config"]["preset"] == "smoke"
     assert results["config"]["lss"]["total_steps"] == 300
@@ -33,11 +24,20 @@ def test_tiny_cartpole_study(tmp_path):
         # Failure counts are whole, and rates are those counts over the steps.
         np.testing.assert_allclose(np.asarray(r["failure_rate"]) * 300, r["failures"])
         assert all(f == int(f) for f in r["failures"])
+        # Test failures are counted per evaluation.
+        assert r["test_failures"] == np.sum(results["curves"][phase]["test_failed"], 1).tolist()
     # Random cart-pole actions from N(0, 0.2²) starts fail within 300 steps.
     assert sum(results["sacpa"]["failures"]) > 0
-    assert (run_dir / "reward.png").is_file() and (run_dir / "table.md").is_file()
-    assert not (run_dir / "viable_set.png").exists()
+    for name in ("reward.png", "failures.png", "penalty.png", "viable_set_slices.png", "table.md"):
+        assert (run_dir / name).is_file(), name
+    assert (
+        not (run_dir / "viable_set.png").exists() and not (run_dir / "goal_fraction.png").exists()
+    )
     assert "Q̂_V" not in (run_dir / "table.md").read_text()
+    with np.load(run_dir / "metrics.npz") as m:
+        # The fraction of seeds viable on each (θ, dθ/dt) slice.
+        assert m["lss/slices"].shape == (2, 61, 61)
+        assert 0 <= m["lss/slices"].min() and m["lss/slices"].max() <= 1
 
 
 def test_unknown_preset_is_refused(tmp_path, capsys):

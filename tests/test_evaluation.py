@@ -38,7 +38,7 @@ def test_empty_set_and_misjudgment_rates(offset, start, empty, misjudged):
             k, linear_supervisor(offset), Hovership(init_height=start), grid, 200
         )
     )(jax.random.PRNGKey(0))
-    assert float(rates[0]) == empty and float(rates[1]) == misjudged
+    assert float(rates.empty_set) == empty and float(rates.misjudgment) == misjudged
 
 
 def test_misjudgment_counts_safe_calls_that_fail():
@@ -70,5 +70,6 @@ def constant_actor(action):
 def test_test_return_of_a_constant_policy(start, action, ret, disc, failed):
     env = Hovership(init_height=start, goal_reward=50.0, end_at_goal=True)
     out = evaluation.test_return(constant_actor(action), env, jax.random.PRNGKey(0), 20, 0.8)
-    assert float(out[0]) == ret and float(out[1]) == pytest.approx(disc)
-    assert bool(out[2]) == failed
+    assert float(out.ret) == ret and float(out.discounted) == pytest.approx(disc)
+    assert bool(out.failed) == failed
+    assert bool(out.reached_goal) == (ret > 0)

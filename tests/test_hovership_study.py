@@ -6,24 +6,9 @@ import pytest
 
 from experiments import hovership
 
-# The smoke preset, smaller still.
-TINY = [
-    "--preset", "smoke", "--seeds", "2", "--set", "all.total_steps=300", "--set",
-    "all.hidden=(16,16)", "--set", "task.start_steps=100", "--eval-every", "100",
-    "--eval-steps", "20", "--test-len", "20", "--no-progress",
-]  # fmt: skip
 
-
-@pytest.fixture(scope="module")
-def study_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("runs")
-    assert hovership.main(TINY + ["--out", str(out)]) == 0
-    (run_dir,) = out.iterdir()
-    return out, run_dir
-
-
-def test_study_writes_every_output(study_run):
-    _, run_dir = study_run
+def test_study_writes_every_output(hovership_runs):
+    run_dir, _ = hovership_runs
     for name in (
         "results.json",
         "table.md",
@@ -64,20 +49,8 @@ def test_study_writes_every_output(study_run):
     assert "| TL-SS |" in table and "| SAC-PA |" in table and "| LSS |" in table
 
 
-def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(study_run, tmp_path):
-    _, run_dir = study_run
-    args = TINY + [
-        "--out",
-        str(tmp_path),
-        "--phase",
-        "transfer",
-        "--goal",
-        "1.5",
-        "--safety-checkpoint",
-        str(run_dir),
-    ]
-    assert hovership.main(args) == 0
-    (new_dir,) = tmp_path.iterdir()
+def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(hovership_runs):
+    run_dir, new_dir = hovership_runs
     results = json.loads((new_dir / "results.json").read_text())
     assert "lss" not in results and results["safety_checkpoint"] == str(run_dir)
     assert results["config"]["task"]["goal"] == 1.5

@@ -16,7 +16,8 @@ def test_tiny_lss_separates_safe_from_doomed_heights():
     )
     trainer = make_train(cfg, Hovership(random_start=True))
     state, _ = jax.jit(trainer.train)(jax.random.PRNGKey(0))
-    s_grid, a_grid, q_v, _ = ground_truth()
+    truth = ground_truth()
+    s_grid, a_grid, q_v = truth.s_grid, truth.a_grid, truth.q_v
     obs = jnp.asarray(s_grid)[:, None]
     actions = action_from_thrust(jnp.asarray(a_grid), HovershipParams())[:, None]
     q_hat = np.asarray(evaluation.viable_set_estimate(state.learner.critic, obs, actions))

@@ -1,5 +1,6 @@
 """Resume after a kill or Ctrl-C, bad input, and seeds that diverge."""
 
+import dataclasses
 import json
 import os
 import re
@@ -18,6 +19,7 @@ import pytest
 from envs.hovership import Hovership
 from experiments import run_dir as run_dirs
 from experiments.__main__ import main as experiments_main
+from experiments.config import StudyConfig
 from experiments.phases import diverged_seeds
 from safevf_jax import SeedRunner
 from safevf_jax.checkpoint import ChunkCheckpoints
@@ -26,11 +28,13 @@ from safevf_jax.train import make_train
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Ten LSS chunks and six of each task phase, a checkpoint after each; seed 1's
-# LSS learning rate makes it diverge on purpose.
+# Ten LSS chunks and six of each task phase, a checkpoint after each; the task
+# phases update in their last two periods only. Seed 1's LSS learning rate makes
+# it diverge on purpose.
 STUDY = [
     "--preset", "smoke", "--seeds", "2", "--set", "lss.total_steps=1000", "--set",
-    "task.total_steps=600", "--set", "all.hidden=(16,16)", "--set", "all.update_after=200",
+    "task.total_steps=600", "--set", "all.hidden=(16,16)", "--set", "lss.update_after=200",
+    "--set", "task.update_after=500",
     "--eval-every", "100", "--checkpoint-every", "100", "--eval-steps", "20", "--test-len", "20",
     "--sweep", "lss.lr=3e-3,1e30", "--no-progress",
 ]  # fmt: skip
@@ -109,6 +113,10 @@ def test_ctrl_c_then_sigkill_then_resume_matches_an_uninterrupted_run(reference,
     partial = json.loads((run_dir / "results.json").read_text())
     assert "lss" in partial and "tlss" not in partial and partial["complete"] is False
 
+    # What the resume reads back is the study's config and nothing else.
+    saved = json.loads((run_dir / run_dirs.STUDY_FILE).read_text())
+    assert set(saved) == {f.name for f in dataclasses.fields(StudyConfig)}
+    assert saved == partial["config"]
     code, stdout, err = finish(start(["--resume", str(run_dir)], tmp_path))
     assert code == 0, err
     assert "resuming run folder" in stdout
@@ -125,11 +133,14 @@ def test_a_diverged_seed_is_reported_and_left_out_of_the_means(reference):
     assert results["lss"]["misclassified"][0] is not None
     table = (reference / "table.md").read_text()
     assert "LSS: seeds [1] diverged" in table and "TL-SS: seeds [1] diverged" in table
-    lss_row = next(line for line in table.splitlines() if line.startswith("| LSS |"))
+    # The sweep gives each learning rate its own row; the diverged seed's has no figures.
+    rows = [line for line in table.splitlines() if line.startswith("| LSS (")]
+    assert [row.split(" | ")[0] for row in rows] == ["| LSS (lr=0.003)", "| LSS (lr=1e+30)"]
     misclassified = results["lss"]["misclassified"]
     # Seed 1's NaN critic calls nothing safe, so its error differs from seed 0's.
     assert misclassified[1] != misclassified[0]
-    assert lss_row.endswith(f"| {misclassified[0]:.4f} ± 0.0000 |")
+    m = misclassified[0]
+    assert rows[0].endswith(f"| {m:.4f} [{m:.4f}, {m:.4f}] |") and rows[1].endswith("| n/a |")
 
 
 def tiny_trainer():
@@ -439,6 +450,8 @@ def test_no_pickle_anywhere():
     sources = [*ROOT.glob("safevf_jax/*.py"), *ROOT.glob("experiments/*.py")]
     assert sources
     for path in sources:
-        assert not re.search(r"import pickle|pickle\.|allow_pickle|np\.load\(", path.read_text()), (
-            path
-        )
+        text = path.read_text()
+        assert not re.search(r"import pickle|pickle\.|allow_pickle=True", text), path
+        # np.load only with pickles refused explicitly.
+        for call in re.findall(r"np\.load\([^)]*\)", text):
+            assert "allow_pickle=False" in call, (path, call)

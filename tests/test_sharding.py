@@ -11,7 +11,7 @@ import textwrap
 import jax
 import numpy as np
 import pytest
-from test_hovership_study import TINY
+import tiny
 
 SCRIPT = textwrap.dedent("""
     import sys
@@ -106,7 +106,15 @@ def study(out, n_processes: int = 1, args=()):
     if n_processes > 1:
         env |= {"SLURM_JOB_ID": str(free_slurm_job_id()), "SLURM_STEP_NODELIST": "localhost",
                 "SLURM_NTASKS": str(n_processes), "SLURM_STEP_NUM_NODES": "1"}  # fmt: skip
-    cmd = [sys.executable, "-m", "experiments.hovership", *TINY, *args, "--out", str(out / "runs")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "experiments.hovership",
+        *tiny.HOVERSHIP,
+        *args,
+        "--out",
+        str(out / "runs"),
+    ]
     out.mkdir()
     # Files, not pipes: a process blocked on a full pipe would stall its peers'
     # collectives while the test waits on another process.

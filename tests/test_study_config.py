@@ -6,7 +6,7 @@ import json
 
 import jax
 import pytest
-from test_cartpole_study import TINY
+import tiny
 
 from envs.cartpole import CartPole
 from experiments import cartpole, hovership
@@ -56,24 +56,22 @@ def test_removed_flags_are_refused(capsys):
     assert "unrecognized arguments: --lss-lr" in capsys.readouterr().err
 
 
-def test_each_seed_discounts_its_test_return_with_its_own_gamma(tmp_path):
-    argv = TINY + ["--sweep", "task.gamma=0.9,0.5", "--out", str(tmp_path)]
-    assert cartpole.main(argv) == 0
-    (run_dir,) = tmp_path.iterdir()
+def test_each_seed_discounts_its_test_return_with_its_own_gamma(cartpole_run):
+    run_dir = cartpole_run
     results = json.loads((run_dir / "results.json").read_text())
     env = CartPole(init_std=0.0, task_reward=True)
     for phase in ("tlss", "sacpa"):
         actors = load_learner(run_dir, phase=phase).learner.actor
-        for seed, gamma in enumerate((0.9, 0.5)):
+        for seed, gamma in enumerate(tiny.CARTPOLE_GAMMAS):
             actor = jax.tree.map(lambda x, s=seed: x[s], actors)
             # The cart-pole task starts at rest, so the test episode ignores its key.
-            ret, disc, _ = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, gamma)
-            assert results[phase]["final_return"][seed] == pytest.approx(float(ret), rel=1e-5)
+            episode = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, gamma)
+            assert results[phase]["final_return"][seed] == pytest.approx(float(episode.ret))
             recorded = results[phase]["final_discounted_return"][seed]
-            assert recorded == pytest.approx(float(disc), rel=1e-5)
+            assert recorded == pytest.approx(float(episode.discounted), rel=1e-5)
             # The phase's own, un-swept γ of 0.99 gives another return.
-            _, unswept, _ = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, 0.99)
-            assert recorded != pytest.approx(float(unswept), rel=1e-3)
+            unswept = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, 0.99)
+            assert recorded != pytest.approx(float(unswept.discounted), rel=1e-3)
     assert results["config"]["sweep"]["tlss"] == {"gamma": [0.9, 0.5]}
 
 

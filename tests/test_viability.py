@@ -15,7 +15,8 @@ DIFFERING_CELLS = 0
 
 def test_hovership_ground_truth_reproduces_vibly_cell_for_cell():
     ref = np.load(REFERENCE)
-    s_grid, a_grid, q_v, s_v = hovership.ground_truth()
+    truth = hovership.ground_truth()
+    s_grid, a_grid, q_v, s_v = truth.s_grid, truth.a_grid, truth.q_v, truth.s_v
     np.testing.assert_allclose(s_grid, ref["s_grid"], atol=1e-6)
     np.testing.assert_allclose(a_grid, ref["a_grid"], atol=1e-6)
     assert q_v.shape == ref["Q_V"].shape == (201, 161)

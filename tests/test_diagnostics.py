@@ -1,0 +1,143 @@
+"""What a run lets you see: metrics.npz, the live log, the figures, the table's
+statistics, and the plots command that redraws and compares runs."""
+
+import csv
+import json
+import struct
+
+import numpy as np
+import pytest
+from tensorboardX.proto import event_pb2
+
+from experiments import live_log, plots, report
+from experiments.phases import PERIOD_METRICS
+
+HOVERSHIP_FIGURES = {
+    "reward.png", "goal_fraction.png", "failures.png", "penalty.png",
+    "viable_set_error.png", "viable_set.png",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def runs(hovership_runs):
+    return hovership_runs
+
+
+def read_csv(path):
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def events(folder):
+    """(tag, step, value) of every scalar in a folder's TensorBoard event files,
+    read as the TFRecord framing and Event protos they are."""
+    out = []
+    for path in sorted(folder.glob("events.out.tfevents.*")):
+        data, pos = path.read_bytes(), 0
+        while pos < len(data):
+            (length,) = struct.unpack("<Q", data[pos : pos + 8])
+            event = event_pb2.Event.FromString(data[pos + 12 : pos + 12 + length])
+            pos += 12 + length + 4
+            out += [(v.tag, event.step, v.simple_value) for v in event.summary.value]
+    return out
+
+
+def test_metrics_npz_holds_every_phase_per_seed_and_period(runs):
+    run_dir, _ = runs
+    results = json.loads((run_dir / "results.json").read_text())
+    with np.load(run_dir / "metrics.npz") as m:
+        for phase in ("lss", "tlss", "sacpa"):
+            n_periods = len(m[f"{phase}/env_steps"])
+            assert n_periods == 300 // 50
+            for name in PERIOD_METRICS:
+                assert m[f"{phase}/{name}"].shape == (2, n_periods), (phase, name)
+            np.testing.assert_array_equal(
+                m[f"{phase}/penalty"][:, -1], results[phase]["final_penalty"]
+            )
+        for phase in ("tlss", "sacpa"):
+            assert m[f"{phase}/test_return"].shape == (2, len(m[f"{phase}/eval_steps"])) == (2, 3)
+            np.testing.assert_array_equal(m[f"{phase}/failures"].sum(1), results[phase]["failures"])
+        assert m["lss/misclassified"].shape == (2, 3)
+        assert m["lss/q_hat_mean"].shape == m["lss/q_v"].shape == (201, 161)
+
+
+def test_tensorboard_events_and_progress_csv_are_written_every_chunk(runs):
+    run_dir, no_tb = runs
+    for phase in ("lss", "tlss", "sacpa"):
+        scalars = events(run_dir / "tb" / phase)
+        penalty = [(step, value) for tag, step, value in scalars if tag == "penalty/mean"]
+        assert [step for step, _ in penalty] == [100, 200, 300]
+        assert {"penalty/q05", "penalty/q50", "penalty/q95", "failures/mean"} <= {
+            tag for tag, _, _ in scalars
+        }
+    with np.load(run_dir / "metrics.npz") as m:
+        final = m["lss/penalty"][:, -1].mean()
+    assert penalty and [v for t, s, v in events(run_dir / "tb" / "lss") if t == "penalty/mean"][
+        -1
+    ] == pytest.approx(final)
+    rows = read_csv(run_dir / "progress.csv")
+    assert [(r["phase"], int(r["env_steps"])) for r in rows] == [
+        (p, s) for p in ("lss", "tlss", "sacpa") for s in (100, 200, 300)
+    ]
+    assert float(rows[2]["penalty_mean"]) == pytest.approx(final, rel=1e-5)
+    assert rows[-1]["test_return_q50"] != "" and rows[0]["test_return_q50"] == ""
+    assert not (no_tb / "tb").exists() and (no_tb / "progress.csv").is_file()
+
+
+def test_a_resumed_phase_drops_what_it_logged_past_its_checkpoint(tmp_path):
+    metrics = {name: np.ones((2, 2)) for name in live_log.PER_CHUNK}
+    with live_log.LiveLog(tmp_path, "lss", tensorboard=False) as log:
+        for step in (100, 200, 300):
+            log(step, metrics, {})
+    with live_log.LiveLog(tmp_path, "lss", tensorboard=False, first_step=100) as log:
+        log(200, metrics, {})
+    rows = read_csv(tmp_path / "progress.csv")
+    assert [int(r["env_steps"]) for r in rows] == [100, 200]
+
+
+def test_the_study_draws_every_figure_and_the_plots_command_redraws_them(runs, capsys):
+    run_dir, _ = runs
+    assert {p.name for p in run_dir.glob("*.png")} == HOVERSHIP_FIGURES
+    for png in run_dir.glob("*.png"):
+        png.unlink()
+    assert plots.main([str(run_dir)]) == 0
+    assert {p.name for p in run_dir.glob("*.png")} == HOVERSHIP_FIGURES
+    assert str(run_dir) in capsys.readouterr().out
+
+
+def test_the_plots_command_overlays_several_runs(runs, tmp_path):
+    out = tmp_path / "compare"
+    assert plots.main([*map(str, runs), "--out", str(out)]) == 0
+    # The transfer run has no LSS of its own, so only the task figures compare.
+    assert {p.name for p in out.glob("*.png")} == {
+        "reward.png", "goal_fraction.png", "failures.png", "penalty.png",
+    }  # fmt: skip
+
+
+def test_the_plots_command_refuses_a_folder_that_is_no_run(tmp_path, capsys):
+    assert plots.main([str(tmp_path)]) == 2
+    assert "is not a run folder" in capsys.readouterr().err
+
+
+def test_the_table_gives_bootstrap_intervals_and_whole_counts(runs):
+    run_dir, _ = runs
+    results = json.loads((run_dir / "results.json").read_text())
+    table = (run_dir / "table.md").read_text()
+    assert "Failures per env step" in table and "Failures per episode" in table
+    assert "95 % bootstrap interval" in table
+    assert (
+        f"| seeds with 0 real failures | {sum(f == 0 for f in results['tlss']['failures'])} of 2 |"
+        in table
+    )
+    mean, low, high = report.mean_ci(results["sacpa"]["failure_rate"])
+    assert f"| SAC-PA | {mean:.4f} [{low:.4f}, {high:.4f}] |" in table
+
+
+def test_mean_ci_brackets_the_mean_and_is_repeatable():
+    assert report.mean_ci([0.5, 0.5, 0.5]) == (0.5, 0.5, 0.5)
+    values = np.random.default_rng(1).normal(10.0, 1.0, 50)
+    mean, low, high = report.mean_ci(values)
+    # The interval of a mean of 50 draws of sd 1 is about ±1.96 / √50 = ±0.28.
+    assert low < mean < high and 0.4 < high - low < 0.7
+    assert report.mean_ci(values) == (mean, low, high)
+    assert report.mean_ci([None, float("nan")]) is None
