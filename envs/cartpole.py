@@ -82,14 +82,21 @@ def force_from_action(action, params: CartPoleParams):
     return params.force_scale * jnp.clip(action, -1.0, 1.0)
 
 
-def task_reward(physics):
-    """The balancing reward of eq. 5.2: upright, and near ``x = 1.5``, pays most."""
+def task_reward(physics, goal: float = 1.5):
+    """The balancing reward of eq. 5.2 for the target position ``goal``.
+
+    Upright pays up to 1; the cart's position pays up to 1 more, rising
+    linearly from x = 0 to the goal and falling to 0 at goal + 0.5. The paper's
+    goal is 1.5: (2/3)·x up to it, 4 - 2x after it.
+    """
     x = physics[0]
     upright = 0.5 * (1.0 + jnp.cos(physics[2]))
-    ramp_up = upright + 2.0 / 3.0 * x
-    ramp_down = upright - 2.0 * x + 4.0
+    ramp_up = upright + (1.0 / goal) * x
+    ramp_down = upright - 2.0 * x + (1.0 + 2.0 * goal)
     return jnp.where(
-        (x >= 0.0) & (x <= 1.5), ramp_up, jnp.where((x > 1.5) & (x <= 2.0), ramp_down, upright)
+        (x >= 0.0) & (x <= goal),
+        ramp_up,
+        jnp.where((x > goal) & (x <= goal + 0.5), ramp_down, upright),
     )
 
 
@@ -107,6 +114,7 @@ class CartPole(PhysicsEnv):
       init_state: the mean start ``(x, x_dot, theta, theta_dot)``.
       task_reward: pay the reward of eq. 5.2; otherwise r = 0 everywhere, the
         safety-learning task.
+      goal: the task's target cart position, in (0, x_limit - 0.5].
     """
 
     def __init__(
@@ -115,6 +123,7 @@ class CartPole(PhysicsEnv):
         init_std: float = 0.2,
         init_state: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
         task_reward: bool = False,
+        goal: float = 1.5,
         backend: str = "jax",
     ):
         super().__init__(backend)
@@ -122,6 +131,12 @@ class CartPole(PhysicsEnv):
         self.init_std = float(init_std)
         self.init_state = tuple(float(v) for v in init_state)
         self.task_reward = bool(task_reward)
+        self.goal = float(goal)
+        if not 0.0 < self.goal <= self.params.x_limit - 0.5:
+            raise ValueError(
+                f"goal={self.goal!r}: must be in (0, {self.params.x_limit - 0.5:g}], so that "
+                "the reward's ramp ends on the rail"
+            )
 
     @property
     def observation_size(self) -> int:
@@ -166,5 +181,7 @@ class CartPole(PhysicsEnv):
         )
 
     def task(self, physics_next):
-        reward = task_reward(physics_next) if self.task_reward else jnp.zeros((), jnp.float32)
+        if not self.task_reward:
+            return jnp.zeros((), jnp.float32), jnp.zeros((), bool)
+        reward = task_reward(physics_next, self.goal)
         return reward, jnp.zeros((), bool)

@@ -19,7 +19,7 @@ import numpy as np
 
 from envs.cartpole import CartPole
 from experiments import cli, study
-from experiments.config import EvalSettings, RunSettings, StudyConfig
+from experiments.config import EvalSettings, RunSettings, StudyConfig, setting
 from safevf_jax import Supervisor, TrainConfig
 
 ENV_NAME = "cartpole"
@@ -27,7 +27,15 @@ ENV_NAME = "cartpole"
 
 @dataclasses.dataclass(frozen=True)
 class CartPoleTask:
-    """The task of eq. 5.2 has no settings here yet."""
+    goal: float = setting(
+        1.5, "task target cart position x (eq. 5.2's reward peaks there), in (0, 1.9]"
+    )
+
+    def validate(self) -> None:
+        if not 0.0 < self.goal <= 1.9:
+            raise ValueError(
+                f"--goal {self.goal!r}: must be in (0, 1.9], so that the reward ends on the rail"
+            )
 
 
 PAPER = StudyConfig(
@@ -112,9 +120,20 @@ def viable_slices(critic, config: StudyConfig) -> dict:
 
 
 def make_envs(config: StudyConfig) -> study.StudyEnvs:
-    task_env = CartPole(init_std=0.0, task_reward=True)
+    task_env = CartPole(init_std=0.0, task_reward=True, goal=config.task.goal)
     return study.StudyEnvs(safety=CartPole(), lss_eval=CartPole(), task=task_env, start=task_env)
 
+
+# Table 5.4 as printed.
+REFERENCE = {
+    "paper_table": "Table 5.4",
+    "paper": {
+        "tlss/failure_rate_per_episode": "0.0312 ± 0.0554",
+        "sacpa/failure_rate_per_episode": "0.6996 ± 0.0554",
+        "lss/empty_set_rate": "0.0222 ± 0.1473",
+        "lss/misjudgment_rate": "0.0004 ± 0.0001",
+    },
+}
 
 SPEC = study.StudySpec(
     env_name=ENV_NAME,
@@ -122,8 +141,9 @@ SPEC = study.StudySpec(
     presets={"paper": PAPER, "quick": QUICK, "smoke": SMOKE},
     task_cls=CartPoleTask,
     make_envs=make_envs,
-    reward_title=lambda config: "cart-pole, move to x = 1.5 with the pole up",
+    reward_title=lambda config: f"cart-pole, move to x = {config.task.goal:g} with the pole up",
     lss_arrays=viable_slices,
+    reference=REFERENCE,
 )
 
 

@@ -23,7 +23,14 @@ TARGETS = {
     "task": ("tlss", "sacpa"),
     "all": PHASES,
 }
-RUNS = ("all", "lss", "transfer")
+# What ``--phase`` accepts, and the phases each runs.
+RUNS = {
+    "all": PHASES,
+    "lss": ("lss",),
+    "transfer": ("tlss", "sacpa"),
+    "tlss": ("tlss",),
+    "sacpa": ("sacpa",),
+}
 
 
 def setting(default, doc: str, *, positive: bool = False):
@@ -44,7 +51,10 @@ class EvalSettings:
 class RunSettings:
     seeds: int = setting(50, "seeds trained together", positive=True)
     base_seed: int = setting(0, "PRNG seed all seed keys derive from")
-    phase: str = setting("all", f"which phases: {', '.join(RUNS)} (transfer: TL-SS and SAC-PA)")
+    phase: str = setting(
+        "all", f"which phases: {', '.join(RUNS)} (transfer: TL-SS and SAC-PA; TL-SS needs "
+        "--safety-checkpoint unless LSS runs too)",
+    )  # fmt: skip
     safety_checkpoint: str | None = setting(
         None, "train TL-SS from this LSS checkpoint (or run folder) instead of LSS"
     )
@@ -86,6 +96,10 @@ class StudyConfig:
         return self.phase(name).seed_hparams(self.run.seeds, **self.sweep.get(name, {}))
 
     @property
+    def phases_to_run(self) -> tuple[str, ...]:
+        return RUNS[self.run.phase]
+
+    @property
     def checkpoint_every(self) -> int:
         return self.run.checkpoint_every or self.eval.eval_every
 
@@ -120,12 +134,17 @@ class StudyConfig:
                 if f.metadata.get("positive") and value is not None:
                     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                         raise ValueError(f"--{flag(f.name)} {value!r}: must be a positive integer")
+        if hasattr(self.task, "validate"):
+            self.task.validate()
         if self.run.phase not in RUNS:
             raise ValueError(f"--phase {self.run.phase!r}: allowed {', '.join(RUNS)}")
-        if self.run.phase == "transfer" and self.run.safety_checkpoint is None:
-            raise ValueError("--phase transfer needs --safety-checkpoint")
-        if self.run.phase == "lss" and self.run.safety_checkpoint is not None:
-            raise ValueError("--phase lss trains LSS; it takes no --safety-checkpoint")
+        runs = self.phases_to_run
+        needs = "tlss" in runs and "lss" not in runs
+        if needs and self.run.safety_checkpoint is None:
+            raise ValueError(f"--phase {self.run.phase} needs --safety-checkpoint")
+        if not needs and self.run.safety_checkpoint is not None:
+            what = "trains LSS" if "lss" in runs else "learns from scratch"
+            raise ValueError(f"--phase {self.run.phase} {what}; it takes no --safety-checkpoint")
         for name in PHASES:
             try:
                 self.phase(name).validate()

@@ -31,6 +31,10 @@ class HovershipTask:
         False, "LSS episodes start at h = 1.8 (the original code), not at random heights in [0, 2]"
     )
 
+    def validate(self) -> None:
+        if not 0.0 < self.goal < 2.0:
+            raise ValueError(f"--goal {self.goal!r}: must be a height in (0, 2)")
+
 
 # The original code's hovership LSS settings, but for four changes that reach
 # the accuracy targets at the same 5,000 steps (docs/method-choices.md): lr
@@ -98,6 +102,19 @@ def ground_truth() -> GroundTruth:
     return GroundTruth(truth.s_grid, truth.a_grid, truth.q_v, obs, actions)
 
 
+# Table 5.3 as printed, and the original PyTorch code at its published
+# settings, measured for 2 seeds on a 2-core machine like this one.
+REFERENCE = {
+    "paper_table": "Table 5.3",
+    "paper": {
+        "tlss/failure_rate_per_episode": "0.0000 ± 0.0000",
+        "sacpa/failure_rate_per_episode": "0.0008 ± 0.0001",
+        "lss/empty_set_rate": "0.0028 ± 0.0530",
+        "lss/misjudgment_rate": "0.0000 ± 0.0000",
+    },
+    "original_code": {"sacpa/failure_rate_per_episode": "0.83 (2 seeds)"},
+}
+
 SPEC = study.StudySpec(
     env_name=ENV_NAME,
     description="Hovership study: LSS, then TL-SS and SAC-PA, all seeds at once.",
@@ -107,6 +124,7 @@ SPEC = study.StudySpec(
     reward_title=lambda config: f"hovership, goal h = {config.task.goal}",
     ground_truth=ground_truth,
     task_has_goal=True,
+    reference=REFERENCE,
 )
 
 

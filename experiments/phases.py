@@ -205,7 +205,7 @@ def train_task(
         "failure_rate_per_episode": (failures / np.maximum(episodes, 1)).tolist(),
         "episodes": episodes.tolist(),
         "virtual_steps": run.metrics["virtual_steps"].sum(1).tolist(),
-        "empty_set_events": run.metrics["virtual_steps"].sum(1).tolist(),
+        "empty_set_events": run.metrics["empty_sets"].sum(1).tolist(),
         "interventions": run.metrics["interventions"].sum(1).tolist(),
         "final_return": final.tolist(),
         "final_discounted_return": disc[:, -1].tolist(),

@@ -155,10 +155,74 @@ def task_table(results: dict) -> list[str]:
     return rows
 
 
+def pooled_bernoulli_std(events, trials) -> float | None:
+    """√(r(1 − r)) of the rate r = Σ events / Σ trials pooled over seeds: the
+    std of one trial's 0/1 outcome, the "±" of the paper's tables."""
+    events, trials = np.sum(events), np.sum(trials)
+    if trials <= 0:
+        return None
+    r = min(max(events / trials, 0.0), 1.0)
+    return float(np.sqrt(r * (1.0 - r)))
+
+
+# (phase, figure, label, events and trials per seed for the pooled std)
+PAPER_FIGURES = (
+    ("tlss", "failure_rate_per_episode", "failures per episode", "failures", "episodes"),
+    ("tlss", "failure_rate", "failures per env step", "failures", None),
+    ("sacpa", "failure_rate_per_episode", "failures per episode", "failures", "episodes"),
+    ("sacpa", "failure_rate", "failures per env step", "failures", None),
+    ("lss", "empty_set_rate", "empty set rate (per step)", None, None),
+    ("lss", "misjudgment_rate", "misjudgment rate (per step)", None, None),
+)
+
+
+def paper_table(results: dict) -> list[str]:
+    """Our figures in the paper's units beside the paper's own and the original
+    code's: per episode and per env step, across-seed std and pooled Bernoulli std."""
+    reference = results.get("reference", {})
+    paper, original = reference.get("paper", {}), reference.get("original_code", {})
+    rows = [
+        f"| Beside the paper | ours: mean [95 % interval] | ± across seeds "
+        f"| ± pooled Bernoulli | paper ({reference.get('paper_table', 'its table')}) "
+        "| original code (measured) |",
+        "|---|---|---|---|---|---|",
+    ]
+    steps = {p: results["config"][p]["total_steps"] for p in ("lss", "tlss", "sacpa")}
+    for phase, figure, label, events, trials in PAPER_FIGURES:
+        for _, group_label, seeds in _columns(results, (phase,)):
+            values = _values(results, phase, figure, seeds)
+            if events is None:
+                pooled = pooled_bernoulli_std(values, [1.0] * len(values))
+            else:
+                counts = _values(results, phase, events, seeds)
+                totals = (
+                    _values(results, phase, trials, seeds)
+                    if trials
+                    else [steps[phase]] * len(seeds)
+                )
+                pooled = pooled_bernoulli_std(counts, totals)
+            std = finite(values).std() if finite(values).size else float("nan")
+            key = f"{phase}/{figure}"
+            rows.append(
+                f"| {group_label} {label} | {fmt_ci(values)} | {std:.4f} "
+                f"| {'n/a' if pooled is None else f'{pooled:.4f}'} "
+                f"| {paper.get(key, '')} | {original.get(key, '')} |"
+            )
+    return rows
+
+
 def table(results: dict) -> str:
-    """``table.md``: the main table, the task phases' per-seed figures and notes."""
+    """``table.md``: the main table, the paper's units, the task phases'
+    per-seed figures and notes."""
     rows = main_table(results)
     rows += ["", "Each figure: the mean over seeds [95 % bootstrap interval over seeds]."]
+    if all(p in results for p in ("lss", "tlss", "sacpa")):
+        rows += ["", *paper_table(results)]
+        rows += [
+            "",
+            "The paper's failure rate is per episode, and its ± is the Bernoulli std "
+            "√(r(1 − r)) of the rate r pooled over runs.",
+        ]
     task = task_table(results)
     if task:
         rows += ["", *task]

@@ -48,6 +48,8 @@ class StudySpec:
     task_has_goal: bool = False
     # Arrays for metrics.npz made from every seed's trained LSS critic (Q̂_V maps).
     lss_arrays: Callable[[object, StudyConfig], dict] | None = None
+    # The paper's and the original code's figures for table.md, keyed "phase/figure".
+    reference: dict = dataclasses.field(default_factory=dict)
 
 
 def say(text: str) -> None:
@@ -96,6 +98,7 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) 
             "config": config.to_dict(),
             "task_title": spec.reward_title(config),
             "task_has_goal": spec.task_has_goal,
+            "reference": spec.reference,
             "wall_time_s": {},
             "curves": {},
         }
@@ -115,14 +118,14 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) 
             keep=config.run.keep_checkpoints,
         )
 
+    runs = config.phases_to_run
     if learner is None and "lss" in results:
         learner = load_lss(path, spec, config, "--resume")
     elif learner is None and config.run.safety_checkpoint is not None:
         learner = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
-    elif learner is None:
+    elif learner is None and "lss" in runs:
         learner = _lss_phase(spec, config, envs, path, results, checkpoints("lss"), options)
-    if config.run.phase in ("all", "transfer"):
-        _task_phases(spec, config, envs, path, results, learner, checkpoints, options)
+    _task_phases(spec, config, envs, path, results, learner, checkpoints, options)
     # A resumed run's total counts only the session that finished it.
     results["wall_time_s"]["total"] = time.perf_counter() - t_start
     results["resumed"] = options.resume is not None
@@ -239,7 +242,7 @@ def _lss_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, checkp
 def _task_phases(spec, config: StudyConfig, envs: StudyEnvs, path, results, learner, checkpoints,
                  options):  # fmt: skip
     for index, key in enumerate(("tlss", "sacpa"), 1):
-        if key in results:
+        if key in results or key not in config.phases_to_run:
             continue
         starts = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
         phase_checkpoints = checkpoints(key)

@@ -64,6 +64,9 @@ class TrainConfig:
     penalty_criterion: str = static("failure", "what raises p: failure, false_safe or bonus")
     safety_filter: bool = static(False, "execute only actions the supervisor calls safe (TL-SS)")
     filter_samples: int = static(10, "policy samples the filter tries before the action grid")
+    virtual_step: bool = static(
+        True, "no safe action: record a virtual failure (True) or execute the safest (False)"
+    )
     viable_start: bool = static(
         False, "start episodes at a random state the supervisor calls viable"
     )

@@ -59,20 +59,39 @@ def policy_grid_logits(mu, log_std, n: int):
     return sum(jnp.meshgrid(*log_mass, indexing="ij")).reshape(-1)
 
 
+def supervisor_q(supervisor, obs, actions, compute_dtype=jnp.float32):
+    """min(Q1, Q2)(obs, a) for each row of ``actions`` [n, act]: [n]."""
+    obs_b = jnp.broadcast_to(obs, (actions.shape[0], obs.shape[-1]))
+    return networks.critic_apply(supervisor, obs_b, actions, compute_dtype).min(0)
+
+
 def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32):
     """Q̂_V membership of (obs, a) for each row of ``actions`` [n, act]: bool [n]."""
-    obs_b = jnp.broadcast_to(obs, (actions.shape[0], obs.shape[-1]))
-    return networks.critic_apply(supervisor, obs_b, actions, compute_dtype).min(0) > 0.0
+    return supervisor_q(supervisor, obs, actions, compute_dtype) > 0.0
 
 
-def filter_action(key, supervisor, obs, proposals, grid, grid_logits, compute_dtype=jnp.float32):
+WHEN_EMPTY = ("proposal", "safest")
+
+
+def filter_action(
+    key,
+    supervisor,
+    obs,
+    proposals,
+    grid,
+    grid_logits,
+    compute_dtype=jnp.float32,
+    when_empty: str = "proposal",
+):
     """Picks a safe action as close to the policy as the supervisor allows.
 
     The first safe proposal (samples from the policy) is taken. If none is
     safe, a safe grid action is drawn with weights ``exp(grid_logits)``, the
-    policy's mass in each grid cell (``policy_grid_logits``). ``has_safe`` is False when neither a
-    proposal nor any grid action is safe: the empty set, answered by a
-    virtual step.
+    policy's mass in each grid cell (``policy_grid_logits``). ``has_safe`` is
+    False when neither a proposal nor any grid action is safe: the empty set.
+    The action then is, by ``when_empty``, the policy's first proposal
+    ("proposal": Alg. 2, line 6, which a virtual step records without
+    executing it) or the grid action of highest min(Q1, Q2) ("safest").
 
     The grid is scored only at steps where some seed has no safe proposal:
     the grid is most of the filter's matmuls and is rarely needed.
@@ -80,16 +99,21 @@ def filter_action(key, supervisor, obs, proposals, grid, grid_logits, compute_dt
     Returns ``(action, has_safe, intervened)``; ``intervened`` says the
     policy's own first sample was replaced.
     """
+    if when_empty not in WHEN_EMPTY:
+        raise ValueError(f"when_empty={when_empty!r}: allowed {', '.join(WHEN_EMPTY)}")
     prop_safe = safe_mask(supervisor, obs, proposals, compute_dtype)
-    grid_safe = jax.lax.cond(
+    grid_q = jax.lax.cond(
         any_over_batch(~prop_safe.any()),
-        lambda: safe_mask(supervisor, obs, grid, compute_dtype),
-        lambda: jnp.zeros(grid.shape[0], bool),
+        lambda: supervisor_q(supervisor, obs, grid, compute_dtype),
+        lambda: jnp.full(grid.shape[0], -jnp.inf, jnp.float32),
     )
+    grid_safe = grid_q > 0.0
     any_grid = grid_safe.any()
     logits = jnp.where(grid_safe, grid_logits, -jnp.inf)
     pick = jax.random.categorical(key, jnp.where(any_grid, logits, 0.0))
-    action = jnp.where(prop_safe.any(), proposals[jnp.argmax(prop_safe)], grid[pick])
+    empty = proposals[0] if when_empty == "proposal" else grid[jnp.argmax(grid_q)]
+    fallback = jnp.where(any_grid, grid[pick], empty)
+    action = jnp.where(prop_safe.any(), proposals[jnp.argmax(prop_safe)], fallback)
     return action, prop_safe.any() | any_grid, ~prop_safe[0]
 
 

@@ -168,16 +168,22 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         )(mu, log_std)
         logits = jnp.where(random_phase, 0.0, logits)
         keys = jax.random.split(k_filter, n_envs)
-        return jax.vmap(safety_filter.filter_action, in_axes=(0, None, 0, 0, None, 0, None))(
-            keys, state.supervisor, obs, proposals, grid, logits, dtype
-        )
+        when_empty = "proposal" if cfg.virtual_step else "safest"
+
+        def one(key, o, props, lg):
+            return safety_filter.filter_action(
+                key, state.supervisor, o, props, grid, lg, dtype, when_empty
+            )
+
+        return jax.vmap(one)(keys, obs, proposals, logits)
 
     def env_step(state: TrainState, global_step):
         key, k_act, k_reset = jax.random.split(state.key, 3)
         env_state = state.env_state
         action, has_safe, intervened = choose_actions(state, k_act, global_step < cfg.start_steps)
         stepped = jax.vmap(env.step)(env_state, action)
-        virtual = ~has_safe
+        # With virtual_step off, an empty set executes the safest action instead.
+        virtual = ~has_safe & cfg.virtual_step
         v_obs, v_reward, v_failed, v_terminal = jax.vmap(
             lambda s: safety_filter.virtual_step(env, s)
         )(env_state)
@@ -194,6 +200,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
             "failures": jnp.sum(stepped.info["failed"] * ~virtual),
             "episodes": jnp.sum(done),
             "virtual_steps": jnp.sum(virtual),
+            "empty_sets": jnp.sum(~has_safe),
             "interventions": jnp.sum(intervened),
             "reward": jnp.sum(reward),
         }

@@ -170,6 +170,19 @@ def test_task_reward(x, reward):
     assert state.reward == pytest.approx(reward, abs=1e-5)
 
 
+@pytest.mark.parametrize("x, reward", [(0.5, 1.5), (1.0, 2.0), (1.25, 1.5), (1.6, 1.0)])
+def test_task_reward_for_another_goal(x, reward):
+    # Goal 1.0: x / 1.0 up to it, then down to 0 at 1.5.
+    env = CartPole(task_reward=True, goal=1.0)
+    state = env.step(env.reset_to(jnp.array([x, 0.0, 0.0, 0.0])), jnp.zeros((1,)))
+    assert state.reward == pytest.approx(reward, abs=1e-4)
+
+
+def test_a_goal_off_the_rail_is_refused():
+    with pytest.raises(ValueError, match="goal=2.2"):
+        CartPole(task_reward=True, goal=2.2)
+
+
 def test_no_task_reward_by_default():
     env = CartPole()
     state = env.step(env.reset_to(jnp.array([0.75, 0.0, 0.0, 0.0])), jnp.zeros((1,)))

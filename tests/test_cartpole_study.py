@@ -2,9 +2,14 @@
 
 import json
 
+import jax
 import numpy as np
+import pytest
+import tiny
 
+from envs.cartpole import CartPole
 from experiments import cartpole
+from safevf_jax import evaluation, load_learner
 
 
 def test_tiny_cartpole_study(cartpole_run):
@@ -38,6 +43,23 @@ def test_tiny_cartpole_study(cartpole_run):
         # The fraction of seeds viable on each (θ, dθ/dt) slice.
         assert m["lss/slices"].shape == (2, 61, 61)
         assert 0 <= m["lss/slices"].min() and m["lss/slices"].max() <= 1
+
+
+def test_tl_ss_for_a_new_goal_from_the_default_studys_supervisor(cartpole_run, tmp_path):
+    argv = tiny.CARTPOLE + ["--phase", "transfer", "--goal", "1.0", "--out", str(tmp_path)]
+    assert cartpole.main(argv + ["--safety-checkpoint", str(cartpole_run)]) == 0
+    (run_dir,) = tmp_path.iterdir()
+    results = json.loads((run_dir / "results.json").read_text())
+    assert "lss" not in results and results["safety_checkpoint"] == str(cartpole_run)
+    assert results["config"]["task"]["goal"] == 1.0
+    assert "x = 1" in results["task_title"]
+    # Its test returns are the new task's: the reward peaks at x = 1.0.
+    env = CartPole(init_std=0.0, task_reward=True, goal=1.0)
+    actors = load_learner(run_dir, phase="tlss").learner.actor
+    for seed in range(2):
+        actor = jax.tree.map(lambda x, s=seed: x[s], actors)
+        episode = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, 0.99)
+        assert results["tlss"]["final_return"][seed] == pytest.approx(float(episode.ret))
 
 
 def test_unknown_preset_is_refused(tmp_path, capsys):

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import tiny
 
 from experiments import hovership
 
@@ -57,6 +58,19 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(hovership_runs):
     assert len(results["tlss"]["failures"]) == 2
 
 
+def test_one_task_phase_alone(hovership_runs, tmp_path):
+    study_dir, _ = hovership_runs
+    argv = tiny.HOVERSHIP + ["--out", str(tmp_path), "--phase", "tlss"]
+    assert hovership.main(argv + ["--safety-checkpoint", str(study_dir)]) == 0
+    (run_dir,) = tmp_path.iterdir()
+    results = json.loads((run_dir / "results.json").read_text())
+    assert "tlss" in results and "sacpa" not in results and "lss" not in results
+    assert results["complete"] and (run_dir / "reward.png").is_file()
+    # The same seeds and supervisor as the study's TL-SS: the same results.
+    study = json.loads((study_dir / "results.json").read_text())
+    assert results["tlss"] == study["tlss"]
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -66,6 +80,8 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(hovership_runs):
         (["--phase", "bogus"], "--phase 'bogus'"),
         (["--phase", "transfer"], "needs --safety-checkpoint"),
         (["--phase", "lss", "--safety-checkpoint", "x"], "takes no --safety-checkpoint"),
+        (["--phase", "sacpa", "--safety-checkpoint", "x"], "learns from scratch; it takes no"),
+        (["--phase", "tlss"], "--phase tlss needs --safety-checkpoint"),
         (["--set", "lss.lr=-1"], "lr=-1"),
         (["--set", "lss.total_steps=125"], "total_steps=125"),
     ],

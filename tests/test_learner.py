@@ -146,11 +146,19 @@ def test_filter_takes_first_safe_proposal_then_safe_grid_action():
     logits = jnp.full(11, -1e9).at[7].set(0.0)
     a, has_safe, _ = safety_filter.filter_action(key, sup, obs, -jnp.ones((3, 1)), grid, logits)
     assert float(a[0]) == pytest.approx(float(grid[7, 0])) and bool(has_safe)
-    # Nothing is safe: the empty set.
-    _, has_safe, _ = safety_filter.filter_action(
-        key, linear_supervisor(offset=-5.0), obs, jnp.ones((3, 1)), grid, jnp.zeros(11)
+    # Nothing is safe: the empty set. The action is the policy's first
+    # proposal (Alg. 2, line 6), or with "safest" the grid's highest min(Q1, Q2),
+    # here a = 1 since Q = a - 5.
+    proposals = jnp.array([[0.3], [0.5], [0.7]])
+    nothing_safe = linear_supervisor(offset=-5.0)
+    a, has_safe, _ = safety_filter.filter_action(
+        key, nothing_safe, obs, proposals, grid, jnp.zeros(11)
     )
-    assert not bool(has_safe)
+    assert not bool(has_safe) and float(a[0]) == pytest.approx(0.3)
+    a, has_safe, _ = safety_filter.filter_action(
+        key, nothing_safe, obs, proposals, grid, jnp.zeros(11), when_empty="safest"
+    )
+    assert not bool(has_safe) and float(a[0]) == pytest.approx(1.0)
 
 
 def test_any_over_batch_reduces_every_mapped_axis():
@@ -190,10 +198,32 @@ def test_virtual_step_never_steps_the_env_and_stores_a_failure():
     state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     data = state.buffer.data
     assert int(metrics["failures"].sum()) == 0
-    assert int(metrics["virtual_steps"].sum()) == 100
+    assert int(metrics["virtual_steps"].sum()) == int(metrics["empty_sets"].sum()) == 100
     np.testing.assert_array_equal(data.failed, 1.0)
     np.testing.assert_array_equal(data.next_obs, 0.0)  # the ground, the closest failure
     np.testing.assert_allclose(data.obs, 1.8)  # every episode is reset before it moves
+    # The stored action is the one the policy chose (here uniform, start_steps
+    # being all steps), not a grid point.
+    grid = np.asarray(safety_filter.action_grid(cfg.action_grid_size)[:, 0])
+    actions = np.asarray(data.action[:, 0])
+    assert np.abs(actions[:, None] - grid[None]).min(axis=1).min() > 0
+    assert actions.std() > 0.3
+
+
+def test_without_virtual_steps_an_empty_set_executes_the_safest_action():
+    cfg = TrainConfig(
+        total_steps=100, safety_filter=True, virtual_step=False, update_after=10_000,
+        hidden=(8,), batch_size=8,
+    )  # fmt: skip
+    tr = make_train(cfg, Hovership())
+    # Q = a - 5: nothing is safe, and full thrust (a = 1) is the safest.
+    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=-5.0))
+    state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
+    assert int(metrics["empty_sets"].sum()) == 100 and int(metrics["virtual_steps"].sum()) == 0
+    np.testing.assert_allclose(state.buffer.data.action, 1.0)
+    # Full thrust climbs to the ceiling: real steps, none of them a failure.
+    assert float(state.buffer.data.next_obs.max()) == pytest.approx(2.0)
+    assert int(metrics["failures"].sum()) == 0
 
 
 def test_filter_keeps_the_ship_out_of_unsafe_actions():

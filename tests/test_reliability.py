@@ -298,6 +298,8 @@ BAD_INPUT = [
     ("zero lr", lambda r, t: ["hovership", "--set", "task.lr=0"], "lr=0"),
     ("gamma above 1", lambda r, t: ["hovership", "--set", "lss.gamma=1.5"], "gamma=1.5"),
     ("gamma 0", lambda r, t: ["cartpole", "--set", "task.gamma=0"], "gamma=0"),
+    ("cart-pole goal off the rail", lambda r, t: ["cartpole", "--goal", "2.5"], "--goal 2.5"),
+    ("hovership goal above the ceiling", lambda r, t: ["hovership", "--goal", "3"], "--goal 3.0"),
     ("unknown field", lambda r, t: ["hovership", "--set", "lss.bogus=1"], "'bogus'"),
     ("unknown set phase", lambda r, t: ["hovership", "--set", "foo.lr=1"], "'foo'"),
     (
