@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from experiments import metrics_file  # noqa: E402
+from experiments.cli import positive_int  # noqa: E402
 from experiments.config import PHASE_LABELS  # noqa: E402
 from experiments.report import seed_groups  # noqa: E402
 from experiments.run_dir import RESULTS_FILE  # noqa: E402
@@ -84,22 +85,30 @@ def _figure(rows: int = 1, cols: int = 1, size=(6, 3.8), **kwargs):
 
 
 def _save(fig, path: Path) -> None:
-    fig.savefig(path, dpi=DPI)
+    # At the resolution ``draw`` sets for its figures.
+    fig.savefig(path)
     plt.close(fig)
 
 
-def _task_curves(runs, out: Path, name: str, key: str, ylabel: str, title: str, x_key: str):
-    """One median-and-band curve per run, task phase and sweep group."""
+def _fraction(ax, x, values, label):
+    ax.plot(x, np.nanmean(np.asarray(values, float), axis=0), label=label)
+
+
+def _task_curves(runs, out: Path, name: str, values_of, ylabel: str, title: str, x_key: str,
+                 curve=_band):  # fmt: skip
+    """One curve per run, task phase and sweep group: ``curve`` draws the
+    seeds' ``values_of(phase arrays)`` (None: the phase has none)."""
     fig, ax = _figure()
     for run in runs:
         for phase in TASK_PHASES:
             arrays = run.phase(phase)
-            if key not in arrays and not (key == "cum_failures" and "failures" in arrays):
+            values = values_of(arrays)
+            if values is None:
                 continue
-            values = np.cumsum(arrays["failures"], axis=1) if key == "cum_failures" else arrays[key]
             for group, seeds in run.groups(phase):
-                label = _label(runs, run, PHASE_LABELS[phase], group)
-                _band(ax, arrays[x_key], values[seeds], label)
+                curve(
+                    ax, arrays[x_key], values[seeds], _label(runs, run, PHASE_LABELS[phase], group)
+                )
     ax.set(xlabel="env steps", ylabel=ylabel, title=title)
     ax.legend(fontsize=8)
     _save(fig, out / name)
@@ -107,27 +116,26 @@ def _task_curves(runs, out: Path, name: str, key: str, ylabel: str, title: str, 
 
 def reward(runs, out: Path) -> None:
     """Fig. 5.2 / 5.4: the test return, discounted with each seed's task γ."""
-    title = runs[0].results.get("task_title", "")
     _task_curves(
-        runs, out, "reward.png", "test_discounted_return",
-        "discounted test return", title, "eval_steps",
+        runs, out, "reward.png", lambda a: a.get("test_discounted_return"),
+        "discounted test return", runs[0].results.get("task_title", ""), "eval_steps",
     )  # fmt: skip
 
 
 def goal_fraction(runs, out: Path) -> None:
     """The fraction of seeds whose test episode reaches the goal."""
     _task_curves(
-        runs, out, "goal_fraction.png", "test_reached_goal",
-        "fraction of seeds at the goal (median band: 0 or 1)", "test episode reaches the goal",
-        "eval_steps",
+        runs, out, "goal_fraction.png", lambda a: a.get("test_reached_goal"),
+        "fraction of seeds", "test episode reaches the goal", "eval_steps", curve=_fraction,
     )  # fmt: skip
 
 
 def failures(runs, out: Path) -> None:
     """Cumulative real failures while learning the task."""
     _task_curves(
-        runs, out, "failures.png", "cum_failures", "real failures so far, per seed",
-        "failures while learning the task", "env_steps",
+        runs, out, "failures.png",
+        lambda a: np.cumsum(a["failures"], axis=1) if "failures" in a else None,
+        "real failures so far, per seed", "failures while learning the task", "env_steps",
     )  # fmt: skip
 
 
@@ -206,7 +214,7 @@ def _has(runs, phase: str, key: str) -> bool:
     return all(key in r.phase(phase) for r in runs)
 
 
-def draw(runs: list[Run], out: Path) -> list[str]:
+def draw(runs: list[Run], out: Path, dpi: int = DPI) -> list[str]:
     """Every figure the runs have data for, into ``out``; returns their names."""
     drawn = []
     plans = (
@@ -219,10 +227,11 @@ def draw(runs: list[Run], out: Path) -> list[str]:
         ("viable_set.png", viable_set, _has(runs, "lss", "q_hat_mean")),
         ("viable_set_slices.png", viable_set_slices, _has(runs, "lss", "slices")),
     )  # fmt: skip
-    for name, figure, available in plans:
-        if available:
-            figure(runs, out)
-            drawn.append(name)
+    with plt.rc_context({"savefig.dpi": dpi}):
+        for name, figure, available in plans:
+            if available:
+                figure(runs, out)
+                drawn.append(name)
     return drawn
 
 
@@ -238,6 +247,7 @@ def main(argv=None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    p.add_argument("--dpi", type=positive_int, default=DPI, help="resolution of the PNG files")
     p.add_argument(
         "--out",
         type=Path,
@@ -262,7 +272,7 @@ def main(argv=None) -> int:
             f"error: --out {str(out)!r}: cannot make the folder ({err.strerror})", file=sys.stderr
         )
         return 2
-    names = draw(runs, out)
+    names = draw(runs, out, args.dpi)
     print(f"drew {', '.join(names)} in {out}")
     return 0
 
