@@ -3,7 +3,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SEEDS ?= 50
 
-.PHONY: install test test-slow hovership cartpole bench lint clean
+.PHONY: install test test-slow hovership smoke bench gpu-check lint clean
 
 install: $(STAMP)
 
@@ -22,8 +22,17 @@ test-slow: $(STAMP)
 hovership: $(STAMP)
 	$(PY) -m experiments.hovership --seeds $(SEEDS)
 
+smoke: $(STAMP)
+	$(PY) -m experiments.hovership --preset smoke
+
 bench: $(STAMP)
 	$(PY) -m experiments.bench
+
+# On a GPU image with the wheels it lacks in WHEELS (docs/performance.md).
+OUT ?= gpu-check
+WHEELS ?= .whl
+gpu-check:
+	bash scripts/gpu_check.sh $(OUT) $(WHEELS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -3,8 +3,7 @@
     python -m experiments.bench [--only sgemm viability env update gemm compile memory]
 
 With ``--cpu-devices N`` (or ``XLA_FLAGS=--xla_force_host_platform_device_count=N``)
-the update benchmark shards the seeds over N host devices, leaving out seed
-counts that do not divide evenly.
+the update benchmark shards the seeds over N host devices.
 
 Every figure is a median over repeats with its min and max, measured in this
 one run, so ratios between them are fair. Timings live here, never in tests.
@@ -13,10 +12,12 @@ one run, so ratios between them are fair. Timings live here, never in tests.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,6 +28,7 @@ import numpy as np
 from envs import hovership
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
+from experiments.bench_report import report
 from experiments.cli import positive_int
 from safevf_jax import SeedRunner, TrainConfig, buffer, make_train, sac, sharding, viability
 
@@ -183,8 +185,6 @@ def bench_update(
         flops = update_flops(cfg, 1, 1)
         out[dtype] = {"flops_per_update": flops}
         for s in seeds:
-            if s % jax.device_count():
-                continue
             run, learners, keys = make_update_bench(cfg, s, n_steps)
             t = timed(lambda run=run, learners=learners, keys=keys: run(learners, keys), repeats)
             ups = s * n_steps / t["median"]
@@ -263,89 +263,43 @@ def bench_compile():
     return out
 
 
-def bench_memory(seeds=(1, 10, 50)):
-    """Resident bytes of the train state per seed, at the paper's LSS sizes."""
+# A short LSS at the study's sizes: one update period and two Q̂_V scorings,
+# which is all the peak memory depends on (the replay buffer is a few MiB).
+MEMORY_RUN = [
+    "--phase", "lss", "--set", "lss.total_steps=1000", "--set", "lss.update_after=950",
+    "--eval-every", "500", "--no-progress", "--no-tensorboard",
+]  # fmt: skip
+_PEAK_CHILD = (
+    "import resource, sys\n"
+    "from experiments import hovership\n"
+    "code = hovership.main(sys.argv[1:])\n"
+    "print('peak_kib', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+    "sys.exit(code)\n"
+)
+
+
+def bench_memory(seeds=(10, 50, 200)):
+    """Peak resident memory of an LSS run at each seed count, each in a fresh
+    process, with its least-squares slope per seed; and the train state's own
+    size per seed, from its shapes."""
     cfg = TrainConfig()
     tr = make_train(cfg, Hovership())
-    out = {
-        "buffer_rows": cfg.buffer_capacity,
-        "peak_rss_mib_before": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-    }
+    out = {"buffer_rows": cfg.buffer_capacity, "peak_rss_mib": {}}
     for s in seeds:
         states = SeedRunner(s).abstract(tr.init, jnp.zeros((s, 2), jnp.uint32))
         nbytes = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(states))
         out[str(s)] = {"state_mib": nbytes / 2**20, "state_mib_per_seed": nbytes / 2**20 / s}
-    out["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        with tempfile.TemporaryDirectory() as tmp:
+            proc = subprocess.run(
+                [sys.executable, "-c", _PEAK_CHILD, "--seeds", str(s), *MEMORY_RUN, "--out", tmp],
+                capture_output=True, text=True, check=True,
+            )  # fmt: skip
+        peak_kib = int(proc.stdout.split("peak_kib")[-1].split()[0])
+        out["peak_rss_mib"][str(s)] = peak_kib / 1024
+    peaks = [out["peak_rss_mib"][str(s)] for s in seeds]
+    slope, intercept = np.polyfit(seeds, peaks, 1)
+    out["peak_rss_mib_per_seed"], out["peak_rss_mib_at_0_seeds"] = float(slope), float(intercept)
     return out
-
-
-def _fmt(t):
-    return f"{t['median'] * 1e3:9.3f} ms (min {t['min'] * 1e3:.3f}, max {t['max'] * 1e3:.3f})"
-
-
-def report(res: dict) -> str:
-    lines = [f"devices: {res['devices']}"]
-    if "sgemm" in res:
-        for d, v in res["sgemm"].items():
-            lines.append(f"sgemm 2048^3 {d:9s}: {v['gflops']:7.1f} GFLOP/s  {_fmt(v['seconds'])}")
-    if "viability" in res:
-        v = res["viability"]
-        lines.append(
-            f"hovership transition map : {_fmt(v['transition_map_s'])}  "
-            f"{v['speedup_transition_map'][0]:,.0f}-{v['speedup_transition_map'][1]:,.0f}"
-            f"x vibly"
-        )
-        lines.append(
-            f"hovership fixed point    : {_fmt(v['fixed_point_s'])}  "
-            f"{v['speedup_fixed_point']:,.0f}x vibly"
-        )
-        lines.append(
-            f"hovership Q_V total      : {v['speedup_total'][0]:,.0f}-"
-            f"{v['speedup_total'][1]:,.0f}x vibly"
-        )
-    if "env" in res:
-        for name, per in res["env"].items():
-            for n, v in per.items():
-                lines.append(f"{name:9s} batch {int(n):>9,d}: {v['steps_per_s']:14,.0f} steps/s")
-    if "update" in res:
-        peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
-        for dtype, per in res["update"].items():
-            lines.append(f"SAC update ({dtype}), {per['flops_per_update'] / 1e6:.0f} MFLOP each:")
-            for s, v in per.items():
-                if s == "flops_per_update":
-                    continue
-                frac = f"  {v['gflops'] / peak:5.1%} of f32 peak" if peak else ""
-                lines.append(
-                    f"  {int(s):4d} seeds: {v['updates_per_s']:9,.0f} updates/s "
-                    f"{v['gflops']:7.1f} GFLOP/s {v['ms_per_seed_update']:7.3f} "
-                    f"ms/seed-update{frac}"
-                )
-            if "10" in per and "50" in per:
-                lines.append(
-                    f"  per-seed cost at 50 / at 10 seeds: "
-                    f"{per['50']['ms_per_seed_update'] / per['10']['ms_per_seed_update']:.2f}"
-                )
-    if "gemm" in res:
-        peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
-        lines.append("a 256x256 layer's matmuls, 50 seeds x 2 twins of [100, 256]:")
-        for dtype, per in res["gemm"].items():
-            for name, v in per.items():
-                frac = f"  {v['gflops'] / peak:5.1%} of f32 peak" if peak else ""
-                lib = f" ({v['library']})" if "library" in v else ""
-                lines.append(f"  {dtype:8s} {name:17s}: {v['gflops']:7.1f} GFLOP/s{frac}{lib}")
-    if "compile" in res:
-        for k, v in res["compile"].items():
-            lines.append(f"compile {k}: {v:.2f} s")
-    if "memory" in res:
-        m = res["memory"]
-        for s in ("1", "10", "50"):
-            if s in m:
-                lines.append(
-                    f"train state, {s:>2s} seeds: {m[s]['state_mib']:8.1f} MiB "
-                    f"({m[s]['state_mib_per_seed']:.2f} MiB per seed)"
-                )
-        lines.append(f"peak RSS: {m['peak_rss_mib']:.0f} MiB")
-    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -359,6 +313,14 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 50, 100])
     p.add_argument("--out", type=Path, default=Path("bench.json"))
     p.add_argument(
+        "--trace",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write a jax.profiler trace of the update benchmark into DIR (TensorBoard's "
+        "profile plugin or Perfetto reads it)",
+    )
+    p.add_argument(
         "--cpu-devices",
         type=positive_int,
         default=None,
@@ -367,7 +329,11 @@ def main(argv=None) -> int:
     )
     args = p.parse_args(argv)
     sharding.use_cpu_devices(args.cpu_devices)
-    res = {"devices": [str(d) for d in jax.devices()]}
+    res = {
+        "backend": jax.default_backend(),
+        "device_kind": jax.devices()[0].device_kind,
+        "devices": [str(d) for d in jax.devices()],
+    }
     if "sgemm" in args.only:
         res["sgemm"] = bench_sgemm(args.repeats)
     if "viability" in args.only:
@@ -375,7 +341,8 @@ def main(argv=None) -> int:
     if "env" in args.only:
         res["env"] = bench_env(args.repeats)
     if "update" in args.only:
-        res["update"] = bench_update(args.repeats, tuple(args.seeds))
+        with jax.profiler.trace(str(args.trace)) if args.trace else contextlib.nullcontext():
+            res["update"] = bench_update(args.repeats, tuple(args.seeds))
     if "gemm" in args.only:
         res["gemm"] = bench_gemm(args.repeats)
     if "compile" in args.only:

@@ -93,15 +93,13 @@ def train_lss(
     if truth is not None:
         q_v = jnp.asarray(truth.q_v)
 
-        def score_one(critic):
-            q_hat = evaluation.viable_set_estimate(critic, truth.obs, truth.actions, dtype)
-            return evaluation.viable_set_errors(q_hat, q_v), q_hat
+        def estimate(critic):
+            return evaluation.viable_set_estimate(critic, truth.obs, truth.actions, dtype)
 
-        score = runner.map(score_one)
+        errors_of = runner.map(lambda critic: evaluation.viable_set_errors(estimate(critic), q_v))
 
         def on_chunk(states, step):
-            errors, q_hat = score(states.learner.critic)
-            return {"step": np.int64(step), "q_hat_mean": q_hat.mean(axis=0), **errors}
+            return errors_of(states.learner.critic)
 
     run = runner.train(
         make_train(cfg, env),
@@ -131,13 +129,14 @@ def train_lss(
     curves, arrays = {}, _period_arrays(cfg, run.metrics)
     if truth is not None:
         # The last chunk ends at total_steps: its scores are the final ones.
-        errors = {k: v for k, v in run.evals.items() if k not in ("step", "q_hat_mean")}
+        errors = {k: v for k, v in run.evals.items() if k != "step"}
         results |= {k: v[-1].tolist() for k, v in errors.items()}
         curves = {"steps": run.evals["step"].tolist()} | {
             k: v.T.tolist() for k, v in errors.items()
         }
         arrays |= {"eval_steps": run.evals["step"]} | {k: v.T for k, v in errors.items()}
-        arrays |= {"q_hat_mean": run.evals["q_hat_mean"][-1], "q_v": truth.q_v}
+        q_hat = sharding.to_host(runner.map(estimate)(run.states.learner.critic))
+        arrays |= {"q_hat_mean": q_hat.mean(axis=0), "q_v": truth.q_v}
         arrays |= {"s_grid": truth.s_grid, "a_grid": truth.a_grid}
     wall = run.wall_s + time.perf_counter() - t0
     return PhaseRun(run.states.learner, results, curves, wall, arrays)
@@ -174,8 +173,7 @@ def train_task(
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
 
     def on_chunk(states, step):
-        episode = test(states.learner.actor, eval_keys, states.hp.gamma)
-        return {"step": np.int64(step)} | episode._asdict()
+        return test(states.learner.actor, eval_keys, states.hp.gamma)._asdict()
 
     run = runner.train(
         make_train(cfg, env, start_env=start_env),

@@ -201,10 +201,10 @@ def paper_table(results: dict) -> list[str]:
                     else [steps[phase]] * len(seeds)
                 )
                 pooled = pooled_bernoulli_std(counts, totals)
-            std = finite(values).std() if finite(values).size else float("nan")
+            std = f"{finite(values).std():.4f}" if finite(values).size else "n/a"
             key = f"{phase}/{figure}"
             rows.append(
-                f"| {group_label} {label} | {fmt_ci(values)} | {std:.4f} "
+                f"| {group_label} {label} | {fmt_ci(values)} | {std} "
                 f"| {'n/a' if pooled is None else f'{pooled:.4f}'} "
                 f"| {paper.get(key, '')} | {original.get(key, '')} |"
             )

@@ -83,9 +83,14 @@ def main(spec: StudySpec, argv=None) -> int:
 def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) -> int:
     try:
         sharding.use_cpu_devices(config.run.cpu_devices)
-        sharding.seed_sharding(config.run.seeds)
     except ValueError as err:
         raise UsageError(str(err)) from err
+    padded = sharding.padded_count(config.run.seeds)
+    if padded != config.run.seeds:
+        say(
+            f"{config.run.seeds} seeds over {jax.device_count()} devices: computing "
+            f"{padded - config.run.seeds} padding seeds, left out of every output"
+        )
     envs = spec.make_envs(config)
     learner = None
     if options.resume is not None:

@@ -82,8 +82,9 @@ class _StopRequest:
 class SeedRun:
     """A finished multi-seed training run.
 
-    ``metrics`` maps each name to an array [seed, period], ``evals`` each of
-    ``on_chunk``'s names to [chunk, ...].
+    ``metrics`` maps each name to an array [seed, period]; ``evals`` maps
+    ``step`` to the env steps done at each chunk's end [chunk] and each of
+    ``on_chunk``'s names to [chunk, seed, ...].
     """
 
     states: TrainState
@@ -96,37 +97,69 @@ class SeedRunner:
     """Runs per-seed functions for ``n_seeds`` seeds at once.
 
     Every per-seed input has the seed axis first; it is sharded over all
-    devices (raises ValueError when the seeds do not divide evenly over them).
+    devices. When the seeds do not divide evenly over the devices, they are
+    padded to ``n_padded`` with copies of the last seed, which are computed
+    and then dropped from every output.
     """
 
     def __init__(self, n_seeds: int):
         self.n_seeds = n_seeds
-        self.sharding = sharding.seed_sharding(n_seeds)
+        self.n_padded = sharding.padded_count(n_seeds)
+        self.sharding = sharding.seed_sharding(self.n_padded)
+
+    def pad(self, tree):
+        """Every leaf's seed axis extended from ``n_seeds`` to ``n_padded``
+        rows with copies of the last seed's (leaves already padded stay)."""
+        extra = self.n_padded - self.n_seeds
+        if not extra:
+            return tree
+
+        def one(x):
+            if x.shape[0] == self.n_padded:
+                return x
+            return jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+
+        return jax.tree.map(one, tree)
+
+    def unpad(self, tree):
+        """The real seeds' rows of every leaf."""
+        if self.n_padded == self.n_seeds:
+            return tree
+        return jax.tree.map(lambda x: x[: self.n_seeds], tree)
 
     def shard(self, tree):
-        """Places every leaf's leading (seed) axis across the devices."""
-        return jax.device_put(tree, self.sharding)
+        """Places every leaf's leading (seed) axis, padded, across the devices."""
+        return jax.device_put(self.pad(tree), self.sharding)
 
-    def map(self, fn: Callable, in_axes=0) -> Callable:
+    def map(
+        self, fn: Callable, in_axes=0, *, padded_out: bool = False, donate_first: bool = False
+    ) -> Callable:
         """``fn`` for one seed as a jitted function of all seeds: ``jax.vmap``
         with ``in_axes`` (None for an argument shared by every seed), its
-        per-seed arguments sharded."""
-        mapped = jax.jit(jax.vmap(fn, in_axes=in_axes))
+        per-seed arguments padded and sharded. The output has the real seeds
+        only, or with ``padded_out`` the padded ones too (to feed it back).
+        ``donate_first`` lets the output reuse the first argument's memory,
+        which the call then deletes."""
+        donate = (0,) if donate_first else ()
+        mapped = jax.jit(jax.vmap(fn, in_axes=in_axes), donate_argnums=donate)
 
         def call(*args):
             axes = in_axes if isinstance(in_axes, tuple | list) else (in_axes,) * len(args)
-            return mapped(
+            out = mapped(
                 *(a if ax is None else self.shard(a) for a, ax in zip(args, axes, strict=True))
             )
+            return out if padded_out else self.unpad(out)
 
         return call
 
     def abstract(self, fn: Callable, *args):
-        """Shapes, dtypes and seed shardings of ``self.map(fn)(*args)``'s
-        output, without computing it (a restore target)."""
+        """Shapes and dtypes of ``self.map(fn)(*args)``'s output, without
+        computing it, with the seeds' sharding when they divide evenly over the
+        devices and replicated when not (a restore target)."""
         shapes = jax.eval_shape(jax.vmap(fn), *args)
+        placed = self.sharding if self.n_padded == self.n_seeds else sharding.replicated()
         return jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), shapes
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placed), shapes
         )
 
     def init(self, trainer: Trainer, keys, hp: HParams | None = None, **starts) -> TrainState:
@@ -135,7 +168,8 @@ class SeedRunner:
         are per-seed ``learner`` and ``supervisor`` pytrees (TL-SS)."""
         if hp is None:
             hp = trainer.cfg.seed_hparams(self.n_seeds)
-        return self.map(lambda k, h, s: trainer.init(k, h, **s))(keys, hp, starts)
+        init = self.map(lambda k, h, s: trainer.init(k, h, **s), padded_out=True)
+        return init(keys, hp, starts)
 
     def train(
         self,
@@ -156,8 +190,9 @@ class SeedRunner:
 
         ``on_chunk(states, env_steps_done)`` runs after each chunk of
         ``chunk_periods`` update periods (rounded down to a divisor of the
-        run's periods) and returns None or a dict of arrays, the same shapes
-        every chunk; they come back stacked, one row per chunk. Then
+        run's periods) and returns None or a dict of per-seed arrays (seed
+        axis first; ``states`` may hold padded seeds, which are dropped from
+        them), the same shapes every chunk; they come back stacked. Then
         ``on_log(env_steps_done, metrics, evals)`` gets that chunk's metrics
         [seed, period] and ``on_chunk``'s output, on the host (live logging).
 
@@ -178,7 +213,9 @@ class SeedRunner:
         cfg = trainer.cfg
         n_seeds = self.n_seeds
         per = chunk_size(trainer.n_periods, chunk_periods)
-        run = self.map(trainer.run_chunk, in_axes=(0, None))
+        # Donated: a chunk's new states take its old ones' memory.
+        run = self.map(trainer.run_chunk, in_axes=(0, None), padded_out=True, donate_first=True)
+        real = self.n_seeds
         collected, evals = [], []
         first_period = 0
         saved_at = None
@@ -202,14 +239,14 @@ class SeedRunner:
         ):
             for first in range(first_period, trainer.n_periods, per):
                 states, metrics = run(states, jnp.arange(first, first + per))
-                metrics = sharding.to_host(metrics)
+                metrics = {k: v[:real] for k, v in sharding.to_host(metrics).items()}
                 collected.append(metrics)
                 failures += float(np.sum(metrics["failures"]))
                 done = (first + per) * cfg.update_every
                 out = None if on_chunk is None else on_chunk(states, done)
                 if out is not None:
-                    out = sharding.to_host(out)
-                    evals.append(out)
+                    out = {k: v[:real] for k, v in sharding.to_host(out).items()}
+                    evals.append({"step": np.int64(done)} | out)
                 if on_log is not None:
                     on_log(done, metrics, out or {})
                 due = first + per == trainer.n_periods or stop.requested
@@ -237,6 +274,5 @@ class SeedRunner:
                 bar.update(per * cfg.update_every)
         jax.block_until_ready(states)
         record = _record(collected, evals)
-        return SeedRun(
-            states, record["metrics"], record.get("evals", {}), time.perf_counter() - start
-        )
+        wall = time.perf_counter() - start
+        return SeedRun(self.unpad(states), record["metrics"], record.get("evals", {}), wall)

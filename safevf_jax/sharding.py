@@ -64,23 +64,28 @@ def seed_mesh() -> Mesh:
     return Mesh(np.asarray(jax.devices()), ("seed",))
 
 
+def padded_count(n_seeds: int) -> int:
+    """``n_seeds`` rounded up to a multiple of the device count: the seeds a
+    sharded run computes, the real ones first."""
+    n_devices = jax.device_count()
+    return -(-n_seeds // n_devices) * n_devices
+
+
 def seed_sharding(n_seeds: int) -> NamedSharding:
     """The sharding of a leading seed axis of ``n_seeds`` over all devices.
 
-    Raises ValueError when the seeds do not divide evenly over the devices.
+    Raises ValueError when the seeds do not divide evenly over the devices
+    (``SeedRunner`` pads them to ``padded_count`` first).
     """
     n_devices = jax.device_count()
     if n_seeds % n_devices:
-        raise ValueError(
-            f"--seeds {n_seeds} does not divide evenly over {n_devices} devices; "
-            f"use a multiple of {n_devices}"
-        )
+        raise ValueError(f"{n_seeds} seeds do not divide evenly over {n_devices} devices")
     return NamedSharding(seed_mesh(), PartitionSpec("seed"))
 
 
-def shard_seeds(tree, n_seeds: int):
-    """Places every leaf's leading (seed) axis across the devices."""
-    return jax.device_put(tree, seed_sharding(n_seeds))
+def replicated() -> NamedSharding:
+    """Every device holds the whole array."""
+    return NamedSharding(seed_mesh(), PartitionSpec())
 
 
 def is_primary() -> bool:

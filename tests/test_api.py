@@ -28,7 +28,7 @@ def tiny_run():
         jax.random.split(jax.random.PRNGKey(0), 3),
         chunk_periods=2,
         progress=False,
-        on_chunk=lambda states, step: {"step": np.int64(step), "p": states.learner.penalty.value},
+        on_chunk=lambda states, step: {"p": states.learner.penalty.value},
     )
     return cfg, run
 

@@ -134,7 +134,8 @@ def test_a_diverged_seed_is_reported_and_left_out_of_the_means(reference):
     table = (reference / "table.md").read_text()
     assert "LSS: seeds [1] diverged" in table and "TL-SS: seeds [1] diverged" in table
     # The sweep gives each learning rate its own row; the diverged seed's has no figures.
-    rows = [line for line in table.splitlines() if line.startswith("| LSS (")]
+    main_table = table.split("\n\n")[0]
+    rows = [line for line in main_table.splitlines() if line.startswith("| LSS (")]
     assert [row.split(" | ")[0] for row in rows] == ["| LSS (lr=0.003)", "| LSS (lr=1e+30)"]
     misclassified = results["lss"]["misclassified"]
     # Seed 1's NaN critic calls nothing safe, so its error differs from seed 0's.
@@ -174,23 +175,27 @@ def test_ctrl_c_in_the_runner_saves_a_checkpoint_that_resumes_bit_for_bit(tmp_pa
     trainer = tiny_trainer()
     lrs = [1e-3, 2e-3]
     ref_states, ref_metrics, ref_evals, _ = run_tiny(
-        trainer, lrs, on_chunk=lambda s, step: {"step": np.int64(step)}
+        trainer, lrs, on_chunk=lambda s, step: {"p": s.learner.penalty.value}
     )
     checkpoints = ChunkCheckpoints(tmp_path / "ck", every_steps=10_000, keep=2)
 
     def interrupt_at_200(states, step):
         if step == 200:
             os.kill(os.getpid(), signal.SIGINT)
-        return {"step": np.int64(step)}
+        return {"p": states.learner.penalty.value}
 
     with pytest.raises(KeyboardInterrupt):
         run_tiny(trainer, lrs, on_chunk=interrupt_at_200, checkpoints=checkpoints)
     assert checkpoints.latest_step() == 200
     states, metrics, evals, _ = run_tiny(
-        trainer, lrs, on_chunk=lambda s, step: {"step": np.int64(step)}, checkpoints=checkpoints
+        trainer,
+        lrs,
+        on_chunk=lambda s, step: {"p": s.learner.penalty.value},
+        checkpoints=checkpoints,
     )
     assert checkpoints.latest_step() == 400
     np.testing.assert_array_equal(evals["step"], ref_evals["step"])
+    np.testing.assert_array_equal(evals["p"], ref_evals["p"])
     for k in ref_metrics:
         np.testing.assert_array_equal(metrics[k], ref_metrics[k], k)
     for a, b in zip(jax.tree.leaves(ref_states), jax.tree.leaves(states), strict=True):

@@ -10,7 +10,6 @@ import textwrap
 
 import jax
 import numpy as np
-import pytest
 import tiny
 
 SCRIPT = textwrap.dedent("""
@@ -56,23 +55,39 @@ def test_two_devices_give_the_single_device_results(tmp_path):
     np.testing.assert_allclose(sharded["q"], single["q"], rtol=1e-3)
 
 
-@pytest.mark.parametrize(
-    "xla_flags, args",
-    [("--xla_force_host_platform_device_count=2", []), ("", ["--cpu-devices", "2"])],
-)
-def test_uneven_seeds_are_refused(tmp_path, xla_flags, args):
-    env = {**os.environ, "XLA_FLAGS": xla_flags}
-    proc = subprocess.run(
-        [sys.executable, "-m", "experiments.hovership", "--seeds", "3", "--out", str(tmp_path)]
-        + args,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 2
-    assert "--seeds 3 does not divide evenly over 2 devices" in proc.stderr
-    assert not any(tmp_path.iterdir())
+def numbers(tree):
+    """Every number of a JSON tree, in order (None for a diverged seed's null)."""
+    if isinstance(tree, dict):
+        return [n for k in sorted(tree) for n in numbers(tree[k])]
+    if isinstance(tree, list):
+        return [n for v in tree for n in numbers(v)]
+    return [float(tree)] if isinstance(tree, int | float) else []
+
+
+def test_seeds_that_do_not_divide_over_the_devices_are_padded_and_dropped(tmp_path):
+    runs = {}
+    for devices in (1, 4):
+        out = tmp_path / str(devices)
+        argv = [*tiny.HOVERSHIP, "--seeds", "6", "--cpu-devices", str(devices), "--out", str(out)]
+        proc = subprocess.run(
+            [sys.executable, "-m", "experiments.hovership", *argv],
+            capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        (runs[devices],) = out.iterdir()
+    assert "computing 2 padding seeds" in proc.stdout
+    one, four = (json.loads((runs[d] / "results.json").read_text()) for d in (1, 4))
+    assert len(four["devices"]) == 4
+    for phase in ("lss", "tlss", "sacpa", "curves"):
+        a, b = numbers(one[phase]), numbers(four[phase])
+        assert len(a) == len(b)
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6, err_msg=phase)
+    assert len(four["tlss"]["failures"]) == 6
+    for phase in ("lss", "tlss", "sacpa"):
+        meta = json.loads((runs[4] / "checkpoints" / phase / "config.json").read_text())
+        assert meta["seeds"] == 6
+    with np.load(runs[4] / "metrics.npz") as m:
+        assert m["lss/penalty"].shape[0] == m["tlss/test_return"].shape[0] == 6
 
 
 def test_cpu_devices_after_jax_started_are_refused(tmp_path, capsys):

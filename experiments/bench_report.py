@@ -1,0 +1,74 @@
+"""The benchmark's table: ``bench.json``'s figures as the lines ``make bench`` prints."""
+
+from __future__ import annotations
+
+
+def _fmt(t):
+    return f"{t['median'] * 1e3:9.3f} ms (min {t['min'] * 1e3:.3f}, max {t['max'] * 1e3:.3f})"
+
+
+def report(res: dict) -> str:
+    lines = [f"backend {res['backend']} ({res['device_kind']}), devices: {res['devices']}"]
+    if "sgemm" in res:
+        for d, v in res["sgemm"].items():
+            lines.append(f"sgemm 2048^3 {d:9s}: {v['gflops']:7.1f} GFLOP/s  {_fmt(v['seconds'])}")
+    if "viability" in res:
+        v = res["viability"]
+        lines.append(
+            f"hovership transition map : {_fmt(v['transition_map_s'])}  "
+            f"{v['speedup_transition_map'][0]:,.0f}-{v['speedup_transition_map'][1]:,.0f}"
+            f"x vibly"
+        )
+        lines.append(
+            f"hovership fixed point    : {_fmt(v['fixed_point_s'])}  "
+            f"{v['speedup_fixed_point']:,.0f}x vibly"
+        )
+        lines.append(
+            f"hovership Q_V total      : {v['speedup_total'][0]:,.0f}-"
+            f"{v['speedup_total'][1]:,.0f}x vibly"
+        )
+    if "env" in res:
+        for name, per in res["env"].items():
+            for n, v in per.items():
+                lines.append(f"{name:9s} batch {int(n):>9,d}: {v['steps_per_s']:14,.0f} steps/s")
+    if "update" in res:
+        peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
+        for dtype, per in res["update"].items():
+            lines.append(f"SAC update ({dtype}), {per['flops_per_update'] / 1e6:.0f} MFLOP each:")
+            for s, v in per.items():
+                if s == "flops_per_update":
+                    continue
+                frac = f"  {v['gflops'] / peak:5.1%} of f32 peak" if peak else ""
+                lines.append(
+                    f"  {int(s):4d} seeds: {v['updates_per_s']:9,.0f} updates/s "
+                    f"{v['gflops']:7.1f} GFLOP/s {v['ms_per_seed_update']:7.3f} "
+                    f"ms/seed-update{frac}"
+                )
+            if "10" in per and "50" in per:
+                lines.append(
+                    f"  per-seed cost at 50 / at 10 seeds: "
+                    f"{per['50']['ms_per_seed_update'] / per['10']['ms_per_seed_update']:.2f}"
+                )
+    if "gemm" in res:
+        peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
+        lines.append("a 256x256 layer's matmuls, 50 seeds x 2 twins of [100, 256]:")
+        for dtype, per in res["gemm"].items():
+            for name, v in per.items():
+                frac = f"  {v['gflops'] / peak:5.1%} of f32 peak" if peak else ""
+                lib = f" ({v['library']})" if "library" in v else ""
+                lines.append(f"  {dtype:8s} {name:17s}: {v['gflops']:7.1f} GFLOP/s{frac}{lib}")
+    if "compile" in res:
+        for k, v in res["compile"].items():
+            lines.append(f"compile {k}: {v:.2f} s")
+    if "memory" in res:
+        m = res["memory"]
+        for s, peak in m["peak_rss_mib"].items():
+            lines.append(
+                f"LSS, {int(s):4d} seeds: peak RSS {peak:7.0f} MiB; train state "
+                f"{m[s]['state_mib']:7.1f} MiB ({m[s]['state_mib_per_seed']:.2f} MiB per seed)"
+            )
+        lines.append(
+            f"peak RSS per seed (least squares): {m['peak_rss_mib_per_seed']:.2f} MiB, "
+            f"plus {m['peak_rss_mib_at_0_seeds']:.0f} MiB"
+        )
+    return "\n".join(lines)
