@@ -12,19 +12,10 @@ import jax.numpy as jnp
 
 from safevf_jax import networks, safety_filter
 
-# States scored together by ``viable_set_estimate``: its memory is this many
-# states' worth of hidden activations for every grid action (and every seed,
-# under a seed vmap), not the whole grid's.
-STATES_PER_BATCH = 2
-
 
 def viable_set_estimate(critic, obs_grid, action_grid, compute_dtype=jnp.float32):
     """Q̂_V = {(s, a): min(Q1, Q2)(s, a) > 0} on a grid: bool [n_s, n_a]."""
-    return jax.lax.map(
-        lambda o: safety_filter.safe_mask(critic, o, action_grid, compute_dtype),
-        obs_grid,
-        batch_size=STATES_PER_BATCH,
-    )
+    return safety_filter.safe_masks(critic, obs_grid, action_grid, compute_dtype)
 
 
 def viable_set_errors(q_hat, q_v):

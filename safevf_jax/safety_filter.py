@@ -70,6 +70,21 @@ def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32):
     return supervisor_q(supervisor, obs, actions, compute_dtype) > 0.0
 
 
+# States whose action grids are scored together by ``safe_masks``: its memory
+# is this many states' hidden activations for every grid action (and every
+# seed, under a seed vmap), not the whole batch's.
+STATES_PER_BATCH = 2
+
+
+def safe_masks(supervisor, obs, actions, compute_dtype=jnp.float32):
+    """``safe_mask`` for each row of ``obs`` [m, obs]: bool [m, n], a few states at a time."""
+    return jax.lax.map(
+        lambda o: safe_mask(supervisor, o, actions, compute_dtype),
+        obs,
+        batch_size=STATES_PER_BATCH,
+    )
+
+
 WHEN_EMPTY = ("proposal", "safest")
 
 

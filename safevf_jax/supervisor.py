@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from safevf_jax import checkpoint, evaluation, networks, safety_filter
+from safevf_jax import checkpoint, networks, safety_filter
 from safevf_jax.config import TrainConfig
 from safevf_jax.runner import SeedRunner
 from safevf_jax.sac import Learner, learner_init
@@ -156,11 +156,7 @@ class Supervisor:
         grid, dtype = self.action_grid, self.cfg.dtype
 
         def one(critic, obs):
-            return jax.lax.map(
-                lambda o: safety_filter.safe_mask(critic, o, grid, dtype).any(),
-                obs,
-                batch_size=evaluation.STATES_PER_BATCH,
-            )
+            return safety_filter.safe_masks(critic, obs, grid, dtype).any(axis=-1)
 
         return SeedRunner(self.n_seeds).map(one)
 

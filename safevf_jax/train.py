@@ -104,9 +104,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         Drawn once per update period, since screening costs a grid of critic
         calls per candidate."""
         candidates = jax.vmap(start_env.reset)(jax.random.split(key, cfg.viable_start_tries))
-        viable = jax.vmap(lambda o: safety_filter.safe_mask(supervisor, o, grid, dtype).any())(
-            candidates.obs
-        )
+        viable = safety_filter.safe_masks(supervisor, candidates.obs, grid, dtype).any(axis=-1)
         return StartPool(candidates, viable)
 
     def reset(key, pool: StartPool | None):
