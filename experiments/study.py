@@ -7,7 +7,9 @@ A study module (``experiments.hovership``, ``experiments.cartpole``) is a
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import gc
 import shlex
 import shutil
 import sys
@@ -20,7 +22,7 @@ import numpy as np
 
 from experiments import cli, metrics_file, plots, report, run_dir
 from experiments.cli import Options, UsageError
-from experiments.config import PHASE_LABELS, StudyConfig
+from experiments.config import PHASE_LABELS, PHASES, StudyConfig
 from experiments.live_log import LiveLog
 from experiments.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
 from safevf_jax import checkpoint, sharding
@@ -130,7 +132,12 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) 
         learner = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
     elif learner is None and "lss" in runs:
         learner = _lss_phase(spec, config, envs, path, results, checkpoints("lss"), options)
-    _task_phases(spec, config, envs, path, results, learner, checkpoints, options)
+    _release_memory()
+    _task_phase(spec, config, envs, path, results, "tlss", checkpoints, options, learner)
+    # SAC-PA needs nothing of LSS: its learner goes before SAC-PA's state comes.
+    del learner
+    _release_memory()
+    _task_phase(spec, config, envs, path, results, "sacpa", checkpoints, options)
     # A resumed run's total counts only the session that finished it.
     results["wall_time_s"]["total"] = time.perf_counter() - t_start
     results["resumed"] = options.resume is not None
@@ -226,7 +233,7 @@ def _lss_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, checkp
         run = train_lss(
             config.lss,
             envs.safety,
-            phase_keys(config.run.base_seed, 0, config.run.seeds),
+            phase_keys(config.run.base_seed, PHASES.index("lss"), config.run.seeds),
             hp=config.hparams("lss"),
             eval_env=envs.lss_eval,
             eval_every=config.eval.eval_every,
@@ -244,28 +251,38 @@ def _lss_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, checkp
     return run.learner
 
 
-def _task_phases(spec, config: StudyConfig, envs: StudyEnvs, path, results, learner, checkpoints,
-                 options):  # fmt: skip
-    for index, key in enumerate(("tlss", "sacpa"), 1):
-        if key in results or key not in config.phases_to_run:
-            continue
-        starts = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
-        phase_checkpoints = checkpoints(key)
-        with _live_log(path, key, config, phase_checkpoints) as log:
-            run = train_task(
-                config.phase(key),
-                envs.task,
-                phase_keys(config.run.base_seed, index, config.run.seeds),
-                hp=config.hparams(key),
-                eval_env=envs.task,
-                eval_every=config.eval.eval_every,
-                test_len=config.eval.test_len,
-                start_env=envs.start,
-                progress=options.progress,
-                checkpoints=phase_checkpoints,
-                on_log=log,
-                desc=f"{PHASE_LABELS[key]} ",
-                **starts,
-            )
-        _save(path, key, run, config)
-        _finish_phase(path, results, key, run, run.arrays)
+def _task_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, key, checkpoints,
+                options, learner=None):  # fmt: skip
+    """Trains TL-SS (from the LSS ``learner``) or SAC-PA, unless it is done or not asked for."""
+    if key in results or key not in config.phases_to_run:
+        return
+    starts = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
+    phase_checkpoints = checkpoints(key)
+    with _live_log(path, key, config, phase_checkpoints) as log:
+        run = train_task(
+            config.phase(key),
+            envs.task,
+            phase_keys(config.run.base_seed, PHASES.index(key), config.run.seeds),
+            hp=config.hparams(key),
+            eval_env=envs.task,
+            eval_every=config.eval.eval_every,
+            test_len=config.eval.test_len,
+            start_env=envs.start,
+            progress=options.progress,
+            checkpoints=phase_checkpoints,
+            on_log=log,
+            desc=f"{PHASE_LABELS[key]} ",
+            **starts,
+        )
+    _save(path, key, run, config)
+    _finish_phase(path, results, key, run, run.arrays)
+
+
+def _release_memory() -> None:
+    """Hands a finished phase's freed heap back to the OS. glibc keeps it
+    otherwise, and each phase's peak then stacks on the last one's."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
