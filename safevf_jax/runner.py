@@ -215,7 +215,6 @@ class SeedRunner:
         per = chunk_size(trainer.n_periods, chunk_periods)
         # Donated: a chunk's new states take its old ones' memory.
         run = self.map(trainer.run_chunk, in_axes=(0, None), padded_out=True, donate_first=True)
-        real = self.n_seeds
         collected, evals = [], []
         first_period = 0
         saved_at = None
@@ -239,13 +238,13 @@ class SeedRunner:
         ):
             for first in range(first_period, trainer.n_periods, per):
                 states, metrics = run(states, jnp.arange(first, first + per))
-                metrics = {k: v[:real] for k, v in sharding.to_host(metrics).items()}
+                metrics = self.unpad(sharding.to_host(metrics))
                 collected.append(metrics)
                 failures += float(np.sum(metrics["failures"]))
                 done = (first + per) * cfg.update_every
                 out = None if on_chunk is None else on_chunk(states, done)
                 if out is not None:
-                    out = {k: v[:real] for k, v in sharding.to_host(out).items()}
+                    out = self.unpad(sharding.to_host(out))
                     evals.append({"step": np.int64(done)} | out)
                 if on_log is not None:
                     on_log(done, metrics, out or {})
