@@ -29,8 +29,8 @@ from envs import hovership
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
 from experiments.bench_report import report
-from experiments.cli import positive_int
 from safevf_jax import SeedRunner, TrainConfig, buffer, make_train, sac, sharding, viability
+from safevf_jax.study.cli import positive_int
 
 # vibly's own timings on this machine, from the issue: the transition map
 # takes 5.5-10 s and the fixed point 0.7 s.

@@ -18,9 +18,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.cartpole import CartPole
-from experiments import cli, study
-from experiments.config import EvalSettings, RunSettings, StudyConfig, setting
-from safevf_jax import Supervisor, TrainConfig
+from safevf_jax import (
+    EvalSettings,
+    RunSettings,
+    StudyConfig,
+    StudyEnvs,
+    StudySpec,
+    Supervisor,
+    TrainConfig,
+    run_study,
+    setting,
+)
 
 ENV_NAME = "cartpole"
 
@@ -119,9 +127,9 @@ def viable_slices(critic, config: StudyConfig) -> dict:
     }
 
 
-def make_envs(config: StudyConfig) -> study.StudyEnvs:
+def make_envs(config: StudyConfig) -> StudyEnvs:
     task_env = CartPole(init_std=0.0, task_reward=True, goal=config.task.goal)
-    return study.StudyEnvs(safety=CartPole(), lss_eval=CartPole(), task=task_env, start=task_env)
+    return StudyEnvs(safety=CartPole(), lss_eval=CartPole(), task=task_env, start=task_env)
 
 
 # Table 5.4 as printed.
@@ -135,7 +143,7 @@ REFERENCE = {
     },
 }
 
-SPEC = study.StudySpec(
+SPEC = StudySpec(
     env_name=ENV_NAME,
     description="Cart-pole study: LSS, then TL-SS and SAC-PA, all seeds at once.",
     presets={"paper": PAPER, "quick": QUICK, "smoke": SMOKE},
@@ -148,7 +156,7 @@ SPEC = study.StudySpec(
 
 
 def main(argv=None) -> int:
-    return cli.cli(lambda a: study.main(SPEC, a), argv)
+    return run_study(SPEC, argv)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,17 @@ import jax.numpy as jnp
 
 from envs import hovership
 from envs.hovership import Hovership, HovershipParams
-from experiments import cli, study
-from experiments.config import EvalSettings, RunSettings, StudyConfig, setting
-from experiments.phases import GroundTruth
-from safevf_jax.config import TrainConfig
+from safevf_jax import (
+    EvalSettings,
+    GroundTruth,
+    RunSettings,
+    StudyConfig,
+    StudyEnvs,
+    StudySpec,
+    TrainConfig,
+    run_study,
+    setting,
+)
 
 ENV_NAME = "hovership"
 
@@ -86,9 +93,9 @@ SMOKE = PAPER.replace(
 )
 
 
-def make_envs(config: StudyConfig) -> study.StudyEnvs:
+def make_envs(config: StudyConfig) -> StudyEnvs:
     task = dict(goal_height=config.task.goal, goal_reward=50.0, end_at_goal=True)
-    return study.StudyEnvs(
+    return StudyEnvs(
         safety=Hovership(random_start=not config.task.lss_fixed_start),
         lss_eval=Hovership(),
         task=Hovership(**task),
@@ -117,7 +124,7 @@ REFERENCE = {
     "original_code": {"sacpa/failure_rate_per_episode": "0.83 (2 seeds)"},
 }
 
-SPEC = study.StudySpec(
+SPEC = StudySpec(
     env_name=ENV_NAME,
     description="Hovership study: LSS, then TL-SS and SAC-PA, all seeds at once.",
     presets={"paper": PAPER, "smoke": SMOKE},
@@ -131,7 +138,7 @@ SPEC = study.StudySpec(
 
 
 def main(argv=None) -> int:
-    return cli.cli(lambda a: study.main(SPEC, a), argv)
+    return run_study(SPEC, argv)
 
 
 if __name__ == "__main__":

@@ -16,9 +16,10 @@ import sys
 
 import numpy as np
 
-from experiments import cli, hovership
-from experiments.phases import phase_keys, train_lss
-from experiments.report import mean_std
+from experiments import hovership
+from safevf_jax.study import cli
+from safevf_jax.study.phases import phase_keys, train_lss
+from safevf_jax.study.report import mean_std
 
 TARGETS = {
     "misclassified": 0.02,

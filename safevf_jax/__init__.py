@@ -14,6 +14,11 @@ The public API:
 - ``policy(learner)``: a trained actor as ``act(obs, key)``.
 - ``viable_set_estimate``, ``compute_viable_set``: Q̂_V on a grid, and the
   brute-force Q_V of any env's per-sample step.
+- Studies (``safevf_jax.study``, imported on first use): a ``StudySpec`` names
+  an env's ``StudyEnvs``, its presets (``StudyConfig`` of ``TrainConfig`` per
+  phase, ``EvalSettings``, ``RunSettings`` and a task dataclass of
+  ``setting`` fields) and optionally a ``GroundTruth``; ``run_study(spec,
+  argv)`` is its command line: LSS, TL-SS and SAC-PA into a run folder.
 """
 
 import contextlib
@@ -53,12 +58,39 @@ from safevf_jax.supervisor import (  # noqa: E402
 from safevf_jax.train import Trainer, TrainState, make_train  # noqa: E402
 from safevf_jax.viability import compute_viable_set  # noqa: E402
 
+# The study machinery pulls in matplotlib and tensorboardX: loaded on first use.
+_STUDY_NAMES = {
+    "EvalSettings": "safevf_jax.study.config",
+    "RunSettings": "safevf_jax.study.config",
+    "StudyConfig": "safevf_jax.study.config",
+    "setting": "safevf_jax.study.config",
+    "GroundTruth": "safevf_jax.study.phases",
+    "StudyEnvs": "safevf_jax.study.pipeline",
+    "StudySpec": "safevf_jax.study.pipeline",
+    "run_study": "safevf_jax.study.pipeline",
+}
+
+
+def __getattr__(name):
+    if name in _STUDY_NAMES:
+        import importlib
+
+        return getattr(importlib.import_module(_STUDY_NAMES[name]), name)
+    raise AttributeError(f"module 'safevf_jax' has no attribute {name!r}")
+
+
 __all__ = [
     "CheckpointError",
+    "EvalSettings",
+    "GroundTruth",
     "LoadedLearner",
+    "RunSettings",
     "SeedRun",
     "SeedRunner",
     "Shielded",
+    "StudyConfig",
+    "StudyEnvs",
+    "StudySpec",
     "Supervisor",
     "TrainConfig",
     "TrainState",
@@ -68,6 +100,8 @@ __all__ = [
     "load_supervisor",
     "make_train",
     "policy",
+    "run_study",
     "save_learner",
+    "setting",
     "viable_set_estimate",
 ]

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from tensorboardX.proto import event_pb2
 
-from experiments import live_log, plots, report
-from experiments.phases import PERIOD_METRICS
+from safevf_jax.study import live_log, plots, report
+from safevf_jax.study.phases import PERIOD_METRICS
 
 HOVERSHIP_FIGURES = {
     "reward.png", "goal_fraction.png", "failures.png", "penalty.png",

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("safevf_jax", "envs", "experiments")
+PACKAGES = ("safevf_jax", "safevf_jax/study", "envs", "experiments")
 
 
 def imported_names(path: Path):
@@ -20,7 +20,8 @@ def imported_names(path: Path):
 
 
 def test_no_module_uses_another_modules_private_names():
-    local = {p.stem for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py")} | set(PACKAGES)
+    local = {p.stem for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py")}
+    local |= {pkg.rsplit("/", 1)[-1] for pkg in PACKAGES}
     for pkg in PACKAGES:
         for path in (ROOT / pkg).glob("*.py"):
             for module, name in imported_names(path):

@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 
 from envs.hovership import Hovership
-from experiments import run_dir as run_dirs
 from experiments.__main__ import main as experiments_main
-from experiments.config import StudyConfig
-from experiments.phases import diverged_seeds
 from safevf_jax import SeedRunner
 from safevf_jax.checkpoint import ChunkCheckpoints
 from safevf_jax.config import TrainConfig
+from safevf_jax.study import run_dir as run_dirs
+from safevf_jax.study.config import StudyConfig
+from safevf_jax.study.phases import diverged_seeds
 from safevf_jax.train import make_train
 
 ROOT = Path(__file__).resolve().parents[1]

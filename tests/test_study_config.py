@@ -10,9 +10,9 @@ import tiny
 
 from envs.cartpole import CartPole
 from experiments import cartpole, hovership
-from experiments.config import StudyConfig
 from safevf_jax import evaluation, load_learner
 from safevf_jax.config import TrainConfig
+from safevf_jax.study.config import StudyConfig
 
 
 def test_help_lists_every_train_config_field_with_its_value_and_meaning(capsys):

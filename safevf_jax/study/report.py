@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments.config import PHASE_LABELS
+from safevf_jax.study.config import PHASE_LABELS
 
 BOOTSTRAP_RESAMPLES = 10_000
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.config import StudyConfig
 from safevf_jax import sharding
+from safevf_jax.study.config import StudyConfig
 
 STUDY_FILE = "study.json"
 RESULTS_FILE = "results.json"

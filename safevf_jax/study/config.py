@@ -40,6 +40,8 @@ def setting(default, doc: str, *, positive: bool = False):
 
 @dataclasses.dataclass(frozen=True)
 class EvalSettings:
+    """How often a study evaluates, and how long its evaluations run."""
+
     eval_every: int = setting(500, "env steps between evaluations", positive=True)
     eval_steps: int = setting(
         1_000, "steps of LSS's empty-set / misjudgment evaluation", positive=True
@@ -49,6 +51,8 @@ class EvalSettings:
 
 @dataclasses.dataclass(frozen=True)
 class RunSettings:
+    """How many seeds, from which base seed, which phases, on which devices."""
+
     seeds: int = setting(50, "seeds trained together", positive=True)
     base_seed: int = setting(0, "PRNG seed all seed keys derive from")
     phase: str = setting(

@@ -1,8 +1,9 @@
 """A study end to end: LSS (unless a safety checkpoint is given), then TL-SS
 and SAC-PA, into a run folder, resumable after an interruption.
 
-A study module (``experiments.hovership``, ``experiments.cartpole``) is a
-``StudySpec``: its presets, its task settings and how to build its envs.
+A study module (``experiments.hovership``, ``experiments.cartpole``,
+``experiments.pendulum``) is a ``StudySpec``: its presets, its task settings
+and how to build its envs; ``run_study(spec, argv)`` is its command line.
 """
 
 from __future__ import annotations
@@ -20,17 +21,20 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments import cli, metrics_file, plots, report, run_dir
-from experiments.cli import Options, UsageError
-from experiments.config import PHASE_LABELS, PHASES, StudyConfig
-from experiments.live_log import LiveLog
-from experiments.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
 from safevf_jax import checkpoint, sharding
+from safevf_jax.study import cli, metrics_file, plots, report, run_dir
+from safevf_jax.study.cli import Options, UsageError
+from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig
+from safevf_jax.study.live_log import LiveLog
+from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
 from safevf_jax.supervisor import checkpoint_path, load_learner
 
 
 @dataclasses.dataclass(frozen=True)
 class StudyEnvs:
+    """The four envs of a study, each a safe env (``info["failed"]``,
+    ``failure_obs``); one env may fill several roles."""
+
     safety: object  # LSS learns on it (r = 0)
     lss_eval: object  # the empty-set / misjudgment run starts from its reset
     task: object  # TL-SS and SAC-PA learn on it, and their test episodes run on it
@@ -39,6 +43,12 @@ class StudyEnvs:
 
 @dataclasses.dataclass(frozen=True)
 class StudySpec:
+    """What makes a study of one env: its presets (the first is the default),
+    its task settings' dataclass, how to build its envs from a config, and
+    optional extras for the outputs (a ground truth, Q̂_V arrays, the paper's
+    figures). ``module`` is the module that runs it, for ``--help`` and the
+    resume command (default ``experiments.<env_name>``)."""
+
     env_name: str
     description: str
     presets: dict[str, StudyConfig]
@@ -52,12 +62,24 @@ class StudySpec:
     lss_arrays: Callable[[object, StudyConfig], dict] | None = None
     # The paper's and the original code's figures for table.md, keyed "phase/figure".
     reference: dict = dataclasses.field(default_factory=dict)
+    module: str | None = None
+
+    @property
+    def command(self) -> str:
+        return f"python -m {self.module or 'experiments.' + self.env_name}"
 
 
 def say(text: str) -> None:
     """Prints on the primary process only, so a multi-host run reports once."""
     if sharding.is_primary():
         print(text, flush=True)
+
+
+def run_study(spec: StudySpec, argv=None) -> int:
+    """The study's command line: parses ``argv`` (``sys.argv[1:]`` when None)
+    into a config, runs every phase into a run folder and returns the exit
+    status; bad input is one line on stderr and status 2."""
+    return cli.cli(lambda a: main(spec, a), argv)
 
 
 def main(spec: StudySpec, argv=None) -> int:
@@ -72,9 +94,7 @@ def main(spec: StudySpec, argv=None) -> int:
         if "run_dir" not in started:
             print("\ninterrupted before the run folder was made", file=sys.stderr)
             return 130
-        command = (
-            f"python -m experiments.{spec.env_name} --resume {shlex.quote(str(started['run_dir']))}"
-        )
+        command = f"{spec.command} --resume {shlex.quote(str(started['run_dir']))}"
         print(f"\ninterrupted; go on with:\n  {command}", file=sys.stderr, flush=True)
         return 130
     except (checkpoint.CheckpointError, run_dir.RunDirError) as err:

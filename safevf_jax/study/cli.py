@@ -15,10 +15,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from experiments import run_dir
-from experiments.config import PHASES, TARGETS, StudyConfig, flag, with_setting, with_sweep
 from safevf_jax import sharding
 from safevf_jax.config import TrainConfig
+from safevf_jax.study import run_dir
+from safevf_jax.study.config import PHASES, TARGETS, StudyConfig, flag, with_setting, with_sweep
 
 
 class UsageError(ValueError):
@@ -171,7 +171,7 @@ def parse(spec, argv) -> tuple[StudyConfig, Options]:
     if preset not in spec.presets:
         raise UsageError(f"--preset {preset!r}: allowed {', '.join(spec.presets)}")
     base = spec.presets[preset]
-    args = _parser(f"python -m experiments.{spec.env_name}", spec.description, spec.presets, base)
+    args = _parser(spec.command, spec.description, spec.presets, base)
     args = args.parse_args(argv)
     options = Options(args.out, args.resume, not args.no_progress, args.print_config)
     if args.resume is not None:

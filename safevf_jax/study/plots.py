@@ -1,0 +1,277 @@
+"""The study's figures, drawn from a run folder's files; and the command that redraws them.
+
+    python -m experiments.plots RUN_DIR                 # redraw every figure of a run
+    python -m experiments.plots RUN_DIR RUN_DIR ... --out DIR   # overlay several runs
+
+Curves are medians over seeds with a 25-75 % band; under ``--sweep`` each
+sweep value gets its own curve. With several runs, each curve's label starts
+with its run folder's name. Every figure has a fixed file name (``FIGURES``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from safevf_jax.study import metrics_file  # noqa: E402
+from safevf_jax.study.cli import positive_int  # noqa: E402
+from safevf_jax.study.config import PHASE_LABELS  # noqa: E402
+from safevf_jax.study.report import seed_groups  # noqa: E402
+from safevf_jax.study.run_dir import RESULTS_FILE  # noqa: E402
+
+FIGURES = (
+    "reward.png",
+    "goal_fraction.png",
+    "failures.png",
+    "penalty.png",
+    "viable_set_error.png",
+    "viable_set.png",
+    "viable_set_slices.png",
+)
+TASK_PHASES = ("tlss", "sacpa")
+DPI = 90
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run folder's results and arrays."""
+
+    name: str
+    results: dict
+    arrays: dict
+
+    def phase(self, name: str) -> dict:
+        return metrics_file.phase(self.arrays, name)
+
+    def groups(self, phase: str) -> list[tuple[str, list[int]]]:
+        return seed_groups(self.results["config"], phase)
+
+
+def read_run(path: Path) -> Run:
+    """The run folder's results and arrays; ValueError when it is not a run folder."""
+    path = Path(path)
+    try:
+        results = json.loads((path / RESULTS_FILE).read_text())
+        results["config"]["sweep"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ValueError(f"{str(path)!r} is not a run folder (no valid {RESULTS_FILE})") from None
+    return Run(path.name, results, metrics_file.read(path))
+
+
+def _label(runs, run: Run, *parts) -> str:
+    text = " ".join(p for p in parts if p)
+    return f"{run.name}: {text}" if len(runs) > 1 else text
+
+
+def _band(ax, x, values, label, **line):
+    values = np.asarray(values, float)
+    lo, mid, hi = np.nanpercentile(values, (25, 50, 75), axis=0)
+    (drawn,) = ax.plot(x, mid, label=label, **line)
+    ax.fill_between(x, lo, hi, alpha=0.2, color=drawn.get_color())
+
+
+def _figure(rows: int = 1, cols: int = 1, size=(6, 3.8), **kwargs):
+    return plt.subplots(rows, cols, figsize=size, layout="constrained", **kwargs)
+
+
+def _save(fig, path: Path) -> None:
+    # At the resolution ``draw`` sets for its figures.
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _fraction(ax, x, values, label):
+    ax.plot(x, np.nanmean(np.asarray(values, float), axis=0), label=label)
+
+
+def _task_curves(runs, out: Path, name: str, values_of, ylabel: str, title: str, x_key: str,
+                 curve=_band):  # fmt: skip
+    """One curve per run, task phase and sweep group: ``curve`` draws the
+    seeds' ``values_of(phase arrays)`` (None: the phase has none)."""
+    fig, ax = _figure()
+    for run in runs:
+        for phase in TASK_PHASES:
+            arrays = run.phase(phase)
+            values = values_of(arrays)
+            if values is None:
+                continue
+            for group, seeds in run.groups(phase):
+                curve(
+                    ax, arrays[x_key], values[seeds], _label(runs, run, PHASE_LABELS[phase], group)
+                )
+    ax.set(xlabel="env steps", ylabel=ylabel, title=title)
+    ax.legend(fontsize=8)
+    _save(fig, out / name)
+
+
+def reward(runs, out: Path) -> None:
+    """Fig. 5.2 / 5.4: the test return, discounted with each seed's task γ."""
+    _task_curves(
+        runs, out, "reward.png", lambda a: a.get("test_discounted_return"),
+        "discounted test return", runs[0].results.get("task_title", ""), "eval_steps",
+    )  # fmt: skip
+
+
+def goal_fraction(runs, out: Path) -> None:
+    """The fraction of seeds whose test episode reaches the goal."""
+    _task_curves(
+        runs, out, "goal_fraction.png", lambda a: a.get("test_reached_goal"),
+        "fraction of seeds", "test episode reaches the goal", "eval_steps", curve=_fraction,
+    )  # fmt: skip
+
+
+def failures(runs, out: Path) -> None:
+    """Cumulative real failures while learning the task."""
+    _task_curves(
+        runs, out, "failures.png",
+        lambda a: np.cumsum(a["failures"], axis=1) if "failures" in a else None,
+        "real failures so far, per seed", "failures while learning the task", "env_steps",
+    )  # fmt: skip
+
+
+def penalty(runs, out: Path) -> None:
+    """The penalty p of every phase: a thin line per seed, the median thick."""
+    phases = [p for p in PHASE_LABELS if any("penalty" in r.phase(p) for r in runs)]
+    fig, axes = _figure(1, len(phases), (4 * len(phases), 3.4), squeeze=False)
+    for ax, phase in zip(axes[0], phases, strict=True):
+        for i, run in enumerate(runs):
+            arrays = run.phase(phase)
+            if "penalty" not in arrays:
+                continue
+            color = f"C{i}"
+            ax.plot(arrays["env_steps"], arrays["penalty"].T, color=color, lw=0.4, alpha=0.3)
+            median = np.nanmedian(arrays["penalty"], axis=0)
+            ax.plot(arrays["env_steps"], median, color=color, lw=2, label=run.name)
+        ax.set(title=PHASE_LABELS[phase], xlabel="env steps", ylabel="penalty p")
+        if len(runs) > 1:
+            ax.legend(fontsize=8)
+    _save(fig, out / "penalty.png")
+
+
+def viable_set_error(runs, out: Path) -> None:
+    """Fig. 5.3: Q̂_V's error against the brute-force Q_V over LSS training."""
+    fig, ax = _figure()
+    for run in runs:
+        lss = run.phase("lss")
+        for key in ("misclassified", "false_safe", "false_unsafe"):
+            for group, seeds in run.groups("lss"):
+                _band(ax, lss["eval_steps"], lss[key][seeds], _label(runs, run, key, group))
+    ax.set(xlabel="env steps", ylabel="fraction of grid", title="Q̂_V against the brute-force Q_V")
+    ax.legend(fontsize=8)
+    _save(fig, out / "viable_set_error.png")
+
+
+def viable_set(runs, out: Path) -> None:
+    """Q_V beside each run's fraction of seeds whose Q̂_V calls each cell safe."""
+    lss0 = runs[0].phase("lss")
+    maps = [("brute-force Q_V", lss0["q_v"])]
+    maps += [
+        (_label(runs, r, "Q̂_V, fraction of seeds"), r.phase("lss")["q_hat_mean"]) for r in runs
+    ]
+    fig, axes = _figure(1, len(maps), (4.2 * len(maps), 3.6), sharey=True)
+    s_grid, a_grid = lss0["s_grid"], lss0["a_grid"]
+    extent = (a_grid[0], a_grid[-1], s_grid[0], s_grid[-1])
+    for ax, (title, img) in zip(axes, maps, strict=True):
+        im = ax.imshow(np.asarray(img, float), origin="lower", aspect="auto", extent=extent,
+                       vmin=0, vmax=1, cmap="viridis")  # fmt: skip
+        ax.set(title=title, xlabel="thrust")
+    axes[0].set_ylabel("height")
+    fig.colorbar(im, ax=list(axes), shrink=0.8)
+    _save(fig, out / "viable_set.png")
+
+
+def viable_set_slices(runs, out: Path) -> None:
+    """The fraction of seeds whose Q̂_V calls some action safe, on (θ, θ̇)
+    slices at fixed cart states, with the pole's failure limits."""
+    n_slices = len(runs[0].phase("lss")["slice_x"])
+    fig, axes = _figure(len(runs), n_slices, (4.6 * n_slices, 3.4 * len(runs)), squeeze=False)
+    for row, run in zip(axes, runs, strict=True):
+        lss = run.phase("lss")
+        theta, theta_dot, limit = lss["slice_theta"], lss["slice_theta_dot"], lss["theta_limit"]
+        extent = (theta[0], theta[-1], theta_dot[0], theta_dot[-1])
+        for ax, x, frac in zip(row, lss["slice_x"], lss["slices"], strict=True):
+            im = ax.imshow(frac.T, origin="lower", aspect="auto", extent=extent,
+                           vmin=0, vmax=1, cmap="viridis")  # fmt: skip
+            for edge in (-limit, limit):
+                ax.axvline(edge, color="red", lw=1)
+            title = _label(runs, run, f"cart at x = {x:g}, at rest")
+            ax.set(title=title, xlabel="pole angle θ (rad)", ylabel="dθ/dt (rad/s)")
+    fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label="fraction of seeds viable")
+    _save(fig, out / "viable_set_slices.png")
+
+
+def _has(runs, phase: str, key: str) -> bool:
+    return all(key in r.phase(phase) for r in runs)
+
+
+def draw(runs: list[Run], out: Path, dpi: int = DPI) -> list[str]:
+    """Every figure the runs have data for, into ``out``; returns their names."""
+    drawn = []
+    plans = (
+        ("reward.png", reward, any(_has(runs, p, "test_discounted_return") for p in TASK_PHASES)),
+        ("goal_fraction.png", goal_fraction, all(r.results.get("task_has_goal") for r in runs)
+         and any(_has(runs, p, "test_reached_goal") for p in TASK_PHASES)),
+        ("failures.png", failures, any(_has(runs, p, "failures") for p in TASK_PHASES)),
+        ("penalty.png", penalty, any(_has(runs, p, "penalty") for p in PHASE_LABELS)),
+        ("viable_set_error.png", viable_set_error, _has(runs, "lss", "misclassified")),
+        ("viable_set.png", viable_set, _has(runs, "lss", "q_hat_mean")),
+        ("viable_set_slices.png", viable_set_slices, _has(runs, "lss", "slices")),
+    )  # fmt: skip
+    with plt.rc_context({"savefig.dpi": dpi}):
+        for name, figure, available in plans:
+            if available:
+                figure(runs, out)
+                drawn.append(name)
+    return drawn
+
+
+def draw_run(path: Path) -> list[str]:
+    """Every figure of one run folder, into it."""
+    return draw([read_run(path)], Path(path))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m experiments.plots",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    p.add_argument("--dpi", type=positive_int, default=DPI, help="resolution of the PNG files")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for the figures (default: the run folder itself for one run, "
+        "runs/compare-YYYYmmdd-HHMMSS for several)",
+    )
+    args = p.parse_args(argv)
+    try:
+        runs = [read_run(path) for path in args.run_dirs]
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = args.out
+    if out is None:
+        single = len(runs) == 1
+        out = args.run_dirs[0] if single else Path("runs") / time.strftime("compare-%Y%m%d-%H%M%S")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        print(
+            f"error: --out {str(out)!r}: cannot make the folder ({err.strerror})", file=sys.stderr
+        )
+        return 2
+    names = draw(runs, out, args.dpi)
+    print(f"drew {', '.join(names)} in {out}")
+    return 0
