@@ -13,7 +13,8 @@ from brax import envs as _brax_envs
 
 from envs.cartpole import CartPole
 from envs.hovership import Hovership
-from envs.safe_env import SafeEnv, safe_inverted_pendulum
+from envs.pendulum import SafePendulum, safe_inverted_pendulum
+from envs.safe_env import SafeEnv
 
 _REGISTRY = {
     "hovership": Hovership,
@@ -36,4 +37,12 @@ def make(name: str, **kwargs):
     return _REGISTRY[name](**kwargs)
 
 
-__all__ = ["CartPole", "Hovership", "SafeEnv", "make", "names", "safe_inverted_pendulum"]
+__all__ = [
+    "CartPole",
+    "Hovership",
+    "SafeEnv",
+    "SafePendulum",
+    "make",
+    "names",
+    "safe_inverted_pendulum",
+]

@@ -11,7 +11,6 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from brax import envs as brax_envs
 from brax.envs.base import Env, State, Wrapper
 
 
@@ -23,6 +22,10 @@ class SafeEnv(Wrapper):
       failure_fn: ``State -> bool``, whether a state (after a step) is a failure.
       failure_obs_fn: ``State -> observation`` of the failure state closest to
         a state; without it the state itself stands in for that failure state.
+      reward_fn: ``State -> reward`` on arriving at a state, in place of the
+        env's own reward; without it the env's reward stays.
+      env_done: whether the env's own termination still ends an episode; with
+        False, failure is the only terminal (a time limit is the trainer's).
     """
 
     def __init__(
@@ -30,10 +33,14 @@ class SafeEnv(Wrapper):
         env: Env,
         failure_fn: Callable[[State], jax.Array],
         failure_obs_fn: Callable[[State], jax.Array] | None = None,
+        reward_fn: Callable[[State], jax.Array] | None = None,
+        env_done: bool = True,
     ):
         super().__init__(env)
         self.failure_fn = failure_fn
         self.failure_obs_fn = failure_obs_fn
+        self.reward_fn = reward_fn
+        self.env_done = bool(env_done)
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
@@ -43,22 +50,20 @@ class SafeEnv(Wrapper):
     def step(self, state: State, action: jax.Array) -> State:
         state = self.env.step(state, action)
         failed = jnp.asarray(self.failure_fn(state)).astype(jnp.float32)
-        done = jnp.maximum(jnp.asarray(state.done, jnp.float32), failed)
         # An inner env that knows no goal may drop the key from info.
         goal = state.info.get("goal", jnp.zeros((), jnp.float32))
-        return state.replace(done=done, info={**state.info, "failed": failed, "goal": goal})
+        if self.env_done:
+            done = jnp.maximum(jnp.asarray(state.done, jnp.float32), failed)
+        else:
+            done = jnp.maximum(goal, failed)
+        reward = state.reward if self.reward_fn is None else self.reward_fn(state)
+        return state.replace(
+            reward=jnp.asarray(reward, jnp.float32),
+            done=done,
+            info={**state.info, "failed": failed, "goal": goal},
+        )
 
     def failure_obs(self, state: State):
         if self.failure_obs_fn is None:
             return state.obs
         return self.failure_obs_fn(state)
-
-
-def _pendulum_fell(state: State):
-    """Brax's own termination test of ``inverted_pendulum``: the hinge past 0.2 rad."""
-    return jnp.abs(state.obs[1]) > 0.2
-
-
-def safe_inverted_pendulum(**kwargs) -> SafeEnv:
-    """Brax's ``inverted_pendulum`` (``kwargs`` go to it), failing when it terminates."""
-    return SafeEnv(brax_envs.get_environment("inverted_pendulum", **kwargs), _pendulum_fell)

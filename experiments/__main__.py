@@ -6,7 +6,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-STUDIES = ("hovership", "cartpole")
+STUDIES = ("hovership", "cartpole", "pendulum")
 
 
 def main(argv=None) -> int:

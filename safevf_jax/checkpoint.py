@@ -164,7 +164,8 @@ class ChunkCheckpoints:
         self._manager.save(
             steps_done,
             args=ocp.args.Composite(
-                state=ocp.args.StandardSave(states), record=ocp.args.StandardSave(record)
+                state=ocp.args.StandardSave(_filled_leaves(states)),
+                record=ocp.args.StandardSave(record),
             ),
         )
         self._manager.wait_until_finished()
@@ -176,7 +177,7 @@ class ChunkCheckpoints:
         steps = sorted(self._manager.all_steps(), reverse=True)
         if not steps:
             return None
-        target = jax.tree.map(ocp.utils.to_shape_dtype_struct, like_states)
+        target = [ocp.utils.to_shape_dtype_struct(x) for x in _filled_leaves(like_states)]
         errors = []
         # The newest that restores: an older one is kept for when the latest is damaged.
         for step in steps:
@@ -189,12 +190,26 @@ class ChunkCheckpoints:
                         state=ocp.args.StandardRestore(target), record=ocp.args.StandardRestore()
                     ),
                 )
-                return step, out["state"], out["record"]
+                return step, _with_filled_leaves(like_states, out["state"]), out["record"]
             except Exception as err:  # orbax raises many types for truncated or mismatched files
                 errors.append(f"step {step}: {_first_line(err)}")
         raise CheckpointError(
             f"cannot restore any checkpoint in {str(self.path)!r}: {'; '.join(errors)}"
         )
+
+
+def _filled_leaves(tree) -> list:
+    """The leaves of ``tree`` that hold data. orbax refuses zero-size arrays,
+    which physics states have (MJX's ``Data`` for a model without actuator
+    activations); they carry nothing to save."""
+    return [x for x in jax.tree.leaves(tree) if x.size]
+
+
+def _with_filled_leaves(like, filled: list):
+    """``like`` with its data-holding leaves replaced by ``filled``, in order."""
+    leaves, treedef = jax.tree.flatten(like)
+    it = iter(filled)
+    return jax.tree.unflatten(treedef, [next(it) if x.size else x for x in leaves])
 
 
 def _first_line(err: Exception) -> str:

@@ -3,9 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.inverted_pendulum import InvertedPendulum
 
-import envs
 from envs.hovership import Hovership
 from envs.safe_env import SafeEnv
 
@@ -15,38 +13,53 @@ STEPS = 40
 pytestmark = pytest.mark.filterwarnings("ignore:Brax System:UserWarning")
 
 
+def _fell(state):
+    """Brax's own termination test of ``inverted_pendulum``: the hinge past 0.2 rad."""
+    return jnp.abs(state.obs[1]) > 0.2
+
+
 @pytest.fixture(scope="module")
 def pendulum():
-    return envs.make("safe_inverted_pendulum")
-
-
-def test_safe_inverted_pendulum_is_registered(pendulum):
-    assert isinstance(pendulum, SafeEnv)
-    assert isinstance(pendulum.unwrapped, InvertedPendulum)
-    env = brax.envs.get_environment("safe_inverted_pendulum")
-    assert isinstance(env, SafeEnv) and isinstance(env.unwrapped, InvertedPendulum)
+    return SafeEnv(brax.envs.get_environment("inverted_pendulum"), _fell)
 
 
 def test_pendulum_fails_exactly_when_it_terminates(pendulum):
     inner = pendulum.env
+    # The same env with its own termination off and a reward of its own.
+    own = SafeEnv(
+        inner,
+        lambda state: jnp.abs(state.obs[0]) > 0.5,
+        reward_fn=lambda state: state.obs[0],
+        env_done=False,
+    )
 
     @jax.jit
     def rollout(state):
-        def body(state, _):
+        def body(states, _):
+            state, own_state = states
             action = jnp.ones((1,))
             inner_done = inner.step(state, action).done
             state = pendulum.step(state, action)
-            return state, (state.info["failed"], state.done, inner_done)
+            own_state = own.step(own_state, action)
+            out = (state.info["failed"], state.done, inner_done, own_state)
+            return (state, own_state), out
 
-        return jax.lax.scan(body, state, None, length=STEPS)[1]
+        return jax.lax.scan(body, (state, state), None, length=STEPS)[1]
 
     state = pendulum.reset(jax.random.PRNGKey(0))
     assert state.info["failed"] == 0.0 and state.info["goal"] == 0.0
-    failed, done, inner_done = rollout(state)
+    failed, done, inner_done, own = rollout(state)
     assert failed.dtype == jnp.float32
     np.testing.assert_array_equal(failed, inner_done)
     assert failed[0] == 0.0 and failed.max() == 1.0
     assert np.all(done >= failed)
+    # With env_done off, only its own failure rule ends an episode, though
+    # the inner env terminates first; its reward is the reward_fn's.
+    own_failed = (np.abs(own.obs[:, 0]) > 0.5).astype(np.float32)
+    np.testing.assert_array_equal(own.info["failed"], own_failed)
+    np.testing.assert_array_equal(own.done, own_failed)
+    assert np.argmax(np.asarray(inner_done)) < np.argmax(own_failed)
+    np.testing.assert_array_equal(own.reward, own.obs[:, 0])
 
 
 def test_failure_obs_defaults_to_the_state(pendulum):

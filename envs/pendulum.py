@@ -1,0 +1,113 @@
+"""Brax's ``inverted_pendulum`` as a safe env, on Brax's MJX physics.
+
+The cart runs on a rail whose slider joint spans x in [-1, 1]; the pole hinges
+on it. The observation is Brax's ``(x, theta, x_dot, theta_dot)`` with
+``theta = 0`` upright, the action in [-1, 1] a motor command. Failure is the
+paper's cart-pole rule on this rail: the cart at the end of its rail (``|x| >
+rail``, which only the end stop's give allows) or the pole past ``|theta| >
+45°``. Brax's own termination (``|theta| > 0.2``) is off, so failure is the
+only terminal.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State
+from brax.envs.inverted_pendulum import InvertedPendulum
+
+from envs.cartpole import task_reward
+from envs.safe_env import SafeEnv
+
+# The slider's joint range in Brax's inverted_pendulum.xml, shorter than the
+# paper's 2.4.
+RAIL = 1.0
+THETA_LIMIT = math.pi / 4
+# Random starts (LSS) draw (x, theta, x_dot, theta_dot) uniformly within these.
+START_BOX = (0.9, 0.7, 1.0, 1.0)
+
+
+def is_failed(obs, rail: float = RAIL, theta_limit: float = THETA_LIMIT):
+    return (jnp.abs(obs[0]) > rail) | (jnp.abs(obs[1]) > theta_limit)
+
+
+def closest_failure_obs(obs, rail: float = RAIL, theta_limit: float = THETA_LIMIT):
+    """Whichever of x and theta has the smaller margin, relative to its own
+    limit, pushed onto that limit on its own side (a tie goes to x); the other
+    components stay."""
+    x, theta = obs[0], obs[1]
+    x_margin = (rail - jnp.abs(x)) / rail
+    theta_margin = (theta_limit - jnp.abs(theta)) / theta_limit
+    x_edge = jnp.where(x < 0.0, -rail, rail)
+    theta_edge = jnp.where(theta < 0.0, -theta_limit, theta_limit)
+    return jnp.where(x_margin <= theta_margin, obs.at[0].set(x_edge), obs.at[1].set(theta_edge))
+
+
+def pendulum_task_reward(obs, goal: float):
+    """Eq. 5.2 on Brax's observation order: upright pays up to 1, the cart's
+    position up to 1 more, peaking at x = goal."""
+    x, theta, x_dot, theta_dot = obs
+    return task_reward(jnp.stack([x, x_dot, theta, theta_dot]), goal)
+
+
+class SafePendulum(SafeEnv):
+    """Brax's inverted pendulum with the cart-pole's failure rule.
+
+    Args:
+      backend: Brax's physics pipeline; "mjx" (MuJoCo's own) is the default.
+      goal: the task's target x: eq. 5.2's reward, peaking there; None is the
+        safety-learning task (r = 0 everywhere).
+      random_start: start uniformly in ``START_BOX`` instead of Brax's rest
+        start (every coordinate within ± 0.01 of 0).
+    """
+
+    def __init__(self, backend: str = "mjx", goal: float | None = None, random_start=False):
+        if goal is not None and not 0.0 < goal <= RAIL - 0.5:
+            raise ValueError(
+                f"goal={goal!r}: must be in (0, {RAIL - 0.5:g}], so that the reward ends on "
+                "the rail"
+            )
+        self.goal = goal
+        self.random_start = bool(random_start)
+        with warnings.catch_warnings():
+            # Brax warns at every model load that its own pipelines are
+            # unmaintained; MJX, the default here, is MuJoCo's maintained one.
+            warnings.filterwarnings("ignore", "Brax System", UserWarning)
+            env = InvertedPendulum(backend=backend)
+        super().__init__(
+            env,
+            failure_fn=lambda state: is_failed(state.obs),
+            failure_obs_fn=lambda state: closest_failure_obs(state.obs),
+            reward_fn=self._reward,
+            env_done=False,
+        )
+
+    def _reward(self, state: State):
+        if self.goal is None:
+            return jnp.zeros((), jnp.float32)
+        return pendulum_task_reward(state.obs, self.goal)
+
+    def reset(self, rng: jax.Array) -> State:
+        if not self.random_start:
+            return super().reset(rng)
+        box = jnp.asarray(START_BOX, jnp.float32)
+        start = jax.random.uniform(rng, (4,), minval=-box, maxval=box)
+        return self.reset_to(start)
+
+    def reset_to(self, obs) -> State:
+        """The state whose observation is ``obs`` = ``(x, theta, x_dot, theta_dot)``."""
+        obs = jnp.asarray(obs, jnp.float32)
+        pipeline_state = self.env.pipeline_init(obs[:2], obs[2:])
+        zero = jnp.zeros((), jnp.float32)
+        info = {"time_out": zero, "failed": zero, "goal": zero}
+        obs = jnp.concatenate([pipeline_state.q, pipeline_state.qd])
+        return State(pipeline_state, obs, zero, zero, {}, info)
+
+
+def safe_inverted_pendulum(**kwargs) -> SafePendulum:
+    """Brax's ``inverted_pendulum`` with the cart-pole's failure rule (``kwargs``
+    go to ``SafePendulum``)."""
+    return SafePendulum(**kwargs)

@@ -1,0 +1,193 @@
+"""Brax's inverted pendulum as a safe env, and its study at the smoke preset."""
+
+import ast
+import json
+from pathlib import Path
+
+import brax.envs
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+import envs
+import safevf_jax
+from envs import pendulum
+from envs.cartpole import task_reward
+from envs.pendulum import RAIL, THETA_LIMIT, SafePendulum
+from experiments import pendulum as study
+from safevf_jax import load_supervisor
+from safevf_jax.checkpoint import ChunkCheckpoints
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# Three rollouts in one compiled program, (start, actions): full force one way
+# from rest; coasting from x = 0.9 at 1 m/s towards the end stop; a steady 0.3
+# from rest.
+STARTS = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.9, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+ACTIONS = jnp.stack([jnp.ones((60, 1)), jnp.zeros((60, 1)), jnp.full((60, 1), 0.3)])
+GOAL = 0.5
+
+
+@pytest.fixture(scope="module")
+def rollouts():
+    """``(obs, failed, done, reward)`` [rollout, step] on the task env for
+    x = 0.5, stepping on past failures."""
+    env = SafePendulum(goal=GOAL)
+
+    def run(start, actions):
+        def body(state, action):
+            state = env.step(state, action)
+            return state, (state.obs, state.info["failed"], state.done, state.reward)
+
+        return jax.lax.scan(body, env.reset_to(start), actions)[1]
+
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(run))(STARTS, ACTIONS))
+
+
+def test_registered_name_builds_the_mjx_pendulum():
+    env = envs.make("safe_inverted_pendulum")
+    assert isinstance(env, SafePendulum) and env.backend == "mjx"
+    assert isinstance(brax.envs.get_environment("safe_inverted_pendulum"), SafePendulum)
+
+
+def test_failure_is_the_only_terminal_and_brax_termination_is_off(rollouts):
+    obs, failed, done, _ = rollouts
+    expected = (np.abs(obs[..., 0]) > RAIL) | (np.abs(obs[..., 1]) > THETA_LIMIT)
+    np.testing.assert_array_equal(failed, expected.astype(np.float32))
+    np.testing.assert_array_equal(done, failed)
+    assert failed.max(axis=1).tolist() == [1.0, 1.0, 1.0]
+    # Full force tips the pole back past Brax's own 0.2 rad limit well before
+    # it fails: Brax would have ended the episode there.
+    first_fail = int(np.argmax(failed[0]))
+    assert np.any(np.abs(obs[0, :first_fail, 1]) > 0.2)
+
+
+def test_the_cart_fails_at_the_end_of_its_rail(rollouts):
+    obs, failed, _, _ = rollouts
+    # The coasting cart reaches the end stop before its pole leans 45°.
+    first = int(np.argmax(failed[1]))
+    assert abs(obs[1, first, 0]) > RAIL
+    assert np.all(np.abs(obs[1, : first + 1, 1]) <= THETA_LIMIT)
+
+
+def test_task_reward_is_eq_5_2_on_brax_observations(rollouts):
+    obs, failed, _, reward = rollouts
+    alive = np.cumsum(failed, axis=1) == 0
+    obs, reward = obs[alive], reward[alive]
+    physics = obs[:, [0, 2, 1, 3]]  # the cart-pole's (x, x_dot, theta, theta_dot)
+    expected = jax.vmap(lambda p: task_reward(p, GOAL))(physics)
+    np.testing.assert_allclose(reward, expected, rtol=1e-6)
+    x, theta = obs[:, 0], obs[:, 1]
+    ramp = (x >= 0.0) & (x <= GOAL)
+    assert ramp.sum() > 10
+    np.testing.assert_allclose(
+        reward[ramp], 0.5 * (1 + np.cos(theta[ramp])) + x[ramp] / GOAL, rtol=1e-5
+    )
+    # The safety task pays nothing.
+    state = State(None, jnp.asarray(obs[0]), jnp.zeros(()), jnp.zeros(()))
+    assert float(SafePendulum().reward_fn(state)) == 0.0
+
+
+def test_closest_failure_obs_pushes_the_nearer_limit():
+    near_rail = jnp.array([0.9, 0.1, 0.3, -0.2])
+    np.testing.assert_allclose(
+        pendulum.closest_failure_obs(near_rail), [RAIL, 0.1, 0.3, -0.2], rtol=1e-6
+    )
+    leaning = jnp.array([-0.2, -0.7, 0.0, 1.0])
+    np.testing.assert_allclose(
+        pendulum.closest_failure_obs(leaning), [-0.2, -THETA_LIMIT, 0.0, 1.0], rtol=1e-6
+    )
+    assert pendulum.is_failed(pendulum.closest_failure_obs(near_rail)) == jnp.bool_(False)
+
+
+def test_random_starts_fill_the_start_box():
+    env = SafePendulum(random_start=True)
+    obs = jax.jit(jax.vmap(lambda k: env.reset(k).obs))(
+        jax.random.split(jax.random.PRNGKey(3), 500)
+    )
+    box = np.asarray(pendulum.START_BOX)
+    assert np.all(np.abs(obs) <= box)
+    assert np.all(np.abs(obs).max(axis=0) > 0.9 * box)
+    rest = jax.jit(SafePendulum().reset)(jax.random.PRNGKey(3)).obs
+    assert np.all(np.abs(rest) <= 0.01)
+
+
+def test_a_goal_off_the_rail_is_refused():
+    with pytest.raises(ValueError, match="goal=0.8"):
+        SafePendulum(goal=0.8)
+
+
+def test_the_study_imports_only_the_public_api_and_envs():
+    tree = ast.parse((ROOT / "experiments" / "pendulum.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                top = alias.name.split(".")[0]
+                assert top not in ("safevf_jax", "experiments"), alias.name
+        elif isinstance(node, ast.ImportFrom):
+            top = node.module.split(".")[0]
+            assert top != "experiments", node.module
+            if top == "safevf_jax":
+                assert node.module == "safevf_jax", node.module
+                for alias in node.names:
+                    assert alias.name in safevf_jax.__all__, alias.name
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pendulum")
+    assert study.main(["--preset", "smoke", "--no-progress", "--out", str(out)]) == 0
+    (run_dir,) = out.iterdir()
+    return run_dir
+
+
+def test_smoke_study_writes_every_output(smoke_run):
+    results = json.loads((smoke_run / "results.json").read_text())
+    assert results["complete"] and results["config"]["preset"] == "smoke"
+    seeds = results["config"]["run"]["seeds"]
+    lss = results["lss"]
+    for key in ("empty_set_rate", "misjudgment_rate", "final_penalty"):
+        assert len(lss[key]) == seeds and np.all(np.isfinite(lss[key]))
+    assert "misclassified" not in lss
+    for phase in ("tlss", "sacpa"):
+        assert len(results[phase]["failures"]) == seeds
+        assert np.all(np.isfinite(results[phase]["final_return"]))
+    # SAC-PA explores from scratch: the pole falls in every seed.
+    assert min(results["sacpa"]["failures"]) > 0
+    for name in ("table.md", "reward.png", "failures.png", "penalty.png", "viable_set_slices.png"):
+        assert (smoke_run / name).is_file(), name
+    with np.load(smoke_run / "metrics.npz") as m:
+        assert m["lss/slices"].shape == (2, 51, 51)
+    supervisor = load_supervisor(smoke_run)
+    assert supervisor.viable(np.zeros((3, 4), np.float32)).shape == (seeds, 3)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [(["--goal", "0.8"], "--goal 0.8"), (["--backend", "warp"], "--backend 'warp'")],
+)
+def test_bad_task_settings_are_refused(tmp_path, capsys, argv, message):
+    assert study.main(["--preset", "smoke", *argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not any(tmp_path.iterdir())
+
+
+def test_chunk_checkpoints_round_trip_mjx_states(tmp_path):
+    # MJX's Data holds zero-size arrays (this model has no actuator
+    # activations), which orbax alone refuses to write.
+    env = SafePendulum(random_start=True)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 3))
+    sizes = [x.size for x in jax.tree.leaves(states)]
+    assert 0 in sizes
+    ckpt = ChunkCheckpoints(tmp_path / "ckpt", every_steps=1, keep=1)
+    ckpt.save(7, states, {"step": np.arange(3)})
+    like = jax.tree.map(jnp.zeros_like, states)
+    steps, restored, record = ckpt.restore(like)
+    assert steps == 7
+    np.testing.assert_array_equal(record["step"], np.arange(3))
+    for a, b in zip(jax.tree.leaves(states), jax.tree.leaves(restored), strict=True):
+        np.testing.assert_array_equal(a, b)
