@@ -1,6 +1,6 @@
 """Benchmarks: prints one table and writes ``bench.json``.
 
-    python -m experiments.bench [--only sgemm viability env update gemm compile memory]
+    python -m experiments.bench [--only sgemm viability env pendulum update gemm compile memory]
 
 With ``--cpu-devices N`` (or ``XLA_FLAGS=--xla_force_host_platform_device_count=N``)
 the update benchmark shards the seeds over N host devices.
@@ -28,6 +28,7 @@ import numpy as np
 from envs import hovership
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
+from envs.pendulum import SafePendulum
 from experiments.bench_report import report
 from safevf_jax import SeedRunner, TrainConfig, buffer, make_train, sac, sharding, viability
 from safevf_jax.study.cli import positive_int
@@ -36,7 +37,8 @@ from safevf_jax.study.cli import positive_int
 # takes 5.5-10 s and the fixed point 0.7 s.
 VIBLY_MAP_S = (5.5, 10.0)
 VIBLY_FIXED_POINT_S = 0.7
-SECTIONS = ("sgemm", "viability", "env", "update", "gemm", "compile", "memory")
+SECTIONS = ("sgemm", "viability", "env", "pendulum", "update", "gemm", "compile", "memory")
+PENDULUM_BACKENDS = ("mjx", "generalized", "positional", "spring")
 # A hidden 256x256 layer's three matmuls in one SAC step, per (seed, twin):
 # (lhs shape, rhs shape, lhs contracting dim, rhs contracting dim).
 LAYER_GEMMS = {
@@ -122,6 +124,38 @@ def bench_env(repeats: int, batches=(1, 1_000, 100_000, 1_000_000), steps: int =
 
             t = timed(lambda roll=roll, states=states: roll(states), repeats)
             out[name][str(n)] = {"seconds": t, "steps_per_s": n * steps / t["median"]}
+    return out
+
+
+def bench_pendulum(repeats: int, batches=(10, 1_000), steps: int = 200):
+    """Brax's inverted pendulum on each physics backend under uniformly random
+    actions (the LSS's): steps/s, whether every state stayed finite, and how
+    far past the rail's end stop (x = 1) the cart got."""
+    out = {}
+    for backend in PENDULUM_BACKENDS:
+        env = SafePendulum(backend)
+        out[backend] = {}
+        for n in batches:
+
+            @jax.jit
+            def roll(key, env=env, n=n):
+                def body(s, k):
+                    a = jax.random.uniform(k, (n, 1), minval=-1.0, maxval=1.0)
+                    return jax.vmap(env.step)(s, a), s.obs
+
+                states = jax.vmap(env.reset)(jax.random.split(key, n))
+                return jax.lax.scan(body, states, jax.random.split(key, steps))[1]
+
+            key = jax.random.PRNGKey(0)
+            obs = np.asarray(roll(key))
+            t = timed(lambda roll=roll, key=key: roll(key), repeats)
+            finite = bool(np.isfinite(obs).all())
+            out[backend][str(n)] = {
+                "seconds": t,
+                "steps_per_s": n * steps / t["median"],
+                "finite": finite,
+                "max_abs_x": float(np.nanmax(np.abs(obs[..., 0]))) if finite else None,
+            }
     return out
 
 
@@ -340,6 +374,8 @@ def main(argv=None) -> int:
         res["viability"] = bench_viability(max(args.repeats, 20))
     if "env" in args.only:
         res["env"] = bench_env(args.repeats)
+    if "pendulum" in args.only:
+        res["pendulum"] = bench_pendulum(args.repeats)
     if "update" in args.only:
         with jax.profiler.trace(str(args.trace)) if args.trace else contextlib.nullcontext():
             res["update"] = bench_update(args.repeats, tuple(args.seeds))

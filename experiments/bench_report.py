@@ -31,6 +31,14 @@ def report(res: dict) -> str:
         for name, per in res["env"].items():
             for n, v in per.items():
                 lines.append(f"{name:9s} batch {int(n):>9,d}: {v['steps_per_s']:14,.0f} steps/s")
+    if "pendulum" in res:
+        for backend, per in res["pendulum"].items():
+            for n, v in per.items():
+                state = f"max |x| {v['max_abs_x']:.3f}" if v["finite"] else "NON-FINITE states"
+                lines.append(
+                    f"pendulum {backend:11s} batch {int(n):>5,d}: {v['steps_per_s']:11,.0f} "
+                    f"steps/s, {state}"
+                )
     if "update" in res:
         peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
         for dtype, per in res["update"].items():
