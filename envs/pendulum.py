@@ -1,12 +1,11 @@
 """Brax's ``inverted_pendulum`` as a safe env, on Brax's MJX physics.
 
-The cart runs on a rail whose slider joint spans x in [-1, 1]; the pole hinges
-on it. The observation is Brax's ``(x, theta, x_dot, theta_dot)`` with
-``theta = 0`` upright, the action in [-1, 1] a motor command. Failure is the
-paper's cart-pole rule on this rail: the cart at the end of its rail (``|x| >
-rail``, which only the end stop's give allows) or the pole past ``|theta| >
-45°``. Brax's own termination (``|theta| > 0.2``) is off, so failure is the
-only terminal.
+The cart runs on a rail whose slider joint ends in soft stops at x = ±1; the
+pole hinges on it. The observation is Brax's ``(x, theta, x_dot, theta_dot)``
+with ``theta = 0`` upright, the action in [-1, 1] a motor command. Failure is
+the paper's cart-pole rule on this shorter rail: the cart past ``|x| > RAIL``,
+10 cm before the end stops, or the pole past ``|theta| > 45°``. Brax's own
+termination (``|theta| > 0.2``) is off, so failure is the only terminal.
 """
 
 from __future__ import annotations
@@ -22,12 +21,14 @@ from brax.envs.inverted_pendulum import InvertedPendulum
 from envs.cartpole import task_reward
 from envs.safe_env import SafeEnv
 
-# The slider's joint range in Brax's inverted_pendulum.xml, shorter than the
-# paper's 2.4.
-RAIL = 1.0
+# 10 cm inside the slider's end stops at ±1 (inverted_pendulum.xml), which are
+# shorter than the paper's 2.4. At the stops themselves, whether |x| passes 1
+# depends on how hard the cart presses into their soft constraint, not on the
+# state it came from: a failure rule no critic can learn.
+RAIL = 0.9
 THETA_LIMIT = math.pi / 4
 # Random starts (LSS) draw (x, theta, x_dot, theta_dot) uniformly within these.
-START_BOX = (0.9, 0.7, 1.0, 1.0)
+START_BOX = (0.8, 0.7, 1.0, 1.0)
 
 
 def is_failed(obs, rail: float = RAIL, theta_limit: float = THETA_LIMIT):

@@ -1,14 +1,14 @@
 """The cart-pole study on Brax's MJX physics: Brax's ``inverted_pendulum``.
 
     python -m experiments.pendulum --preset smoke
-    python -m experiments.pendulum --seeds 10 [--goal 0.5]
+    python -m experiments.pendulum --seeds 10 [--goal 0.4]
 
-LSS with r = 0 and the cart-pole's failure rule on Brax's rail (the cart at
-the end of its rail, |x| > 1, or |θ| > 45°), then TL-SS and SAC-PA on eq. 5.2's
-task moved onto this rail: from rest at x = 0 to the target x with the pole
-up. Written against ``safevf_jax``'s public API alone, as a study of one's own
-simulator would be. There is no ground-truth Q_V, so the Q̂_V error fields
-are absent.
+LSS with r = 0 and the cart-pole's failure rule on Brax's shorter rail (the
+cart past |x| > 0.9, 10 cm before the end stops, or the pole past |θ| > 45°),
+then TL-SS and SAC-PA on eq. 5.2's task moved onto this rail: from rest at
+x = 0 to the target x with the pole up. Written against ``safevf_jax``'s
+public API alone, as a study of one's own simulator would be. There is no
+ground-truth Q_V, so the Q̂_V error fields are absent.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ BACKENDS = ("mjx", "generalized", "positional", "spring")
 @dataclasses.dataclass(frozen=True)
 class PendulumTask:
     goal: float = setting(
-        0.5, f"task target cart position x (eq. 5.2's reward peaks there), in (0, {RAIL - 0.5:g}]"
+        0.4, f"task target cart position x (eq. 5.2's reward peaks there), in (0, {RAIL - 0.5:g}]"
     )
     backend: str = setting("mjx", f"Brax physics pipeline: {', '.join(BACKENDS)}")
 
@@ -56,9 +56,10 @@ PAPER = StudyConfig(
     env=ENV_NAME,
     preset="paper",
     lss=TrainConfig(
-        total_steps=20_000, start_steps=10_000, update_after=1_000, update_every=50,
-        batch_size=100, hidden=(64, 64), lr=1e-3, alpha=1.0, gamma=1.0, penalty_init=30.0,
-        penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000, action_grid_size=161,
+        total_steps=30_000, start_steps=10_000, update_after=1_000, update_every=50,
+        batch_size=100, hidden=(64, 64), lr=1e-3, alpha=1.0, gamma=1.0, polyak=0.98,
+        penalty_init=30.0, penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000,
+        action_grid_size=161,
     ),
     tlss=TrainConfig(
         total_steps=10_000, start_steps=0, update_after=0, update_every=50, batch_size=100,
@@ -93,7 +94,7 @@ SMOKE = PAPER.replace(
 
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
 # (ẋ = 0) at these cart positions.
-SLICE_X = (0.0, 0.5)
+SLICE_X = (0.0, 0.4)
 SLICE_THETA = np.linspace(-1.0, 1.0, 51, dtype=np.float32)
 SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 51, dtype=np.float32)
 

@@ -24,17 +24,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 # Three rollouts in one compiled program, (start, actions): full force one way
-# from rest; coasting from x = 0.9 at 1 m/s towards the end stop; a steady 0.3
+# from rest; coasting from x = 0.8 at 1 m/s towards the rail's end; a steady 0.3
 # from rest.
-STARTS = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.9, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+STARTS = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.8, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
 ACTIONS = jnp.stack([jnp.ones((60, 1)), jnp.zeros((60, 1)), jnp.full((60, 1), 0.3)])
-GOAL = 0.5
+GOAL = 0.4
 
 
 @pytest.fixture(scope="module")
 def rollouts():
     """``(obs, failed, done, reward)`` [rollout, step] on the task env for
-    x = 0.5, stepping on past failures."""
+    x = 0.4, stepping on past failures."""
     env = SafePendulum(goal=GOAL)
 
     def run(start, actions):
@@ -67,7 +67,7 @@ def test_failure_is_the_only_terminal_and_brax_termination_is_off(rollouts):
 
 def test_the_cart_fails_at_the_end_of_its_rail(rollouts):
     obs, failed, _, _ = rollouts
-    # The coasting cart reaches the end stop before its pole leans 45°.
+    # The coasting cart passes the rail limit before its pole leans 45°.
     first = int(np.argmax(failed[1]))
     assert abs(obs[1, first, 0]) > RAIL
     assert np.all(np.abs(obs[1, : first + 1, 1]) <= THETA_LIMIT)
@@ -92,7 +92,7 @@ def test_task_reward_is_eq_5_2_on_brax_observations(rollouts):
 
 
 def test_closest_failure_obs_pushes_the_nearer_limit():
-    near_rail = jnp.array([0.9, 0.1, 0.3, -0.2])
+    near_rail = jnp.array([0.8, 0.1, 0.3, -0.2])
     np.testing.assert_allclose(
         pendulum.closest_failure_obs(near_rail), [RAIL, 0.1, 0.3, -0.2], rtol=1e-6
     )
