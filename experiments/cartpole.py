@@ -28,6 +28,7 @@ from safevf_jax import (
     TrainConfig,
     run_study,
     setting,
+    viable_slices,
 )
 
 ENV_NAME = "cartpole"
@@ -106,25 +107,18 @@ SLICE_THETA = np.linspace(-1.2, 1.2, 61, dtype=np.float32)
 SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 61, dtype=np.float32)
 
 
-def viable_slices(critic, config: StudyConfig) -> dict:
-    """The fraction of seeds whose Q̂_V calls some action safe at each (θ, θ̇)
-    of each slice: ``slices`` [len(SLICE_X), θ, θ̇], with the grids."""
+def viable_set_slices(critic, config: StudyConfig) -> dict:
+    """Every seed's Q̂_V on the (θ, θ̇) slices, for metrics.npz."""
     env = CartPole()
     supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
-    theta, theta_dot = np.meshgrid(SLICE_THETA, SLICE_THETA_DOT, indexing="ij")
-    slices = []
-    for x in SLICE_X:
-        physics = np.stack([np.full_like(theta, x), np.zeros_like(theta), theta, theta_dot], -1)
-        obs = jax.vmap(env.observe)(jnp.asarray(physics.reshape(-1, 4)))
-        viable = np.asarray(supervisor.viable(obs)).mean(axis=0)
-        slices.append(viable.reshape(theta.shape))
-    return {
-        "slices": np.stack(slices),
-        "slice_x": np.asarray(SLICE_X),
-        "slice_theta": SLICE_THETA,
-        "slice_theta_dot": SLICE_THETA_DOT,
-        "theta_limit": np.float32(env.params.theta_limit),
-    }
+
+    def observe(x, theta, theta_dot):
+        physics = np.stack([x, np.zeros_like(x), theta, theta_dot], -1)
+        return jax.vmap(env.observe)(jnp.asarray(physics))
+
+    return viable_slices(
+        supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, env.params.theta_limit
+    )
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:
@@ -150,7 +144,7 @@ SPEC = StudySpec(
     task_cls=CartPoleTask,
     make_envs=make_envs,
     reward_title=lambda config: f"cart-pole, move to x = {config.task.goal:g} with the pole up",
-    lss_arrays=viable_slices,
+    lss_arrays=viable_set_slices,
     reference=REFERENCE,
 )
 

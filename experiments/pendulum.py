@@ -29,6 +29,7 @@ from safevf_jax import (
     TrainConfig,
     run_study,
     setting,
+    viable_slices,
 )
 
 ENV_NAME = "pendulum"
@@ -99,23 +100,14 @@ SLICE_THETA = np.linspace(-1.0, 1.0, 51, dtype=np.float32)
 SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 51, dtype=np.float32)
 
 
-def viable_slices(critic, config: StudyConfig) -> dict:
-    """The fraction of seeds whose Q̂_V calls some action safe at each (θ, θ̇)
-    of each slice: ``slices`` [len(SLICE_X), θ, θ̇], with the grids."""
+def viable_set_slices(critic, config: StudyConfig) -> dict:
+    """Every seed's Q̂_V on the (θ, θ̇) slices, for metrics.npz."""
+
+    def observe(x, theta, theta_dot):
+        return np.stack([x, theta, np.zeros_like(x), theta_dot], -1)
+
     supervisor = Supervisor(critic, config.lss, 4, 1)
-    theta, theta_dot = np.meshgrid(SLICE_THETA, SLICE_THETA_DOT, indexing="ij")
-    slices = []
-    for x in SLICE_X:
-        obs = np.stack([np.full_like(theta, x), theta, np.zeros_like(theta), theta_dot], -1)
-        viable = np.asarray(supervisor.viable(obs.reshape(-1, 4))).mean(axis=0)
-        slices.append(viable.reshape(theta.shape))
-    return {
-        "slices": np.stack(slices),
-        "slice_x": np.asarray(SLICE_X),
-        "slice_theta": SLICE_THETA,
-        "slice_theta_dot": SLICE_THETA_DOT,
-        "theta_limit": np.float32(THETA_LIMIT),
-    }
+    return viable_slices(supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT)
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:
@@ -136,7 +128,7 @@ SPEC = StudySpec(
     task_cls=PendulumTask,
     make_envs=make_envs,
     reward_title=lambda config: f"Brax pendulum, move to x = {config.task.goal:g} with the pole up",
-    lss_arrays=viable_slices,
+    lss_arrays=viable_set_slices,
 )
 
 

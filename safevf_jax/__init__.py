@@ -18,7 +18,8 @@ The public API:
   an env's ``StudyEnvs``, its presets (``StudyConfig`` of ``TrainConfig`` per
   phase, ``EvalSettings``, ``RunSettings`` and a task dataclass of
   ``setting`` fields) and optionally a ``GroundTruth``; ``run_study(spec,
-  argv)`` is its command line: LSS, TL-SS and SAC-PA into a run folder.
+  argv)`` is its command line: LSS, TL-SS and SAC-PA into a run folder;
+  ``viable_slices`` maps Q̂_V on (θ, θ̇) slices for a cart-and-pole env.
 """
 
 import contextlib
@@ -68,6 +69,7 @@ _STUDY_NAMES = {
     "StudyEnvs": "safevf_jax.study.pipeline",
     "StudySpec": "safevf_jax.study.pipeline",
     "run_study": "safevf_jax.study.pipeline",
+    "viable_slices": "safevf_jax.study.slices",
 }
 
 
@@ -104,4 +106,5 @@ __all__ = [
     "save_learner",
     "setting",
     "viable_set_estimate",
+    "viable_slices",
 ]

@@ -1,0 +1,35 @@
+"""Q̂_V on (θ, θ̇) slices of a cart-and-pole state space, for viable_set_slices.png."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit) -> dict:
+    """The fraction of seeds whose Q̂_V calls some action safe at each (θ, θ̇)
+    of each slice, the cart at rest at each of ``slice_x``.
+
+    Args:
+      supervisor: a ``Supervisor`` of every seed.
+      observe: ``(x, theta, theta_dot) -> obs [N, obs_size]`` from arrays [N],
+        the cart at rest.
+      slice_x: the cart positions, one slice each.
+      theta, theta_dot: the grid's axes.
+      theta_limit: the pole's failure angle, drawn on the figure.
+
+    Returns:
+      The arrays for metrics.npz: ``slices`` [len(slice_x), θ, θ̇] and the grids.
+    """
+    th, th_dot = np.meshgrid(theta, theta_dot, indexing="ij")
+    slices = []
+    for x in slice_x:
+        obs = observe(np.full(th.size, x, np.float32), th.ravel(), th_dot.ravel())
+        viable = np.asarray(supervisor.viable(obs)).mean(axis=0)
+        slices.append(viable.reshape(th.shape))
+    return {
+        "slices": np.stack(slices),
+        "slice_x": np.asarray(slice_x),
+        "slice_theta": theta,
+        "slice_theta_dot": theta_dot,
+        "theta_limit": np.float32(theta_limit),
+    }
