@@ -58,9 +58,8 @@ PAPER = StudyConfig(
     preset="paper",
     lss=TrainConfig(
         total_steps=30_000, start_steps=10_000, update_after=1_000, update_every=50,
-        batch_size=100, hidden=(64, 64), lr=1e-3, alpha=1.0, gamma=1.0, polyak=0.98,
-        penalty_init=30.0, penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000,
-        action_grid_size=161,
+        batch_size=100, hidden=(64, 64), lr=1e-3, alpha=1.0, gamma=1.0, penalty_init=30.0,
+        penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000, action_grid_size=161,
     ),
     tlss=TrainConfig(
         total_steps=10_000, start_steps=0, update_after=0, update_every=50, batch_size=100,
