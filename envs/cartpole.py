@@ -77,6 +77,24 @@ def transition(state, force, params: CartPoleParams | None = None):
     return next_state, is_failed(next_state, params)
 
 
+def push_onto_nearer_limit(state, x_index: int, theta_index: int, x_limit, theta_limit):
+    """The failure state closest to ``state``: whichever of its cart position
+    (``state[x_index]``) and pole angle (``state[theta_index]``) has the
+    smaller margin, relative to its own limit, pushed onto that limit on its
+    own side (a tie goes to x, a zero to the positive side); the other
+    components stay."""
+    x, theta = state[x_index], state[theta_index]
+    x_margin = (x_limit - jnp.abs(x)) / x_limit
+    theta_margin = (theta_limit - jnp.abs(theta)) / theta_limit
+    x_edge = jnp.where(x < 0.0, -x_limit, x_limit)
+    theta_edge = jnp.where(theta < 0.0, -theta_limit, theta_limit)
+    return jnp.where(
+        x_margin <= theta_margin,
+        state.at[x_index].set(x_edge),
+        state.at[theta_index].set(theta_edge),
+    )
+
+
 def force_from_action(action, params: CartPoleParams):
     """Action in [-1, 1] maps linearly onto force in [-force_scale, force_scale]."""
     return params.force_scale * jnp.clip(action, -1.0, 1.0)
@@ -155,23 +173,10 @@ class CartPole(PhysicsEnv):
         return mean + self.init_std * jax.random.normal(rng, (4,), jnp.float32)
 
     def failure_obs(self, state: State):
-        """The observation of the failure state closest to ``state``.
-
-        Whichever of ``x`` and ``theta`` has the smaller margin, relative to its
-        own limit, is pushed onto that limit on its own side (a tie goes to
-        ``x``, a zero to the positive side); the other components stay.
-        """
-        physics = state.pipeline_state
-        x, theta = physics[0], physics[2]
-        x_limit, theta_limit = self.params.x_limit, self.params.theta_limit
-        x_margin = (x_limit - jnp.abs(x)) / x_limit
-        theta_margin = (theta_limit - jnp.abs(theta)) / theta_limit
-        x_edge = jnp.where(x < 0.0, -x_limit, x_limit)
-        theta_edge = jnp.where(theta < 0.0, -theta_limit, theta_limit)
-        pushed = jnp.where(
-            x_margin <= theta_margin,
-            physics.at[0].set(x_edge),
-            physics.at[2].set(theta_edge),
+        """The observation of the failure state closest to ``state``
+        (``push_onto_nearer_limit`` on its physical state)."""
+        pushed = push_onto_nearer_limit(
+            state.pipeline_state, 0, 2, self.params.x_limit, self.params.theta_limit
         )
         return self.observe(pushed)
 

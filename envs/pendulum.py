@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from brax.envs.base import State
 from brax.envs.inverted_pendulum import InvertedPendulum
 
-from envs.cartpole import task_reward
+from envs.cartpole import push_onto_nearer_limit, task_reward
 from envs.safe_env import SafeEnv
 
 # 10 cm inside the slider's end stops at ±1 (inverted_pendulum.xml), which are
@@ -36,15 +36,9 @@ def is_failed(obs, rail: float = RAIL, theta_limit: float = THETA_LIMIT):
 
 
 def closest_failure_obs(obs, rail: float = RAIL, theta_limit: float = THETA_LIMIT):
-    """Whichever of x and theta has the smaller margin, relative to its own
-    limit, pushed onto that limit on its own side (a tie goes to x); the other
-    components stay."""
-    x, theta = obs[0], obs[1]
-    x_margin = (rail - jnp.abs(x)) / rail
-    theta_margin = (theta_limit - jnp.abs(theta)) / theta_limit
-    x_edge = jnp.where(x < 0.0, -rail, rail)
-    theta_edge = jnp.where(theta < 0.0, -theta_limit, theta_limit)
-    return jnp.where(x_margin <= theta_margin, obs.at[0].set(x_edge), obs.at[1].set(theta_edge))
+    """The observation of the failure state closest to ``obs``, by the
+    cart-pole's rule (``push_onto_nearer_limit``)."""
+    return push_onto_nearer_limit(obs, 0, 1, rail, theta_limit)
 
 
 def pendulum_task_reward(obs, goal: float):
