@@ -2,7 +2,8 @@
 
 The cart runs on a rail whose slider joint ends in soft stops at x = ±1; the
 pole hinges on it. The observation is Brax's ``(x, theta, x_dot, theta_dot)``
-with ``theta = 0`` upright, the action in [-1, 1] a motor command. Failure is
+with ``theta = 0`` upright, the action in [-1, 1] a motor command, held for
+``CONTROL_DT`` = 0.02 s, the paper's cart-pole step. Failure is
 the paper's cart-pole rule on this shorter rail: the cart past ``|x| > RAIL``,
 10 cm before the end stops, or the pole past ``|theta| > 45°``. Brax's own
 termination (``|theta| > 0.2``) is off, so failure is the only terminal.
@@ -27,6 +28,10 @@ from envs.safe_env import SafeEnv
 # state it came from: a failure rule no critic can learn.
 RAIL = 0.9
 THETA_LIMIT = math.pi / 4
+# The paper's cart-pole steps at 0.02 s. Brax's MJX and generalized pipelines
+# default to 0.04 s, over which a cart near the rail limit crosses it whatever
+# the action: the supervisor would have to judge the rail a whole step early.
+CONTROL_DT = 0.02
 # Random starts (LSS) draw (x, theta, x_dot, theta_dot) uniformly within these.
 START_BOX = (0.8, 0.7, 1.0, 1.0)
 
@@ -72,6 +77,9 @@ class SafePendulum(SafeEnv):
             # unmaintained; MJX, the default here, is MuJoCo's maintained one.
             warnings.filterwarnings("ignore", "Brax System", UserWarning)
             env = InvertedPendulum(backend=backend)
+            if not math.isclose(float(env.dt), CONTROL_DT):
+                n_frames = round(CONTROL_DT / float(env.sys.opt.timestep))
+                env = InvertedPendulum(backend=backend, n_frames=n_frames)
         super().__init__(
             env,
             failure_fn=lambda state: is_failed(state.obs),

@@ -15,7 +15,7 @@ import envs
 import safevf_jax
 from envs import pendulum
 from envs.cartpole import task_reward
-from envs.pendulum import RAIL, THETA_LIMIT, SafePendulum
+from envs.pendulum import CONTROL_DT, RAIL, THETA_LIMIT, SafePendulum
 from experiments import pendulum as study
 from safevf_jax import load_supervisor
 from safevf_jax.checkpoint import ChunkCheckpoints
@@ -23,11 +23,12 @@ from safevf_jax.checkpoint import ChunkCheckpoints
 ROOT = Path(__file__).resolve().parents[1]
 
 
-# Three rollouts in one compiled program, (start, actions): full force one way
-# from rest; coasting from x = 0.8 at 1 m/s towards the rail's end; a steady 0.3
-# from rest.
+# Three rollouts of 2.4 s in one compiled program, (start, actions): full force
+# one way from rest; coasting from x = 0.8 at 1 m/s towards the rail's end; a
+# steady 0.3 from rest.
+STEPS = 120
 STARTS = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.8, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
-ACTIONS = jnp.stack([jnp.ones((60, 1)), jnp.zeros((60, 1)), jnp.full((60, 1), 0.3)])
+ACTIONS = jnp.stack([jnp.ones((STEPS, 1)), jnp.zeros((STEPS, 1)), jnp.full((STEPS, 1), 0.3)])
 GOAL = 0.4
 
 
@@ -51,6 +52,11 @@ def test_registered_name_builds_the_mjx_pendulum():
     env = envs.make("safe_inverted_pendulum")
     assert isinstance(env, SafePendulum) and env.backend == "mjx"
     assert isinstance(brax.envs.get_environment("safe_inverted_pendulum"), SafePendulum)
+
+
+@pytest.mark.parametrize("backend", study.BACKENDS)
+def test_every_backend_steps_at_the_papers_control_period(backend):
+    assert SafePendulum(backend).env.dt == pytest.approx(CONTROL_DT)
 
 
 def test_failure_is_the_only_terminal_and_brax_termination_is_off(rollouts):
