@@ -59,6 +59,9 @@ class TrainConfig:
     pi_update_every: int = static(2, "critic steps per actor step")
     max_ep_len: int = static(1_000, "time limit of an episode (a truncation, not a failure)")
     auto_alpha: bool = static(False, "tune α towards target_entropy instead of keeping it fixed")
+    lr_decay: bool = static(
+        False, "decay lr linearly from the first gradient step to 0 at total_steps"
+    )
     penalty_tune: bool = static(True, "tune the penalty p by dual steps; False freezes it")
     penalty_optimizer: str = static("sgd", "dual step on p: sgd or adam")
     penalty_criterion: str = static("failure", "what raises p: failure, false_safe or bonus")

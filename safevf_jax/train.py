@@ -83,6 +83,18 @@ def _all_finite(tree):
     return jnp.stack(leaves).all()
 
 
+def period_hparams(cfg: TrainConfig, hp: HParams, first) -> HParams:
+    """The hyperparameters of the update period that starts at env step
+    ``first``: with ``cfg.lr_decay`` the lr falls linearly from its full value
+    at the first gradient step to 0 at ``total_steps``, so that the policy the
+    last test sees has stopped moving."""
+    if not cfg.lr_decay:
+        return hp
+    span = max(cfg.total_steps - cfg.update_after, 1)
+    left = jnp.clip((cfg.total_steps - first) / span, 0.0, 1.0)
+    return hp.replace(lr=hp.lr * left)
+
+
 def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     """The training run of ``cfg`` on ``env`` (a Brax env that flags failure in
     ``state.info["failed"]`` and has ``failure_obs``), as pure functions of one
@@ -220,18 +232,19 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
             learner, out = update(learner, batch, hp, k_update, j == cfg.pi_update_every - 1)
         return (learner, key, buf, hp), out
 
-    def updates(state: TrainState):
+    def updates(state: TrainState, hp: HParams):
         key, k_updates = jax.random.split(state.key)
         (learner, _, _, _), out = jax.lax.scan(
             gradient_round,
-            (state.learner, k_updates, state.buffer, state.hp),
+            (state.learner, k_updates, state.buffer, hp),
             None,
             length=n_rounds,
         )
         return state.replace(learner=learner, key=key), jax.tree.map(jnp.mean, out)
 
-    def no_updates(state: TrainState):
+    def no_updates(state: TrainState, hp: HParams):
         return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
+
 
     def period(state: TrainState, period_idx):
         if cfg.viable_start:
@@ -242,7 +255,8 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         state, m = jax.lax.scan(env_step, state, steps)
         metrics = jax.tree.map(jnp.sum, m)
         ready = first + cfg.update_every > cfg.update_after
-        state, upd = jax.lax.cond(ready, updates, no_updates, state)
+        hp = period_hparams(cfg, state.hp, first)
+        state, upd = jax.lax.cond(ready, updates, no_updates, state, hp)
         metrics.update(upd)
         metrics["nonfinite"] = ~_all_finite(state.learner) | (ready & ~jnp.isfinite(upd["q_loss"]))
         metrics["penalty"] = state.learner.penalty.value

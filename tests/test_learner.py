@@ -1,3 +1,5 @@
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -8,7 +10,7 @@ from probe_envs import OneStepEnv, linear_supervisor
 from envs.hovership import Hovership
 from safevf_jax import buffer, networks, penalty, safety_filter
 from safevf_jax.config import TrainConfig
-from safevf_jax.train import make_train
+from safevf_jax.train import make_train, period_hparams
 
 TINY = dict(hidden=(32, 32), batch_size=32, update_after=100, update_every=50, lr=3e-3)
 
@@ -301,3 +303,33 @@ def test_alpha_moves_towards_its_target_entropy_only_with_auto_alpha(auto_alpha)
         assert alpha[-1] > 0.2 and np.all(np.diff(alpha) >= 0)
     else:
         np.testing.assert_allclose(alpha, 0.2, rtol=1e-6)
+
+
+def test_lr_decay_falls_linearly_from_the_first_gradient_step_to_zero():
+    cfg = TrainConfig(total_steps=1_100, lr_decay=True, **TINY)
+    hp = cfg.hparams()
+    lrs = [float(period_hparams(cfg, hp, first).lr) for first in (0, 100, 600, 1_050)]
+    np.testing.assert_allclose(lrs, [3e-3, 3e-3, 1.5e-3, 1.5e-4], rtol=1e-5)
+    constant = dataclasses.replace(cfg, lr_decay=False)
+    assert float(period_hparams(constant, hp, 1_050).lr) == pytest.approx(3e-3)
+
+
+def test_lr_decay_leaves_the_first_updates_and_stills_the_last_ones():
+    def run(lr_decay):
+        cfg = TrainConfig(total_steps=1_000, start_steps=0, alpha=0.2, lr_decay=lr_decay, **TINY)
+        trainer = make_train(cfg, OneStepEnv())
+        chunk = jax.jit(trainer.run_chunk)
+        n = trainer.n_periods
+        # Periods 0-2 hold the first update period (from step 100), at full lr;
+        # the last four run at 5 to 20 % of it.
+        early, _ = chunk(trainer.init(jax.random.PRNGKey(4)), jnp.arange(3))
+        before_last, _ = chunk(early, jnp.arange(3, n - 4))
+        last, _ = chunk(before_last, jnp.arange(n - 4, n))
+        return [s.learner.critic for s in (early, before_last, last)]
+
+    def moved(a, b):
+        return sum(float(jnp.abs(x - y).sum()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+    constant, decayed = run(False), run(True)
+    chex.assert_trees_all_equal(constant[0], decayed[0])
+    assert moved(*decayed[1:]) < 0.4 * moved(*constant[1:])
