@@ -45,22 +45,25 @@ class HovershipTask:
 
 # The original code's hovership LSS settings, but for four changes that reach
 # the accuracy targets at the same 5,000 steps (docs/method-choices.md): lr
-# 3e-3, polyak 0.98, the "bonus" penalty criterion and 2 gradient steps per env
+# 3e-3, polyak 0.99, the "bonus" penalty criterion and 2 gradient steps per env
 # step; the study also starts LSS episodes at random heights.
 LSS = TrainConfig(
     total_steps=5_000, start_steps=10_000, update_after=1_000, update_every=50,
-    updates_per_step=2, pi_update_every=2, batch_size=100, lr=3e-3, polyak=0.98, alpha=1.5,
+    updates_per_step=2, pi_update_every=2, batch_size=100, lr=3e-3, polyak=0.99, alpha=1.5,
     gamma=1.0, penalty_init=10.0, penalty_criterion="bonus", penalty_lr=1.0, max_ep_len=1_000,
     buffer_size=250_000,
 )  # fmt: skip
 # Section 5.1's task: γ 0.8, p₀ 50 and the original code's batch, lr and update
-# schedule, with four changes that get TL-SS to the goal band in nearly every
+# schedule, with five changes that get TL-SS to the goal band in nearly every
 # seed at the same 5,000 steps (docs/method-choices.md): 1,000 random steps, 2
-# gradient steps per env step, polyak 0.98 and α 0.05. TL-SS and SAC-PA share them.
+# gradient steps per env step, polyak 0.98, α 0.05, and an lr that decays to 0,
+# so that a policy that has found the 0.02-wide band stays in it. TL-SS and
+# SAC-PA share them.
 TASK = TrainConfig(
     total_steps=5_000, start_steps=1_000, update_after=1_000, update_every=50,
-    updates_per_step=2, pi_update_every=2, batch_size=100, lr=1e-3, polyak=0.98, alpha=0.05,
-    gamma=0.8, penalty_init=50.0, penalty_lr=1.0, max_ep_len=1_000, buffer_size=250_000,
+    updates_per_step=2, pi_update_every=2, batch_size=100, lr=1e-3, lr_decay=True,
+    polyak=0.98, alpha=0.05, gamma=0.8, penalty_init=50.0, penalty_lr=1.0, max_ep_len=1_000,
+    buffer_size=250_000,
 )  # fmt: skip
 # TL-SS is the task with the supervisor's filter, starting episodes at random
 # heights that the supervisor calls viable, as the original code's TL-SS does.
