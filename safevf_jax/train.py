@@ -245,7 +245,6 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     def no_updates(state: TrainState, hp: HParams):
         return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
 
-
     def period(state: TrainState, period_idx):
         if cfg.viable_start:
             key, k_pool = jax.random.split(state.key)

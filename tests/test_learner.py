@@ -321,14 +321,15 @@ def test_lr_decay_leaves_the_first_updates_and_stills_the_last_ones():
         chunk = jax.jit(trainer.run_chunk)
         n = trainer.n_periods
         # Periods 0-2 hold the first update period (from step 100), at full lr;
-        # the last four run at 5 to 20 % of it.
+        # the last four run at 6 to 22 % of it.
         early, _ = chunk(trainer.init(jax.random.PRNGKey(4)), jnp.arange(3))
         before_last, _ = chunk(early, jnp.arange(3, n - 4))
         last, _ = chunk(before_last, jnp.arange(n - 4, n))
         return [s.learner.critic for s in (early, before_last, last)]
 
     def moved(a, b):
-        return sum(float(jnp.abs(x - y).sum()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+        pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+        return sum(float(jnp.abs(x - y).sum()) for x, y in pairs)
 
     constant, decayed = run(False), run(True)
     chex.assert_trees_all_equal(constant[0], decayed[0])
