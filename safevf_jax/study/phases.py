@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Mapping
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -61,8 +63,38 @@ def _period_arrays(cfg: TrainConfig, metrics: dict) -> dict:
     return {"env_steps": env_steps} | {k: metrics[k] for k in PERIOD_METRICS}
 
 
-def phase_keys(base_seed: int, phase_index: int, n_seeds: int):
-    return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(base_seed), phase_index), n_seeds)
+class PhaseKeys(NamedTuple):
+    """A phase's per-seed keys: ``train`` for its training runs, ``eval`` for
+    its evaluations (the empty-set run, the test episodes)."""
+
+    train: jax.Array
+    eval: jax.Array
+
+
+# Training keys descend from fold_in(root, phase index), evaluation keys from
+# fold_in(root, EVAL_STREAM). Two subtrees, since under partitionable
+# threefry split(k, n)[i] equals fold_in(k, i): keys folded out of a training
+# key would be the very keys its own splits hand to the learner and the env.
+EVAL_STREAM = 1 << 20
+
+
+def phase_keys(base_seed: int, phase_index: int, n_seeds: int) -> PhaseKeys:
+    root = jax.random.PRNGKey(base_seed)
+    train_root = jax.random.fold_in(root, phase_index)
+    eval_root = jax.random.fold_in(jax.random.fold_in(root, EVAL_STREAM), phase_index)
+    return PhaseKeys(jax.random.split(train_root, n_seeds), jax.random.split(eval_root, n_seeds))
+
+
+def failure_counts(cfg: TrainConfig, metrics) -> dict:
+    """Per seed: real failures while learning, per env step and per episode, and episodes."""
+    failures = metrics["failures"].sum(1)
+    episodes = metrics["episodes"].sum(1)
+    return {
+        "failures": failures.tolist(),
+        "failure_rate": (failures / cfg.total_steps).tolist(),
+        "failure_rate_per_episode": (failures / np.maximum(episodes, 1)).tolist(),
+        "episodes": episodes.tolist(),
+    }
 
 
 def diverged_seeds(metrics) -> np.ndarray:
@@ -73,21 +105,23 @@ def diverged_seeds(metrics) -> np.ndarray:
 def train_lss(
     cfg: TrainConfig,
     env,
-    keys,
+    keys: PhaseKeys,
     *,
     hp: HParams,
     eval_env,
     eval_every: int,
     eval_steps: int,
+    extra_eval_envs: Mapping[str, object] | None = None,
     truth: GroundTruth | None = None,
     progress: bool = True,
     checkpoints=None,
     on_log=None,
 ) -> PhaseRun:
     """Trains LSS for every seed, then measures each supervisor's empty-set and
-    misjudgment rates over ``eval_steps`` steps of ``eval_env``. With
+    misjudgment rates over ``eval_steps`` steps of ``eval_env``, and again on
+    each of ``extra_eval_envs`` (results ``empty_set_rate_NAME``, ...). With
     ``truth``, Q̂_V is scored against it after every chunk."""
-    runner = SeedRunner(len(keys))
+    runner = SeedRunner(len(keys.train))
     dtype = cfg.dtype
     on_chunk = None
     if truth is not None:
@@ -103,7 +137,7 @@ def train_lss(
 
     run = runner.train(
         make_train(cfg, env),
-        keys,
+        keys.train,
         hp=hp,
         chunk_periods=_chunk_periods(cfg, eval_every),
         on_chunk=on_chunk,
@@ -114,16 +148,23 @@ def train_lss(
     )
     t0 = time.perf_counter()
     grid = action_grid(cfg.action_grid_size, env.action_size)
-    esm = runner.map(
-        lambda k, c: evaluation.empty_set_and_misjudgment(k, c, eval_env, grid, eval_steps, dtype)
-    )
-    esm_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-    rates = sharding.to_host(esm(esm_keys, run.states.learner.critic))
-    results = {
-        "empty_set_rate": rates.empty_set.tolist(),
-        "misjudgment_rate": rates.misjudgment.tolist(),
+    results = {}
+    eval_envs = {"": eval_env} | dict(extra_eval_envs or {})
+    streams = jax.vmap(lambda k: jax.random.split(k, len(eval_envs)))(keys.eval)
+    for i, (name, one_env) in enumerate(eval_envs.items()):
+
+        def esm_one(key, critic, one_env=one_env):
+            return evaluation.empty_set_and_misjudgment(
+                key, critic, one_env, grid, eval_steps, dtype
+            )
+
+        rates = sharding.to_host(runner.map(esm_one)(streams[:, i], run.states.learner.critic))
+        suffix = f"_{name}" if name else ""
+        results[f"empty_set_rate{suffix}"] = rates.empty_set.tolist()
+        results[f"misjudgment_rate{suffix}"] = rates.misjudgment.tolist()
+    results |= {
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
-        "failures": run.metrics["failures"].sum(1).tolist(),
+        **failure_counts(cfg, run.metrics),
         "diverged": diverged_seeds(run.metrics).tolist(),
     }
     curves, arrays = {}, _period_arrays(cfg, run.metrics)
@@ -145,7 +186,7 @@ def train_lss(
 def train_task(
     cfg: TrainConfig,
     env,
-    keys,
+    keys: PhaseKeys,
     *,
     hp: HParams,
     eval_env,
@@ -163,21 +204,20 @@ def train_task(
     and ``supervisor`` (LSS's critic) are given, else SAC-PA. After every chunk,
     one deterministic test episode of at most ``test_len`` steps per seed, its
     return discounted with the seed's own γ."""
-    runner = SeedRunner(len(keys))
+    runner = SeedRunner(len(keys.train))
     dtype = cfg.dtype
 
     def test_one(actor, key, gamma):
         return evaluation.test_return(actor, eval_env, key, test_len, gamma, dtype)
 
     test = runner.map(test_one)
-    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
 
     def on_chunk(states, step):
-        return test(states.learner.actor, eval_keys, states.hp.gamma)._asdict()
+        return test(states.learner.actor, keys.eval, states.hp.gamma)._asdict()
 
     run = runner.train(
         make_train(cfg, env, start_env=start_env),
-        keys,
+        keys.train,
         hp=hp,
         learner=learner,
         supervisor=supervisor,
@@ -191,17 +231,12 @@ def train_task(
     steps = run.evals["step"]
     returns, disc = run.evals["ret"].T, run.evals["discounted"].T
     test_failed, test_goal = run.evals["failed"].T, run.evals["reached_goal"].T
-    failures = run.metrics["failures"].sum(1)
-    episodes = run.metrics["episodes"].sum(1)
     final = returns[:, -1]
     # A seed whose final return is 0 never learned the task: no step counts.
     reached = returns >= 0.9 * final[:, None]
     steps_to_90 = np.where(final > 0, steps[reached.argmax(axis=1)], np.nan)
     results = {
-        "failures": failures.tolist(),
-        "failure_rate": (failures / cfg.total_steps).tolist(),
-        "failure_rate_per_episode": (failures / np.maximum(episodes, 1)).tolist(),
-        "episodes": episodes.tolist(),
+        **failure_counts(cfg, run.metrics),
         "virtual_steps": run.metrics["virtual_steps"].sum(1).tolist(),
         "empty_set_events": run.metrics["empty_sets"].sum(1).tolist(),
         "interventions": run.metrics["interventions"].sum(1).tolist(),

@@ -37,8 +37,12 @@ class StudyEnvs:
 
     safety: object  # LSS learns on it (r = 0)
     lss_eval: object  # the empty-set / misjudgment run starts from its reset
-    task: object  # TL-SS and SAC-PA learn on it, and their test episodes run on it
+    task: object  # TL-SS and SAC-PA learn on it
     start: object  # TL-SS's viable starts are screened from its resets
+    # The test episodes run on it; None: on ``task``.
+    test: object | None = None
+    # Further empty-set / misjudgment runs, name -> env: ``empty_set_rate_NAME``, ...
+    lss_eval_extra: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,6 +262,7 @@ def _lss_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, checkp
             eval_env=envs.lss_eval,
             eval_every=config.eval.eval_every,
             eval_steps=config.eval.eval_steps,
+            extra_eval_envs=envs.lss_eval_extra,
             truth=truth,
             progress=options.progress,
             checkpoints=checkpoints,
@@ -284,7 +289,7 @@ def _task_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, key, 
             envs.task,
             phase_keys(config.run.base_seed, PHASES.index(key), config.run.seeds),
             hp=config.hparams(key),
-            eval_env=envs.task,
+            eval_env=envs.task if envs.test is None else envs.test,
             eval_every=config.eval.eval_every,
             test_len=config.eval.test_len,
             start_env=envs.start,
