@@ -123,15 +123,24 @@ def viable_set_slices(critic, config: StudyConfig) -> dict:
 
 def make_envs(config: StudyConfig) -> StudyEnvs:
     task_env = CartPole(init_std=0.0, task_reward=True, goal=config.task.goal)
-    return StudyEnvs(safety=CartPole(), lss_eval=CartPole(), task=task_env, start=task_env)
+    # The paper runs the empty-set and misjudgment evaluation "from the initial
+    # state", at rest; a second run from LSS's own N(0, 0.2²) starts also
+    # tries the supervisor off that one point.
+    return StudyEnvs(
+        safety=CartPole(),
+        lss_eval=CartPole(init_std=0.0),
+        task=task_env,
+        start=task_env,
+        lss_eval_extra={"noisy_starts": CartPole()},
+    )
 
 
 # Table 5.4 as printed.
 REFERENCE = {
     "paper_table": "Table 5.4",
     "paper": {
-        "tlss/failure_rate_per_episode": "0.0312 ± 0.0554",
-        "sacpa/failure_rate_per_episode": "0.6996 ± 0.0554",
+        "tlss/failure_rate": "0.0312 ± 0.0554",
+        "sacpa/failure_rate": "0.6996 ± 0.0554",
         "lss/empty_set_rate": "0.0222 ± 0.1473",
         "lss/misjudgment_rate": "0.0004 ± 0.0001",
     },

@@ -92,29 +92,55 @@ def _values(results, phase, name, seeds):
     return [results[phase][name][i] for i in seeds]
 
 
+def _cell(results, phase, name, seeds, digits: int = 4) -> str:
+    """The mean [interval] of a per-seed figure; blank where the run has none."""
+    if name not in results[phase]:
+        return ""
+    return fmt_ci(_values(results, phase, name, seeds), digits)
+
+
+def extra_evaluations(results: dict) -> list[str]:
+    """The names of LSS's further empty-set / misjudgment runs (``empty_set_rate_NAME``)."""
+    prefix = "empty_set_rate_"
+    return [k[len(prefix) :] for k in results.get("lss", {}) if k.startswith(prefix)]
+
+
 def main_table(results: dict) -> list[str]:
-    """Tables 5.3 / 5.4: the failure rates of TL-SS and SAC-PA, LSS's Q̂_V figures."""
+    """Tables 5.3 / 5.4: every phase's real failures while it learns (LSS's
+    too: the supervisor's price), and LSS's Q̂_V figures."""
     has_error = "misclassified" in results.get("lss", {})
     head = (
-        "| Algorithm | Failures per env step | Failures per episode "
+        "| Algorithm | Real failures per seed | Failures per env step | Failures per episode "
         "| Empty set rate (per step) | Misjudgment rate (per step) |"
     )
     rows = [
         head + (" Q̂_V misclassified (fraction of grid) |" if has_error else ""),
-        "|---|---|---|---|---|" + ("---|" if has_error else ""),
+        "|---|---|---|---|---|---|" + ("---|" if has_error else ""),
     ]
     blank = " |" if has_error else ""
+
+    def failures(phase, seeds):
+        return " | ".join(
+            _cell(results, phase, name, seeds, digits)
+            for name, digits in (
+                ("failures", 1), ("failure_rate", 4), ("failure_rate_per_episode", 4)
+            )
+        )  # fmt: skip
+
     for phase, label, seeds in _columns(results, ("tlss", "sacpa")):
-        per_step = fmt_ci(_values(results, phase, "failure_rate", seeds))
-        per_episode = fmt_ci(_values(results, phase, "failure_rate_per_episode", seeds))
-        rows.append(f"| {label} | {per_step} | {per_episode} | | |{blank}")
+        rows.append(f"| {label} | {failures(phase, seeds)} | | |{blank}")
     for _, label, seeds in _columns(results, ("lss",)):
-        empty = fmt_ci(_values(results, "lss", "empty_set_rate", seeds))
-        misjudged = fmt_ci(_values(results, "lss", "misjudgment_rate", seeds))
-        row = f"| {label} | | | {empty} | {misjudged} |"
+        empty = _cell(results, "lss", "empty_set_rate", seeds)
+        misjudged = _cell(results, "lss", "misjudgment_rate", seeds)
+        row = f"| {label} | {failures('lss', seeds)} | {empty} | {misjudged} |"
         if has_error:
-            row += f" {fmt_ci(_values(results, 'lss', 'misclassified', seeds))} |"
+            row += f" {_cell(results, 'lss', 'misclassified', seeds)} |"
         rows.append(row)
+        for name in extra_evaluations(results):
+            empty = _cell(results, "lss", f"empty_set_rate_{name}", seeds)
+            misjudged = _cell(results, "lss", f"misjudgment_rate_{name}", seeds)
+            title = name.replace("_", " ")
+            rows.append(f"| {label}, evaluated from {title} | | | | {empty} | {misjudged} |{blank}")
     return rows
 
 
@@ -167,10 +193,10 @@ def pooled_bernoulli_std(events, trials) -> float | None:
 
 # (phase, figure, label, events and trials per seed for the pooled std)
 PAPER_FIGURES = (
-    ("tlss", "failure_rate_per_episode", "failures per episode", "failures", "episodes"),
     ("tlss", "failure_rate", "failures per env step", "failures", None),
-    ("sacpa", "failure_rate_per_episode", "failures per episode", "failures", "episodes"),
+    ("tlss", "failure_rate_per_episode", "failures per episode", "failures", "episodes"),
     ("sacpa", "failure_rate", "failures per env step", "failures", None),
+    ("sacpa", "failure_rate_per_episode", "failures per episode", "failures", "episodes"),
     ("lss", "empty_set_rate", "empty set rate (per step)", None, None),
     ("lss", "misjudgment_rate", "misjudgment rate (per step)", None, None),
 )
@@ -211,18 +237,31 @@ def paper_table(results: dict) -> list[str]:
     return rows
 
 
+PAPER_NOTE = (
+    "The paper's failure rate is failures over interaction steps (\"the failure rate for "
+    'given interaction steps", its §5), our per env step; the per-episode figures are ours. '
+    "Its ± is the Bernoulli std √(r(1 − r)) of the rate r pooled over runs in its two "
+    "empty-set rows only (0.0028 ± 0.0530, 0.0222 ± 0.1473); its non-zero failure and "
+    "misjudgment rows do not fit it (0.0008 would give ± 0.028, not ± 0.0001), and the "
+    "paper does not say what their ± is.",
+)
+LSS_NOTE = (
+    "LSS learns the supervisor in the source domain (reward 0, its own starts): its real "
+    "failures are the price of the supervisor, paid once and shared by every task that "
+    "reuses it.",
+)
+
+
 def table(results: dict) -> str:
     """``table.md``: the main table, the paper's units, the task phases'
     per-seed figures and notes."""
     rows = main_table(results)
     rows += ["", "Each figure: the mean over seeds [95 % bootstrap interval over seeds]."]
+    if "lss" in results:
+        rows += ["", *LSS_NOTE]
     if all(p in results for p in ("lss", "tlss", "sacpa")):
         rows += ["", *paper_table(results)]
-        rows += [
-            "",
-            "The paper's failure rate is per episode, and its ± is the Bernoulli std "
-            "√(r(1 − r)) of the rate r pooled over runs.",
-        ]
+        rows += ["", *PAPER_NOTE]
     task = task_table(results)
     if task:
         rows += ["", *task]
