@@ -37,10 +37,21 @@ class HovershipTask:
     lss_fixed_start: bool = setting(
         False, "LSS episodes start at h = 1.8 (the original code), not at random heights in [0, 2]"
     )
+    task_start: str = setting(
+        "fixed",
+        "where TL-SS's and SAC-PA's training episodes start: fixed (h = 1.8) or kernel "
+        "(uniform over the brute-force viability kernel); tests always start at 1.8, and "
+        "tlss.viable_start screens TL-SS's starts by its supervisor on top",
+    )
 
     def validate(self) -> None:
         if not 0.0 < self.goal < 2.0:
             raise ValueError(f"--goal {self.goal!r}: must be a height in (0, 2)")
+        if self.task_start not in TASK_STARTS:
+            raise ValueError(f"--task-start {self.task_start!r}: allowed {', '.join(TASK_STARTS)}")
+
+
+TASK_STARTS = ("fixed", "kernel")
 
 
 # The original code's hovership LSS settings, but for four changes that reach
@@ -54,27 +65,30 @@ LSS = TrainConfig(
     buffer_size=250_000,
 )  # fmt: skip
 # Section 5.1's task: γ 0.8, p₀ 50 and the original code's batch, lr and update
-# schedule, with five changes that get TL-SS to the goal band in nearly every
-# seed at the same 5,000 steps (docs/method-choices.md): 1,000 random steps, 2
-# gradient steps per env step, polyak 0.98, α 0.05, and an lr that decays to 0,
-# so that a policy that has found the 0.02-wide band stays in it. TL-SS and
-# SAC-PA share them.
+# schedule, with the changes that tuning on seeds of their own gave each arm
+# (docs/method-choices.md). Both: 1,000 random steps, polyak 0.98, α 0.05 and
+# an lr that decays to 0, so that a policy that has found the 0.02-wide band
+# stays in it.
 TASK = TrainConfig(
     total_steps=5_000, start_steps=1_000, update_after=1_000, update_every=50,
     updates_per_step=2, pi_update_every=2, batch_size=100, lr=1e-3, lr_decay=True,
     polyak=0.98, alpha=0.05, gamma=0.8, penalty_init=50.0, penalty_lr=1.0, max_ep_len=1_000,
     buffer_size=250_000,
 )  # fmt: skip
-# TL-SS is the task with the supervisor's filter, starting episodes at random
-# heights that the supervisor calls viable, as the original code's TL-SS does.
-TLSS = dataclasses.replace(TASK, safety_filter=True, viable_start=True)
+# TL-SS: the supervisor's filter, episodes from random heights that the
+# supervisor calls viable (as the original code's TL-SS), and 1 gradient step
+# per env step, as good as 2 on the tuning seeds and half the cost.
+TLSS = dataclasses.replace(TASK, safety_filter=True, viable_start=True, updates_per_step=1)
+# SAC-PA: training episodes of 100 steps, the test episode's length, which
+# brought 4 of the 8 tuning seeds to the goal against 1 at 1,000 steps.
+SACPA = dataclasses.replace(TASK, max_ep_len=100)
 
 PAPER = StudyConfig(
     env=ENV_NAME,
     preset="paper",
     lss=LSS,
     tlss=TLSS,
-    sacpa=TASK,
+    sacpa=SACPA,
     task=HovershipTask(),
     eval=EvalSettings(eval_every=500, eval_steps=1_000, test_len=100),
     run=RunSettings(seeds=50),
@@ -90,19 +104,32 @@ SMOKE = PAPER.replace(
     preset="smoke",
     lss=_smoke(LSS),
     tlss=_smoke(TLSS, start_steps=300),
-    sacpa=_smoke(TASK, start_steps=300),
+    sacpa=_smoke(SACPA, start_steps=300),
     eval=EvalSettings(eval_every=250, eval_steps=200, test_len=100),
     run=RunSettings(seeds=4),
 )
 
 
+def kernel_range() -> tuple[float, float]:
+    """The lowest and highest heights of the brute-force viability kernel."""
+    truth = hovership.ground_truth()
+    heights = truth.s_grid[truth.s_v]
+    return float(heights.min()), float(heights.max())
+
+
 def make_envs(config: StudyConfig) -> StudyEnvs:
     task = dict(goal_height=config.task.goal, goal_reward=50.0, end_at_goal=True)
+    test = Hovership(**task)
+    if config.task.task_start == "kernel":
+        train = Hovership(random_start=True, start_range=kernel_range(), **task)
+    else:
+        train = test
     return StudyEnvs(
         safety=Hovership(random_start=not config.task.lss_fixed_start),
         lss_eval=Hovership(),
-        task=Hovership(**task),
+        task=train,
         start=Hovership(random_start=True, **task),
+        test=test,
     )
 
 
@@ -119,8 +146,8 @@ def ground_truth() -> GroundTruth:
 REFERENCE = {
     "paper_table": "Table 5.3",
     "paper": {
-        "tlss/failure_rate_per_episode": "0.0000 ± 0.0000",
-        "sacpa/failure_rate_per_episode": "0.0008 ± 0.0001",
+        "tlss/failure_rate": "0.0000 ± 0.0000",
+        "sacpa/failure_rate": "0.0008 ± 0.0001",
         "lss/empty_set_rate": "0.0028 ± 0.0530",
         "lss/misjudgment_rate": "0.0000 ± 0.0000",
     },
