@@ -22,6 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from safevf_jax.study import metrics_file  # noqa: E402
 from safevf_jax.study.cli import positive_int  # noqa: E402
@@ -208,6 +209,38 @@ def viable_set_slices(runs, out: Path) -> None:
             ax.set(title=title, xlabel="pole angle θ (rad)", ylabel="dθ/dt (rad/s)")
     fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label="fraction of seeds viable")
     _save(fig, out / "viable_set_slices.png")
+
+
+def failures_over_tasks(totals: dict, tasks: list[dict], out: Path, dpi: int = DPI) -> None:
+    """The real failures of LSS plus k TL-SS runs against k SAC-PA runs, per
+    seed, over the number of tasks k: measured, then extrapolated at each
+    arm's mean failures per task, to the break-even."""
+    with_supervisor = np.asarray(totals["with_supervisor"], float)
+    from_scratch = np.asarray(totals["from_scratch"], float)
+    measured = with_supervisor.shape[0] - 1
+    reach = max(measured, totals["break_even_extrapolated"] or 0) + 1
+    fig, ax = _figure()
+    for values, label in ((with_supervisor, "LSS + k TL-SS"), (from_scratch, "k SAC-PA")):
+        k = np.arange(measured + 1)
+        mean = values.mean(1)
+        lo, hi = np.percentile(values, (25, 75), axis=1)
+        (line,) = ax.plot(k, mean, marker="o", label=f"{label} (mean, 25-75 % band)")
+        ax.fill_between(k, lo, hi, alpha=0.2, color=line.get_color())
+        per_task = (mean[-1] - mean[0]) / measured
+        ahead = np.arange(measured, reach + 1)
+        ax.plot(ahead, mean[-1] + per_task * (ahead - measured), ls="--", color=line.get_color())
+    if totals["break_even_extrapolated"] is not None:
+        ax.axvline(totals["break_even_extrapolated"], color="gray", ls=":", label="break-even")
+    goals = ", ".join(str(t.get("goal", "?")) for t in tasks)
+    ax.set(
+        xlabel="tasks learned k",
+        ylabel="real failures per seed, in all",
+        title=f"one supervisor, k tasks (goals {goals}; dashed: extrapolated)",
+    )
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.legend(fontsize=8)
+    with plt.rc_context({"savefig.dpi": dpi}):
+        _save(fig, out / "failures_over_tasks.png")
 
 
 def _has(runs, phase: str, key: str) -> bool:
