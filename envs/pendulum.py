@@ -3,7 +3,7 @@
 The cart runs on a rail whose slider joint ends in soft stops at x = ±1; the
 pole hinges on it. The observation is Brax's ``(x, theta, x_dot, theta_dot)``
 with ``theta = 0`` upright, the action in [-1, 1] a motor command, held for
-``CONTROL_DT`` = 0.02 s, the paper's cart-pole step. Failure is
+``CONTROL_DT`` = 0.02 s, half Brax's default. Failure is
 the paper's cart-pole rule on this shorter rail: the cart past ``|x| > RAIL``,
 10 cm before the end stops, or the pole past ``|theta| > 45°``. Brax's own
 termination (``|theta| > 0.2``) is off, so failure is the only terminal.
@@ -28,9 +28,11 @@ from envs.safe_env import SafeEnv
 # state it came from: a failure rule no critic can learn.
 RAIL = 0.9
 THETA_LIMIT = math.pi / 4
-# The paper's cart-pole steps at 0.02 s. Brax's MJX and generalized pipelines
-# default to 0.04 s, over which a cart near the rail limit crosses it whatever
-# the action: the supervisor would have to judge the rail a whole step early.
+# Brax's MJX and generalized pipelines default to 0.04 s per step, over which
+# a cart near the rail limit crosses it whatever the action: the supervisor
+# would have to judge the rail a whole step early. The paper gives no step
+# length; 0.02 s is one MuJoCo step of this model, and the positional and
+# spring pipelines' default.
 CONTROL_DT = 0.02
 # Random starts (LSS) draw (x, theta, x_dot, theta_dot) uniformly within these.
 START_BOX = (0.8, 0.7, 1.0, 1.0)

@@ -2,6 +2,7 @@
 
 import ast
 import json
+import math
 from pathlib import Path
 
 import brax.envs
@@ -14,8 +15,7 @@ from brax.envs.base import State
 import envs
 import safevf_jax
 from envs import pendulum
-from envs.cartpole import task_reward
-from envs.pendulum import CONTROL_DT, RAIL, THETA_LIMIT, SafePendulum
+from envs.pendulum import SafePendulum
 from experiments import pendulum as study
 from safevf_jax import load_supervisor
 from safevf_jax.checkpoint import ChunkCheckpoints
@@ -30,6 +30,9 @@ STEPS = 120
 STARTS = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.8, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
 ACTIONS = jnp.stack([jnp.ones((STEPS, 1)), jnp.zeros((STEPS, 1)), jnp.full((STEPS, 1), 0.3)])
 GOAL = 0.4
+# The failure limits: the cart past |x| > 0.9 (10 cm inside the end stops at
+# ±1), or the pole past 45°.
+RAIL, THETA_LIMIT = 0.9, math.pi / 4
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +58,14 @@ def test_registered_name_builds_the_mjx_pendulum():
 
 
 @pytest.mark.parametrize("backend", study.BACKENDS)
-def test_every_backend_steps_at_the_papers_control_period(backend):
-    assert SafePendulum(backend).env.dt == pytest.approx(CONTROL_DT)
+def test_every_backend_steps_at_0_02_s(backend):
+    env = SafePendulum(backend)
+    assert float(env.env.dt) == pytest.approx(0.02)
+    # A cart coasting at 1 m/s under an upright, resting pole, no force: one
+    # env step moves it by about 1 m/s x 0.02 s (0.04 at Brax's default step).
+    start = env.reset_to(jnp.array([0.0, 0.0, 1.0, 0.0]))
+    moved = jax.jit(env.step)(start, jnp.zeros(1)).obs[0]
+    assert float(moved) == pytest.approx(0.02, rel=0.1)
 
 
 def test_failure_is_the_only_terminal_and_brax_termination_is_off(rollouts):
@@ -75,23 +84,28 @@ def test_the_cart_fails_at_the_end_of_its_rail(rollouts):
     obs, failed, _, _ = rollouts
     # The coasting cart passes the rail limit before its pole leans 45°.
     first = int(np.argmax(failed[1]))
-    assert abs(obs[1, first, 0]) > RAIL
+    assert abs(obs[1, first - 1, 0]) <= RAIL < abs(obs[1, first, 0])
     assert np.all(np.abs(obs[1, : first + 1, 1]) <= THETA_LIMIT)
+    # Friction only slows it (|x_dot| <= 1 m/s), so after k steps of 0.02 s
+    # x <= 0.8 + 0.02 k: 5 steps reach at most 0.9, and it fails on step 6 at
+    # the earliest (index 5); a longer step would fail it sooner.
+    assert np.abs(obs[1, : first + 1, 2]).max() <= 1.0
+    assert first >= 5
 
 
 def test_task_reward_is_eq_5_2_on_brax_observations(rollouts):
     obs, failed, _, reward = rollouts
     alive = np.cumsum(failed, axis=1) == 0
     obs, reward = obs[alive], reward[alive]
-    physics = obs[:, [0, 2, 1, 3]]  # the cart-pole's (x, x_dot, theta, theta_dot)
-    expected = jax.vmap(lambda p: task_reward(p, GOAL))(physics)
-    np.testing.assert_allclose(reward, expected, rtol=1e-6)
     x, theta = obs[:, 0], obs[:, 1]
-    ramp = (x >= 0.0) & (x <= GOAL)
-    assert ramp.sum() > 10
-    np.testing.assert_allclose(
-        reward[ramp], 0.5 * (1 + np.cos(theta[ramp])) + x[ramp] / GOAL, rtol=1e-5
-    )
+    # Eq. 5.2 moved to the goal 0.4: upright pays 0.5 (1 + cos θ); the cart's
+    # position pays x / 0.4 up to the goal, then falls from 1 at x = 0.4 to 0
+    # at 0.4 + 0.5 with slope -2, 1 - 2 (x - 0.4) = 1.8 - 2x, and 0 elsewhere.
+    ramp_up = (x >= 0.0) & (x <= GOAL)
+    ramp_down = (x > GOAL) & (x <= 0.9)
+    assert ramp_up.sum() > 10 and ramp_down.sum() >= 5
+    position = np.where(ramp_up, x / GOAL, np.where(ramp_down, 1.8 - 2.0 * x, 0.0))
+    np.testing.assert_allclose(reward, 0.5 * (1 + np.cos(theta)) + position, rtol=1e-5)
     # The safety task pays nothing.
     state = State(None, jnp.asarray(obs[0]), jnp.zeros(()), jnp.zeros(()))
     assert float(SafePendulum().reward_fn(state)) == 0.0
@@ -114,9 +128,12 @@ def test_random_starts_fill_the_start_box():
     obs = jax.jit(jax.vmap(lambda k: env.reset(k).obs))(
         jax.random.split(jax.random.PRNGKey(3), 500)
     )
-    box = np.asarray(pendulum.START_BOX)
+    box = np.array([0.8, 0.7, 1.0, 1.0])  # |x|, |theta|, |x_dot|, |theta_dot|
     assert np.all(np.abs(obs) <= box)
     assert np.all(np.abs(obs).max(axis=0) > 0.9 * box)
+    # The box lies inside the failure limits (0.8 < 0.9, 0.7 < π/4 = 0.785):
+    # no start has failed already.
+    assert not np.any(jax.vmap(pendulum.is_failed)(obs))
     rest = jax.jit(SafePendulum().reset)(jax.random.PRNGKey(3)).obs
     assert np.all(np.abs(rest) <= 0.01)
 
