@@ -1,6 +1,7 @@
 """Probe problems with known answers, and a supervisor with a known Q."""
 
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State
 
 
@@ -33,13 +34,24 @@ class OneStepEnv(Env):
         return jnp.full((1,), -1.0, jnp.float32)
 
 
-def linear_supervisor(offset: float = 0.0, obs_size: int = 1, on_obs: bool = False):
+def linear_supervisor(
+    offset: float = 0.0, obs_size: int = 1, on_obs: bool = False, twin_gap: float = 0.0
+):
     """Twin critics with min(Q1, Q2)(s, a) = a + offset exactly (or s[0] +
-    offset with ``on_obs``), one hidden layer of 2 ReLUs: relu(x) - relu(-x) = x."""
+    offset with ``on_obs``), one hidden layer of 2 ReLUs: relu(x) - relu(-x) = x.
+    Q1 is that minimum and Q2 = Q1 + ``twin_gap`` (a gap >= 0)."""
     row = 0 if on_obs else obs_size
     w1 = jnp.zeros((obs_size + 1, 2)).at[row].set(jnp.array([1.0, -1.0]))
     layers = [
         {"w": w1, "b": jnp.zeros(2)},
         {"w": jnp.array([[1.0], [-1.0]]), "b": jnp.array([offset])},
     ]
-    return [{k: jnp.stack([v, v]) for k, v in layer.items()} for layer in layers]
+    twins = [{k: jnp.stack([v, v]) for k, v in layer.items()} for layer in layers]
+    twins[-1]["b"] = jnp.array([[offset], [offset + twin_gap]])
+    return twins
+
+
+def constant_actor(action: float):
+    """An actor of one observation and no hidden layer whose deterministic
+    action is ``action`` everywhere, tanh(arctanh(action)), with log std 0."""
+    return [{"w": jnp.zeros((1, 2)), "b": jnp.array([np.arctanh(action), 0.0])}]

@@ -4,11 +4,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from probe_envs import linear_supervisor
+from probe_envs import constant_actor, linear_supervisor
 
 import safevf_jax as sv
 from envs.hovership import Hovership
-from safevf_jax import networks
+from safevf_jax import sac
 
 TINY = dict(total_steps=200, update_after=100, hidden=(8, 8), batch_size=16)
 
@@ -41,6 +41,9 @@ def test_seed_runner_trains_every_seed_and_stacks_metrics(tiny_run):
     # on_chunk ran after each chunk of 2 periods: its outputs stack one row per chunk.
     np.testing.assert_array_equal(run.evals["step"], [100, 200])
     assert run.evals["p"].shape == (2, 3)
+    # The first chunk (env steps 0-100) ends before update_after = 100 is
+    # passed: no gradient step yet, so every penalty is still p0 = 10.
+    np.testing.assert_array_equal(run.evals["p"][0], [10.0, 10.0, 10.0])
     np.testing.assert_array_equal(run.evals["p"][-1], run.metrics["penalty"][:, -1])
     w = np.asarray(run.states.learner.actor[0]["w"])
     assert not np.allclose(w[0], w[1]) and run.wall_s > 0
@@ -72,29 +75,33 @@ def test_save_then_load_learner_round_trips(tiny_run, tmp_path):
         sv.load_learner(tmp_path / "nothing")
 
 
-def test_loaded_supervisor_answers_as_its_critic(tiny_run, tmp_path):
-    cfg, run = tiny_run
-    sv.save_learner(tmp_path / "lss", run.states.learner, cfg=cfg, env_name="hovership")
+def test_loaded_supervisor_answers_as_its_critic(tmp_path):
+    # Seeds whose min(Q1, Q2)(s, a) = a + offset, offsets 0, -0.5, -5, with
+    # Q2 = Q1 + 1 (Q̂_V reads the smaller twin).
+    cfg = sv.TrainConfig(hidden=(2,))
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    learner = jax.vmap(lambda k: sac.learner_init(k, 1, 1, cfg, cfg.hparams()))(keys)
+    critic = linear([0.0, -0.5, -5.0], twin_gap=1.0)
+    learner = learner.replace(critic=critic, target_critic=critic)
+    sv.save_learner(tmp_path / "lss", learner, cfg=cfg, env_name="hovership")
     supervisor = sv.load_supervisor(tmp_path / "lss")
     assert supervisor.n_seeds == 3
     obs = jnp.linspace(0.0, 2.0, 7)[:, None]
-    actions = jnp.linspace(-1.0, 1.0, 7)[:, None]
+    actions = jnp.array([-1.0, -0.6, -0.4, 0.0, 0.4, 0.6, 1.0])[:, None]
     mask = np.asarray(supervisor.safe_mask(obs, actions))
-    viable = np.asarray(supervisor.viable(obs))
-    assert mask.shape == viable.shape == (3, 7)
-    grid = supervisor.action_grid
-    for i in range(3):
-        critic = jax.tree.map(lambda x, i=i: x[i], run.states.learner.critic)
-        q = networks.critic_apply(critic, obs, actions).min(0)
-        np.testing.assert_array_equal(mask[i], np.asarray(q > 0))
-        for j in range(7):
-            q_grid = networks.critic_apply(critic, jnp.broadcast_to(obs[j], grid.shape), grid)
-            assert viable[i, j] == bool((q_grid.min(0) > 0).any())
+    # Safe where a > -offset: a > 0, a > 0.5, a > 5 (the larger twin would
+    # give a > -1, a > -0.5, a > 4).
+    no, yes = False, True
+    np.testing.assert_array_equal(mask, [[no] * 4 + [yes] * 3, [no] * 5 + [yes] * 2, [no] * 7])
+    # Viable where some grid action in [-1, 1] is safe: a = 1 is for offsets
+    # 0 and -0.5, none is for -5.
+    np.testing.assert_array_equal(supervisor.viable(obs), [[yes] * 7, [yes] * 7, [no] * 7])
 
 
-def linear(offsets):
-    """One supervisor seed per offset, each with min(Q1, Q2)(s, a) = a + offset."""
-    seeds = [linear_supervisor(o) for o in offsets]
+def linear(offsets, twin_gap=0.0):
+    """One supervisor seed per offset, each with min(Q1, Q2)(s, a) = a + offset
+    and Q2 = Q1 + ``twin_gap``."""
+    seeds = [linear_supervisor(o, twin_gap=twin_gap) for o in offsets]
     return jax.tree.map(lambda *xs: jnp.stack(xs), *seeds)
 
 
@@ -117,14 +124,14 @@ def test_shield_keeps_safe_proposals_and_replaces_unsafe_ones():
 
 def test_policy_acts_for_every_seed(tiny_run):
     _, run = tiny_run
+    # Each seed's actor acts tanh(arctanh c) = c everywhere: 0.1, 0.2, 0.3.
+    actors = [constant_actor(c) for c in (0.1, 0.2, 0.3)]
+    learner = run.states.learner.replace(actor=jax.tree.map(lambda *xs: jnp.stack(xs), *actors))
     obs = jnp.linspace(0.0, 2.0, 5)[:, None]
-    act = sv.policy(run.states.learner)
-    actions = np.asarray(act(obs))
-    assert actions.shape == (3, 5, 1)
-    for i in range(3):
-        actor = jax.tree.map(lambda x, i=i: x[i], run.states.learner.actor)
-        np.testing.assert_allclose(actions[i], networks.actor_deterministic(actor, obs), rtol=1e-6)
-    sample = sv.policy(run.states.learner, deterministic=False)
+    actions = np.asarray(sv.policy(learner)(obs))
+    expected = np.broadcast_to(np.array([0.1, 0.2, 0.3])[:, None, None], (3, 5, 1))
+    np.testing.assert_allclose(actions, expected, rtol=1e-6)
+    sample = sv.policy(learner, deterministic=False)
     a1, a2 = sample(obs, jax.random.PRNGKey(1)), sample(obs, jax.random.PRNGKey(2))
     assert a1.shape == (3, 5, 1) and not np.allclose(a1, a2) and np.abs(a1).max() <= 1
     with pytest.raises(ValueError, match="needs a key"):

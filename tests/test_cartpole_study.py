@@ -3,13 +3,19 @@
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import tiny
+from probe_envs import linear_supervisor
 
 from envs.cartpole import CartPole
+from envs.hovership import Hovership
 from experiments import cartpole
-from safevf_jax import evaluation, load_learner
+from safevf_jax import TrainConfig, evaluation, load_learner
+from safevf_jax.study import phases
+from safevf_jax.study import run_dir as run_dirs
+from safevf_jax.study.config import StudyConfig
 
 
 def test_tiny_cartpole_study(cartpole_run):
@@ -23,15 +29,17 @@ def test_tiny_cartpole_study(cartpole_run):
     for key in ("empty_set_rate", "misjudgment_rate", "final_penalty"):
         assert len(lss[key]) == 2 and np.all(np.isfinite(lss[key]))
     for phase in ("tlss", "sacpa"):
-        r = results[phase]
-        assert len(r["failures"]) == 2
-        assert np.all(np.isfinite(r["final_return"]))
-        # Failure counts are whole, and rates are those counts over the steps.
-        np.testing.assert_allclose(np.asarray(r["failure_rate"]) * 300, r["failures"])
-        assert all(f == int(f) for f in r["failures"])
-        # Test failures are counted per evaluation.
-        assert r["test_failures"] == np.sum(results["curves"][phase]["test_failed"], 1).tolist()
-    # Random cart-pole actions from N(0, 0.2²) starts fail within 300 steps.
+        assert len(results[phase]["failures"]) == 2
+        assert np.all(np.isfinite(results[phase]["final_return"]))
+    # The cart-pole has no goal, and its time limit of 1000 steps is past the
+    # 300 each phase runs: an episode ends at a real failure or, in TL-SS, at a
+    # virtual step, and at nothing else.
+    assert results["sacpa"]["episodes"] == results["sacpa"]["failures"]
+    assert results["lss"]["episodes"] == results["lss"]["failures"]
+    tlss = results["tlss"]
+    assert tlss["episodes"] == np.add(tlss["failures"], tlss["virtual_steps"]).tolist()
+    # SAC-PA starts at rest (CartPole(init_std=0.0)) and pushes at random for
+    # its first 100 steps: the pole falls.
     assert sum(results["sacpa"]["failures"]) > 0
     for name in ("reward.png", "failures.png", "penalty.png", "viable_set_slices.png", "table.md"):
         assert (run_dir / name).is_file(), name
@@ -53,6 +61,13 @@ def test_tl_ss_for_a_new_goal_from_the_default_studys_supervisor(cartpole_run, t
     assert "lss" not in results and results["safety_checkpoint"] == str(cartpole_run)
     assert results["config"]["task"]["goal"] == 1.0
     assert "x = 1" in results["task_title"]
+    # The run's own task env pays for goal 1.0: at rest at x = 0.5 with the
+    # pole up nothing moves in a step, and the reward is 1 (upright) + 0.5 /
+    # 1.0 = 1.5 (goal 1.5 would pay 1 + 0.5 / 1.5 = 1.333).
+    saved = json.loads((run_dir / run_dirs.STUDY_FILE).read_text())
+    task_env = cartpole.make_envs(StudyConfig.from_dict(saved, cartpole.CartPoleTask)).task
+    rest = task_env.step(task_env.reset_to(jnp.array([0.5, 0.0, 0.0, 0.0])), jnp.zeros(1))
+    assert float(rest.reward) == pytest.approx(1.5)
     # Its test returns are the new task's: the reward peaks at x = 1.0.
     env = CartPole(init_std=0.0, task_reward=True, goal=1.0)
     actors = load_learner(run_dir, phase="tlss").learner.actor
@@ -60,6 +75,44 @@ def test_tl_ss_for_a_new_goal_from_the_default_studys_supervisor(cartpole_run, t
         actor = jax.tree.map(lambda x, s=seed: x[s], actors)
         episode = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, 0.99)
         assert results["tlss"]["final_return"][seed] == pytest.approx(float(episode.ret))
+
+
+@pytest.mark.parametrize("nothing_safe", [False, True])
+def test_a_task_phase_counts_failures_episodes_and_tests_where_every_step_fails(nothing_safe):
+    # From h = 0.05 even full thrust, 0.8, is below the pull 0.1 + tanh(0.75 x
+    # 1.95) = 0.998, which grows as the ship sinks: at 0.198 per second or
+    # faster it hits the ground within every step, whatever it does. SAC-PA:
+    # 300 steps, 300 failures, 300 episodes; each of the 3 tests (every 100
+    # steps) fails on its first step, reward 0.
+    # TL-SS with a supervisor that calls no action safe: every step is a
+    # virtual step instead, 300 episodes and not one real failure.
+    cfg = TrainConfig(
+        total_steps=300, update_after=10_000, hidden=(8,), batch_size=8, safety_filter=nothing_safe
+    )
+    supervisor = None
+    if nothing_safe:
+        critic = linear_supervisor(-5.0)  # min Q = a - 5 < 0 for every a in [-1, 1]
+        supervisor = jax.tree.map(lambda x: jnp.stack([x, x]), critic)
+    run = phases.train_task(
+        cfg,
+        Hovership(init_height=0.05),
+        phases.phase_keys(0, 1, 2),
+        hp=cfg.seed_hparams(2),
+        eval_env=Hovership(init_height=0.05),
+        eval_every=100,
+        test_len=20,
+        supervisor=supervisor,
+        progress=False,
+    )
+    r = run.results
+    real, virtual = ([0, 0], [300, 300]) if nothing_safe else ([300, 300], [0, 0])
+    assert r["failures"] == real and r["virtual_steps"] == virtual
+    assert r["empty_set_events"] == r["interventions"] == virtual
+    assert r["episodes"] == [300, 300]
+    rate = [0.0, 0.0] if nothing_safe else [1.0, 1.0]
+    assert r["failure_rate"] == r["failure_rate_per_episode"] == rate
+    assert r["test_failures"] == [3, 3] and r["final_return"] == [0.0, 0.0]
+    assert r["final_reached_goal"] == [False, False]
 
 
 def test_unknown_preset_is_refused(tmp_path, capsys):

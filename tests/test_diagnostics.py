@@ -2,13 +2,13 @@
 statistics, and the plots command that redraws and compares runs."""
 
 import csv
-import json
 import struct
 
 import numpy as np
 import pytest
 from tensorboardX.proto import event_pb2
 
+from safevf_jax import load_learner
 from safevf_jax.study import live_log, plots, report
 from safevf_jax.study.phases import PERIOD_METRICS
 
@@ -44,19 +44,23 @@ def events(folder):
 
 def test_metrics_npz_holds_every_phase_per_seed_and_period(runs):
     run_dir, _ = runs
-    results = json.loads((run_dir / "results.json").read_text())
     with np.load(run_dir / "metrics.npz") as m:
         for phase in ("lss", "tlss", "sacpa"):
-            n_periods = len(m[f"{phase}/env_steps"])
-            assert n_periods == 300 // 50
+            # 300 env steps in update periods of 50.
+            np.testing.assert_array_equal(m[f"{phase}/env_steps"], [50, 100, 150, 200, 250, 300])
             for name in PERIOD_METRICS:
-                assert m[f"{phase}/{name}"].shape == (2, n_periods), (phase, name)
-            np.testing.assert_array_equal(
-                m[f"{phase}/penalty"][:, -1], results[phase]["final_penalty"]
-            )
+                assert m[f"{phase}/{name}"].shape == (2, 6), (phase, name)
+            # The last period's penalty is the one the phase's checkpoint holds.
+            saved = load_learner(run_dir, phase=phase).learner.penalty.value
+            np.testing.assert_array_equal(m[f"{phase}/penalty"][:, -1], saved)
         for phase in ("tlss", "sacpa"):
             assert m[f"{phase}/test_return"].shape == (2, len(m[f"{phase}/eval_steps"])) == (2, 3)
-            np.testing.assert_array_equal(m[f"{phase}/failures"].sum(1), results[phase]["failures"])
+        # LSS's ship has no goal and no time limit within 300 steps: each of
+        # its episodes ends in a failure. A task episode ends in a failure, a
+        # virtual step (TL-SS) or at the goal, so episodes bound the other two.
+        np.testing.assert_array_equal(m["lss/episodes"], m["lss/failures"])
+        assert np.all(m["tlss/episodes"] >= m["tlss/failures"] + m["tlss/virtual_steps"])
+        assert np.all(m["sacpa/episodes"] >= m["sacpa/failures"])
         assert m["lss/misclassified"].shape == (2, 3)
         assert m["lss/q_hat_mean"].shape == m["lss/q_v"].shape == (201, 161)
 
@@ -119,18 +123,37 @@ def test_the_plots_command_refuses_a_folder_that_is_no_run(tmp_path, capsys):
     assert "is not a run folder" in capsys.readouterr().err
 
 
-def test_the_table_gives_bootstrap_intervals_and_whole_counts(runs):
-    run_dir, _ = runs
-    results = json.loads((run_dir / "results.json").read_text())
-    table = (run_dir / "table.md").read_text()
-    assert "Failures per env step" in table and "Failures per episode" in table
-    assert "95 % bootstrap interval" in table
-    assert (
-        f"| seeds with 0 real failures | {sum(f == 0 for f in results['tlss']['failures'])} of 2 |"
-        in table
-    )
-    mean, low, high = report.mean_ci(results["sacpa"]["failure_rate"])
-    assert f"| SAC-PA | {mean:.4f} [{low:.4f}, {high:.4f}] |" in table
+def test_the_table_gives_bootstrap_intervals_and_whole_counts():
+    # SAC-PA alone, 3 seeds of 50 env steps: 0, 0 and 3 failures, the last in 6 episodes.
+    sacpa = {
+        "failures": [0, 0, 3],
+        "failure_rate": [0.0, 0.0, 0.06],
+        "failure_rate_per_episode": [0.0, 0.0, 0.5],
+        "virtual_steps": [0, 0, 0],
+        "interventions": [0, 0, 0],
+        "final_return": [1.0, 2.0, 3.0],
+        "final_discounted_return": [1.0, 2.0, 3.0],
+        "steps_to_90pct": [None, 100.0, 200.0],
+        "test_failures": [0, 0, 1],
+        "diverged": [False, False, False],
+    }
+    results = {"config": {"sweep": {}, "run": {"seeds": 3}}, "sacpa": sacpa}
+    table = report.table(results).splitlines()
+    assert report.main_table(results)[0].startswith("| Algorithm | Real failures per seed |")
+    # A resample of 0, 0, x holds k ~ Binomial(3, 1/3) copies of x: its mean
+    # is 0, x/3, 2x/3 or x with probability 8/27, 12/27, 6/27, 1/27. Both ends
+    # have more than 2.5 % (1/27 = 3.7 %), so the interval is [0, x] around
+    # the mean x/3: 1.0 [0.0, 3.0], 0.0200 [0.0000, 0.0600], 0.1667 [0, 0.5].
+    failures = "1.0 [0.0, 3.0] | 0.0200 [0.0000, 0.0600] | 0.1667 [0.0000, 0.5000]"
+    assert f"| SAC-PA | {failures} | | |" in table
+    assert "| seeds with 0 real failures | 2 of 3 |" in table
+    # 1, 2, 3: a resample is all 1s or all 3s with probability 1/27 each.
+    assert "| final test return | 2.00 [1.00, 3.00] |" in table
+    # The seed that never learned is left out: a resample of 100, 200 is all
+    # 100s or all 200s with probability 1/4 each.
+    steps = "| env steps to 90 % of the final return (seeds that learned) | 150 [100, 200] |"
+    assert steps in table
+    assert any("95 % bootstrap interval" in line for line in table)
 
 
 def test_mean_ci_brackets_the_mean_and_is_repeatable():

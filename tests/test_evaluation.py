@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from probe_envs import linear_supervisor
+from probe_envs import constant_actor, linear_supervisor
 
 from envs.hovership import Hovership
 from safevf_jax import evaluation, safety_filter
@@ -51,10 +51,6 @@ def test_misjudgment_counts_safe_calls_that_fail():
     assert float(empty) == 0.0 and float(misjudged) > 0.3
 
 
-def constant_actor(action):
-    return [{"w": jnp.zeros((1, 2)), "b": jnp.array([np.arctanh(action), 0.0])}]
-
-
 @pytest.mark.parametrize(
     "start, action, ret, disc, failed",
     [
@@ -73,3 +69,16 @@ def test_test_return_of_a_constant_policy(start, action, ret, disc, failed):
     assert float(out.ret) == ret and float(out.discounted) == pytest.approx(disc)
     assert bool(out.failed) == failed
     assert bool(out.reached_goal) == (ret > 0)
+
+
+def test_test_return_discounts_each_step_by_gamma():
+    # Full thrust (0.7996) from 1.8 outruns gravity (0.1 + tanh(0.15) = 0.249)
+    # and sits at the ceiling h = 2, the goal, from the first step on: 20
+    # steps of 50 each, 1000 undiscounted, 50 (1 - 0.8^20) / (1 - 0.8) = 247.1177
+    # at γ = 0.8.
+    env = Hovership(init_height=1.8, goal_height=2.0, goal_reward=50.0, end_at_goal=False)
+    out = evaluation.test_return(constant_actor(0.999), env, jax.random.PRNGKey(0), 20, 0.8)
+    assert float(out.ret) == 1000.0
+    assert float(out.discounted) == pytest.approx(247.1177, abs=1e-3)
+    # The goal band pays but ends nothing: no episode-ending goal is reached.
+    assert not bool(out.reached_goal) and not bool(out.failed)

@@ -2,10 +2,14 @@
 
 import json
 
+import jax.numpy as jnp
+import numpy as np
 import pytest
 import tiny
 
 from experiments import hovership
+from safevf_jax.study import run_dir as run_dirs
+from safevf_jax.study.config import StudyConfig
 
 
 def test_study_writes_every_output(hovership_runs):
@@ -43,9 +47,10 @@ def test_study_writes_every_output(hovership_runs):
         ):
             assert len(results[phase][key]) == 2, (phase, key)
     assert set(results["wall_time_s"]) == {"lss", "tlss", "sacpa", "total"}
-    assert results["config"]["tlss"]["safety_filter"] is True
-    assert results["config"]["sacpa"]["safety_filter"] is False
-    assert results["config"]["run"]["base_seed"] == 0
+    # SAC-PA runs without the filter: it never intervenes, finds no empty set
+    # and takes no virtual step.
+    sacpa = results["sacpa"]
+    assert sacpa["interventions"] == sacpa["virtual_steps"] == sacpa["empty_set_events"] == [0, 0]
     table = (run_dir / "table.md").read_text()
     assert "| TL-SS |" in table and "| SAC-PA |" in table and "| LSS |" in table
 
@@ -56,6 +61,16 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(hovership_runs):
     assert "lss" not in results and results["safety_checkpoint"] == str(run_dir)
     assert results["config"]["task"]["goal"] == 1.5
     assert len(results["tlss"]["failures"]) == 2
+    # The run's envs pay at 1.5: the thrust that cancels the pull at h = 1.5,
+    # 0.1 + tanh(0.75 x 0.5) = 0.4584 (action 0.4584 / 0.8 x 2 - 1), holds the
+    # ship there, in the goal band, where the episode ends with reward 50.
+    saved = json.loads((new_dir / run_dirs.STUDY_FILE).read_text())
+    envs = hovership.make_envs(StudyConfig.from_dict(saved, hovership.HovershipTask))
+    hold = (0.1 + np.tanh(0.75 * 0.5)) / 0.8 * 2 - 1
+    for env in (envs.test, envs.task):
+        state = env.step(env.reset_to(jnp.array([1.5])), jnp.array([hold]))
+        assert float(state.pipeline_state[0]) == pytest.approx(1.5, abs=1e-4)
+        assert float(state.reward) == 50.0 and float(state.done) == 1.0
 
 
 def test_one_task_phase_alone(hovership_runs, tmp_path):

@@ -192,18 +192,27 @@ def test_vmapped_filter_scores_the_grid_under_a_real_cond_and_matches_one_call()
 
 
 def test_virtual_step_never_steps_the_env_and_stores_a_failure():
+    # From h = 0.05 every action reaches the ground in one step (at most
+    # 0.8 - 0.1 - tanh(0.75 * 1.95) = -0.2 per second), so each real step fails.
     cfg = TrainConfig(
         total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
     )
-    tr = make_train(cfg, Hovership())
+    tr = make_train(cfg, Hovership(init_height=0.05))
+    # A supervisor that calls every action safe: 100 real failures.
+    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=5.0))
+    _, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
+    assert int(metrics["failures"].sum()) == 100 and int(metrics["virtual_steps"].sum()) == 0
+    # One that calls none safe: every step is virtual, and none is a real failure.
     state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=-5.0))
     state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     data = state.buffer.data
     assert int(metrics["failures"].sum()) == 0
     assert int(metrics["virtual_steps"].sum()) == int(metrics["empty_sets"].sum()) == 100
     np.testing.assert_array_equal(data.failed, 1.0)
-    np.testing.assert_array_equal(data.next_obs, 0.0)  # the ground, the closest failure
-    np.testing.assert_allclose(data.obs, 1.8)  # every episode is reset before it moves
+    # s' is the ground itself, the closest failure state, where a real step
+    # from 0.05 would have ended below it.
+    np.testing.assert_array_equal(data.next_obs, 0.0)
+    np.testing.assert_allclose(data.obs, 0.05)  # every episode is reset before it moves
     # The stored action is the one the policy chose (here uniform, start_steps
     # being all steps), not a grid point.
     grid = np.asarray(safety_filter.action_grid(cfg.action_grid_size)[:, 0])

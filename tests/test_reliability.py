@@ -138,8 +138,15 @@ def test_a_diverged_seed_is_reported_and_left_out_of_the_means(reference):
     rows = [line for line in main_table.splitlines() if line.startswith("| LSS (")]
     assert [row.split(" | ")[0] for row in rows] == ["| LSS (lr=0.003)", "| LSS (lr=1e+30)"]
     misclassified = results["lss"]["misclassified"]
-    # Seed 1's NaN critic calls nothing safe, so its error differs from seed 0's.
-    assert misclassified[1] != misclassified[0]
+    # Seed 1's NaN critic calls nothing safe (NaN > 0 is false): its every
+    # error is a viable cell called unsafe: the viable fraction of vibly's Q_V
+    # (which the study's matches cell for cell), 13439 of 201 x 161 = 32361.
+    with np.load(ROOT / "tests" / "data" / "vibly_hover_map.npz") as vibly:
+        viable = int(vibly["Q_V"].sum()) / vibly["Q_V"].size
+    assert viable == pytest.approx(13439 / 32361)
+    assert misclassified[1] == pytest.approx(viable, rel=1e-6)
+    assert results["lss"]["false_unsafe"][1] == pytest.approx(viable, rel=1e-6)
+    assert results["lss"]["false_safe"][1] == 0.0
     m = misclassified[0]
     assert rows[0].endswith(f"| {m:.4f} [{m:.4f}, {m:.4f}] |") and rows[1].endswith("| n/a |")
 
@@ -454,8 +461,8 @@ def test_an_existing_run_folder_name_is_never_reused(tmp_path, monkeypatch):
 
 
 def test_no_pickle_anywhere():
-    sources = [*ROOT.glob("safevf_jax/*.py"), *ROOT.glob("experiments/*.py")]
-    assert sources
+    sources = [*ROOT.glob("safevf_jax/**/*.py"), *ROOT.glob("experiments/**/*.py")]
+    assert ROOT / "safevf_jax" / "study" / "metrics_file.py" in sources
     for path in sources:
         text = path.read_text()
         assert not re.search(r"import pickle|pickle\.|allow_pickle=True", text), path

@@ -52,7 +52,8 @@ def test_pendulum_fails_exactly_when_it_terminates(pendulum):
     assert failed.dtype == jnp.float32
     np.testing.assert_array_equal(failed, inner_done)
     assert failed[0] == 0.0 and failed.max() == 1.0
-    assert np.all(done >= failed)
+    # Failure is the inner env's termination here, so it alone ends an episode.
+    np.testing.assert_array_equal(done, failed)
     # With env_done off, only its own failure rule ends an episode, though
     # the inner env terminates first; its reward is the reward_fn's.
     own_failed = (np.abs(own.obs[:, 0]) > 0.5).astype(np.float32)

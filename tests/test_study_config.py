@@ -5,12 +5,13 @@ import dataclasses
 import json
 
 import jax
+import numpy as np
 import pytest
 import tiny
 
 from envs.cartpole import CartPole
 from experiments import cartpole, hovership
-from safevf_jax import evaluation, load_learner
+from safevf_jax import load_learner, networks
 from safevf_jax.config import TrainConfig
 from safevf_jax.study.config import StudyConfig
 
@@ -60,18 +61,27 @@ def test_each_seed_discounts_its_test_return_with_its_own_gamma(cartpole_run):
     run_dir = cartpole_run
     results = json.loads((run_dir / "results.json").read_text())
     env = CartPole(init_std=0.0, task_reward=True)
+    step = jax.jit(env.step)
+    act = jax.jit(networks.actor_deterministic)
     for phase in ("tlss", "sacpa"):
         actors = load_learner(run_dir, phase=phase).learner.actor
         for seed, gamma in enumerate(tiny.CARTPOLE_GAMMAS):
             actor = jax.tree.map(lambda x, s=seed: x[s], actors)
-            # The cart-pole task starts at rest, so the test episode ignores its key.
-            episode = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, gamma)
-            assert results[phase]["final_return"][seed] == pytest.approx(float(episode.ret))
+            # The test episode by hand: the task starts at rest, at most 50
+            # steps, each reward discounted by γ^t, until the first terminal.
+            state, rewards = env.reset(jax.random.PRNGKey(0)), []
+            for _ in range(50):
+                state = step(state, act(actor, state.obs))
+                rewards.append(float(state.reward))
+                if float(state.done):
+                    break
+            discounts = np.asarray(gamma) ** np.arange(len(rewards))
+            assert results[phase]["final_return"][seed] == pytest.approx(sum(rewards), rel=1e-5)
             recorded = results[phase]["final_discounted_return"][seed]
-            assert recorded == pytest.approx(float(episode.discounted), rel=1e-5)
+            assert recorded == pytest.approx(float(discounts @ rewards), rel=1e-5)
             # The phase's own, un-swept γ of 0.99 gives another return.
-            unswept = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, 0.99)
-            assert recorded != pytest.approx(float(unswept.discounted), rel=1e-3)
+            unswept = 0.99 ** np.arange(len(rewards)) @ rewards
+            assert recorded != pytest.approx(float(unswept), rel=1e-3)
     assert results["config"]["sweep"]["tlss"] == {"gamma": [0.9, 0.5]}
 
 
