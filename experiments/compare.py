@@ -36,11 +36,15 @@ LSS_HEAD = (
 
 
 def changes(results: dict) -> str:
-    """What a run changed from its preset: ``--set`` and task flags, or "preset"."""
+    """What a run changed from its preset in the phases it trained: ``--set``
+    and task flags, or "preset"."""
     config = results["config"]
     module = importlib.import_module(f"experiments.{config['env']}")
     preset = module.SPEC.presets[config["preset"]].to_dict()
-    per_phase = {p: {k: v for k, v in config[p].items() if preset[p].get(k) != v} for p in PHASES}
+    per_phase = {
+        p: {k: v for k, v in config[p].items() if preset[p].get(k) != v} if p in results else {}
+        for p in PHASES
+    }
     out = []
     shared = {k: v for k, v in per_phase["tlss"].items() if per_phase["sacpa"].get(k) == v}
     for phase, diff in (("task", shared), *per_phase.items()):

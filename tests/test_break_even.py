@@ -1,6 +1,7 @@
 """The study tools around runs: the variant table, the break-even of a reused
 supervisor, and the hovership's start distributions."""
 
+import dataclasses
 import json
 
 import jax
@@ -32,6 +33,7 @@ def test_break_even_totals_by_hand():
     assert break_even.totals(cheap)["break_even_measured"] == 1
 
 
+@pytest.mark.slow
 def test_break_even_of_the_tiny_study_and_its_transfer(hovership_runs, tmp_path, capsys):
     study, transfer = hovership_runs
     assert break_even.main([str(study), str(transfer), "--out", str(tmp_path)]) == 0
@@ -43,17 +45,35 @@ def test_break_even_of_the_tiny_study_and_its_transfer(hovership_runs, tmp_path,
     assert "| 2 | goal 1.5 |" in capsys.readouterr().out
 
 
-def test_break_even_refuses_a_transfer_from_another_supervisor(hovership_runs, tmp_path, capsys):
-    study, transfer = hovership_runs
-    other = tmp_path / "other"
-    other.mkdir()
-    results = json.loads((transfer / "results.json").read_text())
-    results["safety_checkpoint"] = str(tmp_path / "elsewhere")
-    (other / "results.json").write_text(json.dumps(results))
+def fake_run(folder, config, phases, **more):
+    """A run folder with a results.json of two seeds in ``phases``: seed 0
+    fails twice and reaches the goal at its last test, seed 1 never fails."""
+    per_seed = {
+        "failures": [2, 0], "failure_rate": [0.0004, 0.0], "failure_rate_per_episode": [0.5, 0.0],
+        "final_discounted_return": [40.0, 0.0], "steps_to_90pct": [500.0, None],
+        "diverged": [False, False], "final_penalty": [50.0, 50.0],
+    }  # fmt: skip
+    goal = [[False, True], [False, False]]
+    results = {
+        "config": config.to_dict(), "task_has_goal": True, **{p: per_seed for p in phases},
+        "curves": {p: {"test_reached_goal": goal} for p in phases},
+        "wall_time_s": dict.fromkeys(phases, 10.0), **more,
+    }  # fmt: skip
+    folder.mkdir()
+    (folder / "results.json").write_text(json.dumps(results))
+    return folder
+
+
+def test_break_even_refuses_a_transfer_from_another_supervisor(tmp_path, capsys):
+    study = fake_run(tmp_path / "study", hovership.PAPER, ("lss", "tlss", "sacpa"))
+    other = fake_run(
+        tmp_path / "other", hovership.PAPER, ("tlss", "sacpa"),
+        safety_checkpoint=str(tmp_path / "elsewhere"),
+    )  # fmt: skip
     out = tmp_path / "out"
     for argv, message in (
         ([str(study), str(other)], "reuses the supervisor"),
-        ([str(transfer), str(study)], "has no LSS phase"),
+        ([str(other), str(study)], "has no LSS phase"),
     ):
         assert break_even.main([*argv, "--out", str(out)]) == 2
         err = capsys.readouterr().err
@@ -61,22 +81,37 @@ def test_break_even_refuses_a_transfer_from_another_supervisor(hovership_runs, t
     assert not out.exists()
 
 
-def test_compare_names_each_runs_changes_from_its_preset(hovership_runs, capsys):
-    study, transfer = hovership_runs
-    assert compare.main([str(study), str(transfer)]) == 0
-    out = capsys.readouterr().out
-    rows = [line for line in out.splitlines() if line.startswith("| ") and "---" not in line]
-    # tiny.HOVERSHIP sets all.total_steps=300 and task.start_steps=100.
-    study_row = next(r for r in rows if "| TL-SS |" in r and "--goal" not in r)
-    assert "task.start_steps=100" in study_row and "lss.total_steps=300" in study_row
+def test_compare_names_each_runs_changes_from_its_preset(tmp_path, capsys):
+    tlss = dataclasses.replace(hovership.PAPER.tlss, total_steps=300, start_steps=100)
+    sacpa = dataclasses.replace(hovership.PAPER.sacpa, total_steps=300, start_steps=100)
+    task = dataclasses.replace(hovership.PAPER.task, goal=1.5)
+    changed = hovership.PAPER.replace(tlss=tlss, sacpa=sacpa, task=task)
+    # SAC-PA alone: LSS's and TL-SS's settings are not its changes.
+    alone = hovership.PAPER.replace(
+        lss=dataclasses.replace(hovership.PAPER.lss, lr=1.0),
+        sacpa=dataclasses.replace(hovership.PAPER.sacpa, alpha=0.2),
+    )
+    runs = [
+        fake_run(tmp_path / "a", changed, ("tlss", "sacpa")),
+        fake_run(tmp_path / "b", alone, ("sacpa",)),
+        fake_run(tmp_path / "c", hovership.PAPER, ("sacpa",)),
+    ]
+    assert compare.main(list(map(str, runs))) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = [r for r in lines if r.startswith("| ") and not r.startswith("| variant")]
+    labels = [r.split(" | ")[0][2:] for r in rows]
     # A change both task phases share is named once, for the task.
-    assert "sacpa.start_steps" not in study_row and "tlss.total_steps" not in study_row
-    transfer_rows = [r for r in rows if "--goal 1.5" in r]
-    assert [r.split(" | ")[1] for r in transfer_rows] == ["TL-SS", "SAC-PA"]
-    results = json.loads((study / "results.json").read_text())
-    failures = results["sacpa"]["failures"]
-    sacpa_row = next(r for r in rows if "| SAC-PA |" in r and "--goal" not in r)
-    assert f"| {sum(failures):g} ({sum(f > 0 for f in failures)} of 2) |" in sacpa_row
+    assert labels == [
+        "task.total_steps=300, task.start_steps=100, --goal 1.5",
+        "task.total_steps=300, task.start_steps=100, --goal 1.5",
+        "sacpa.alpha=0.2",
+        "preset",
+    ]
+    # 2 failures in seed 0 only; seed 0 at the goal in its final test; the
+    # late fraction over both tests of both seeds is 1 of 4.
+    cells = rows[0].split(" | ")
+    assert cells[1:3] == ["TL-SS", "2 (1 of 2)"]
+    assert cells[5:7] == ["1 of 2", "0.25"]
 
 
 def test_kernel_starts_cover_the_viability_kernel_and_tests_start_at_1_8():
