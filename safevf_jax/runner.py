@@ -3,8 +3,9 @@ axis, the seeds sharded over the devices, jitted.
 
 ``SeedRunner(n).train(trainer, keys)`` initialises and trains every seed in
 chunks of a fixed number of update periods, so every chunk has the same shape
-and the chunk function compiles once. Between chunks it shows progress, calls
-``on_chunk`` (evaluation) and writes checkpoints; given checkpoints from an
+and the chunk function compiles once. After each chunk and its ``on_chunk``
+evaluation, the callbacks of ``safevf_jax.chunk_callbacks`` record it, save
+checkpoints, honour Ctrl-C and show progress; given checkpoints from an
 earlier, interrupted call, it goes on from the latest. ``SeedRunner.map`` does
 the same vmap, shard and jit for any other per-seed function (evaluations).
 """
@@ -12,18 +13,23 @@ the same vmap, shard and jit for any other per-seed function (evaluations).
 from __future__ import annotations
 
 import dataclasses
-import signal
-import threading
 import time
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
 from safevf_jax import sharding
 from safevf_jax.checkpoint import ChunkCheckpoints
+from safevf_jax.chunk_callbacks import (
+    CheckpointSchedule,
+    Chunk,
+    DivergenceCount,
+    ProgressBar,
+    Recorder,
+    StopRequest,
+)
 from safevf_jax.config import HParams
 from safevf_jax.train import Trainer, TrainState
 
@@ -33,49 +39,6 @@ def chunk_size(n_periods: int, wanted: int) -> int:
     all chunks share one shape."""
     wanted = max(1, min(wanted, n_periods))
     return max(d for d in range(1, wanted + 1) if n_periods % d == 0)
-
-
-def _record(metrics: list, evals: list) -> dict:
-    """The run so far: metrics [seed, period] and evaluations [chunk, ...]."""
-    record = {"metrics": {k: np.concatenate([m[k] for m in metrics], axis=1) for k in metrics[0]}}
-    if evals:
-        record["evals"] = {k: np.stack([e[k] for e in evals]) for k in evals[0]}
-    return record
-
-
-def _split_record(record: dict):
-    """The record's metrics and evaluations as the per-chunk lists the loop appends to."""
-    metrics = [{k: np.asarray(v) for k, v in record["metrics"].items()}]
-    stacked = record.get("evals", {})
-    n = len(next(iter(stacked.values()))) if stacked else 0
-    evals = [{k: np.asarray(v[i]) for k, v in stacked.items()} for i in range(n)]
-    return metrics, evals
-
-
-class _StopRequest:
-    """Turns a first Ctrl-C into a request honoured between chunks, so that the
-    state saved is a whole chunk's; a second Ctrl-C stops at once. (A Ctrl-C
-    during a jitted chunk is only seen when the chunk returns anyway.)"""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled and threading.current_thread() is threading.main_thread()
-        self.requested = False
-
-    def _handle(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        tqdm.write("Ctrl-C: saving a checkpoint after this chunk (Ctrl-C again to stop now)")
-
-    def __enter__(self):
-        if self.enabled:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def __exit__(self, *exc):
-        if self.enabled:
-            signal.signal(signal.SIGINT, self._previous)
-        return False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,73 +168,61 @@ class SeedRunner:
             k: v for k, v in (("learner", learner), ("supervisor", supervisor)) if v is not None
         }
         states = self.init(trainer, keys, hp, **starts)
-        hooks = (on_chunk, on_log)
-        return self._run_chunks(trainer, states, chunk_periods, hooks, checkpoints, progress, desc)
-
-    def _run_chunks(self, trainer, states, chunk_periods, hooks, checkpoints, progress, desc):
-        on_chunk, on_log = hooks
         cfg = trainer.cfg
-        n_seeds = self.n_seeds
         per = chunk_size(trainer.n_periods, chunk_periods)
+        restored = None if checkpoints is None else checkpoints.restore(states)
+        saved_at, record = 0, None
+        if restored is not None:
+            saved_at, states, record = restored
+        recorder = Recorder(record)
+        divergence = DivergenceCount(recorder)
+        callbacks = [recorder, divergence]
+        if on_log is not None:
+            callbacks.append(lambda chunk: on_log(chunk.steps_done, chunk.metrics, chunk.evals))
+        step = self._chunk_step(trainer, per, on_chunk)
+        start = time.perf_counter()
+        with StopRequest(enabled=checkpoints is not None) as stop:
+            if checkpoints is not None:
+                callbacks += [CheckpointSchedule(checkpoints, recorder, stop, saved_at), stop]
+            bar = ProgressBar(
+                total=cfg.total_steps, done=saved_at, n_seeds=self.n_seeds, recorder=recorder,
+                divergence=divergence, enabled=progress and sharding.is_primary(), desc=desc,
+            )  # fmt: skip
+            callbacks.append(bar)
+            try:
+                first = saved_at // cfg.update_every
+                states = self._run_chunks(
+                    step, states, range(first, trainer.n_periods, per), callbacks
+                )
+            finally:
+                bar.close()
+        jax.block_until_ready(states)
+        wall = time.perf_counter() - start
+        out = recorder.record()
+        return SeedRun(self.unpad(states), out["metrics"], out.get("evals", {}), wall)
+
+    def _chunk_step(self, trainer: Trainer, per: int, on_chunk: Callable | None) -> Callable:
+        """``step(states, first_period) -> (states, Chunk)``: one jitted chunk of
+        ``per`` periods, then ``on_chunk``'s evaluation, both brought to the host."""
         # Donated: a chunk's new states take its old ones' memory.
         run = self.map(trainer.run_chunk, in_axes=(0, None), padded_out=True, donate_first=True)
-        collected, evals = [], []
-        first_period = 0
-        saved_at = None
-        if checkpoints is not None and (restored := checkpoints.restore(states)) is not None:
-            saved_at, states, record = restored
-            first_period = saved_at // cfg.update_every
-            collected, evals = _split_record(record)
-        failures = sum(float(np.sum(m["failures"])) for m in collected)
-        start = time.perf_counter()
-        done = first_period * cfg.update_every
-        with (
-            tqdm(
-                total=cfg.total_steps,
-                initial=done,
-                desc=desc,
-                unit="step",
-                disable=not progress or not sharding.is_primary(),
-                dynamic_ncols=True,
-            ) as bar,
-            _StopRequest(enabled=checkpoints is not None) as stop,
-        ):
-            for first in range(first_period, trainer.n_periods, per):
-                states, metrics = run(states, jnp.arange(first, first + per))
-                metrics = self.unpad(sharding.to_host(metrics))
-                collected.append(metrics)
-                failures += float(np.sum(metrics["failures"]))
-                done = (first + per) * cfg.update_every
-                out = None if on_chunk is None else on_chunk(states, done)
-                if out is not None:
-                    out = self.unpad(sharding.to_host(out))
-                    evals.append({"step": np.int64(done)} | out)
-                if on_log is not None:
-                    on_log(done, metrics, out or {})
-                due = first + per == trainer.n_periods or stop.requested
-                if checkpoints is not None and (
-                    due or done - (saved_at or 0) >= checkpoints.every_steps
-                ):
-                    checkpoints.save(done, states, _record(collected, evals))
-                    saved_at = done
-                if stop.requested:
-                    raise KeyboardInterrupt
-                diverged = np.concatenate([m["nonfinite"] for m in collected], axis=1).any(axis=1)
-                rate = (
-                    (done - first_period * cfg.update_every)
-                    * n_seeds
-                    / (time.perf_counter() - start)
-                )
-                bar.set_postfix(
-                    seeds=n_seeds,
-                    steps_s=f"{rate:,.0f}",
-                    p=f"{float(np.nanmean(metrics['penalty'][:, -1])):.2f}",
-                    failures=int(failures),
-                    diverged=int(diverged.sum()),
-                    refresh=False,
-                )
-                bar.update(per * cfg.update_every)
-        jax.block_until_ready(states)
-        record = _record(collected, evals)
-        wall = time.perf_counter() - start
-        return SeedRun(self.unpad(states), record["metrics"], record.get("evals", {}), wall)
+        cfg = trainer.cfg
+
+        def step(states, first: int):
+            states, metrics = run(states, jnp.arange(first, first + per))
+            done = (first + per) * cfg.update_every
+            evals = None if on_chunk is None else on_chunk(states, done)
+            evals = {} if evals is None else self.unpad(sharding.to_host(evals))
+            metrics = self.unpad(sharding.to_host(metrics))
+            return states, Chunk(states, done, metrics, evals, first + per == trainer.n_periods)
+
+        return step
+
+    @staticmethod
+    def _run_chunks(step: Callable, states, firsts, callbacks) -> TrainState:
+        """Steps every chunk and hands each to every callback, in order."""
+        for first in firsts:
+            states, chunk = step(states, first)
+            for callback in callbacks:
+                callback(chunk)
+        return states
