@@ -5,11 +5,10 @@
     m["lss/env_steps"]      # [period], env steps done at each period's end
     m["sacpa/test_return"]  # [seed, evaluation], at the env steps m["sacpa/eval_steps"]
 
-Per phase (``lss``, ``tlss``, ``sacpa``): penalty, q_loss (critic loss),
-violation (fraction of sampled pairs that raise p), alpha, failures,
-virtual_steps, interventions and episodes per period; the test episodes'
-test_return, test_discounted_return, test_reached_goal and test_failed; LSS's
-Q̂_V errors against a ground truth, when the study has one, and its maps.
+Per phase (``lss``, ``tlss``, ``sacpa``): the per-period metrics of
+``metric_names.PERIOD``; the evaluations of ``metric_names.EVALUATIONS`` it
+has (test episodes for the task phases, Q̂_V's errors against a ground truth
+for LSS when the study has one); and what the study adds (LSS's Q̂_V maps).
 """
 
 from __future__ import annotations
@@ -39,15 +38,15 @@ def phase(arrays: dict, name: str) -> dict[str, np.ndarray]:
     return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
-def write_phase(run_dir: Path, name: str, arrays: dict) -> None:
-    """Adds (or replaces) phase ``name``'s arrays, through a temporary file and
-    a rename so that a kill mid-write leaves the previous file whole. Only the
-    primary process writes."""
+def write(run_dir: Path, phases: dict[str, dict]) -> None:
+    """Writes every phase's arrays, ``{phase: {name: array}}``, through a
+    temporary file and a rename so that a kill mid-write leaves the previous
+    file whole. Only the primary process writes."""
     if not sharding.is_primary():
         return
-    others = {k: v for k, v in read(run_dir).items() if not k.startswith(f"{name}/")}
     path = Path(run_dir) / FILE
     tmp = path.with_name(path.name + ".tmp")
+    arrays = {f"{p}/{k}": np.asarray(v) for p, named in phases.items() for k, v in named.items()}
     with tmp.open("wb") as f:
-        np.savez(f, **others, **{f"{name}/{k}": np.asarray(v) for k, v in arrays.items()})
+        np.savez(f, **arrays)
     os.replace(tmp, path)

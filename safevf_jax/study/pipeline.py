@@ -8,9 +8,7 @@ and how to build its envs; ``run_study(spec, argv)`` is its command line.
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
-import gc
 import shlex
 import shutil
 import sys
@@ -21,13 +19,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from safevf_jax import checkpoint, sharding
+from safevf_jax import checkpoint, loading, sharding
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
 from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig
 from safevf_jax.study.live_log import LiveLog
+from safevf_jax.study.memory import release_freed_memory
 from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
-from safevf_jax.supervisor import checkpoint_path, load_learner
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,27 +84,44 @@ def run_study(spec: StudySpec, argv=None) -> int:
     return cli.cli(lambda a: main(spec, a), argv)
 
 
+@dataclasses.dataclass(frozen=True)
+class RunFolder:
+    """A run folder to go on in: its path, what its ``results.json`` holds
+    beside the phases (``header``), and the phases it has finished, as records
+    (without their learners, which are in its checkpoints)."""
+
+    path: Path
+    header: dict
+    done: dict
+
+
 def main(spec: StudySpec, argv=None) -> int:
     config, options = cli.parse(spec, argv)
     if options.print_config:
         cli.print_config(config)
         return 0
-    started = {}
+    prefix = "--resume: " if options.resume is not None else ""
     try:
-        return _run(spec, config, options, started)
+        folder, supervisor = _open(spec, config, options)
     except KeyboardInterrupt:
-        if "run_dir" not in started:
-            print("\ninterrupted before the run folder was made", file=sys.stderr)
-            return 130
-        command = f"{spec.command} --resume {shlex.quote(str(started['run_dir']))}"
+        print("\ninterrupted before the run folder was made", file=sys.stderr)
+        return 130
+    except (checkpoint.CheckpointError, run_dir.RunDirError) as err:
+        raise UsageError(f"{prefix}{err}") from err
+    try:
+        _run(spec, config, options, folder, supervisor)
+    except KeyboardInterrupt:
+        command = f"{spec.command} --resume {shlex.quote(str(folder.path))}"
         print(f"\ninterrupted; go on with:\n  {command}", file=sys.stderr, flush=True)
         return 130
     except (checkpoint.CheckpointError, run_dir.RunDirError) as err:
-        prefix = "--resume: " if options.resume is not None else ""
         raise UsageError(f"{prefix}{err}") from err
+    return 0
 
 
-def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) -> int:
+def _open(spec: StudySpec, config: StudyConfig, options: Options):
+    """The devices set, then the run folder: a new one, or the one to resume.
+    Returns it and, for a run from ``--safety-checkpoint``, that LSS learner."""
     try:
         sharding.use_cpu_devices(config.run.cpu_devices)
     except ValueError as err:
@@ -117,71 +132,207 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, started: dict) 
             f"{config.run.seeds} seeds over {jax.device_count()} devices: computing "
             f"{padded - config.run.seeds} padding seeds, left out of every output"
         )
-    envs = spec.make_envs(config)
-    learner = None
     if options.resume is not None:
         path = options.resume.absolute()
         say(f"resuming run folder: {path}")
-        results = run_dir.read_results(path)
-    else:
-        results = {
-            "complete": False,
-            "config": config.to_dict(),
-            "task_title": spec.reward_title(config),
-            "task_has_goal": spec.task_has_goal,
-            "reference": spec.reference,
-            "wall_time_s": {},
-            "curves": {},
-        }
-        if config.run.safety_checkpoint is not None:
-            learner = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
-            results["safety_checkpoint"] = config.run.safety_checkpoint
-            results["supervisor_diverged"] = _nonfinite_seeds(learner.critic)
-        path = run_dir.start(options.out, config, results)
-        say(f"run folder: {path}")
-    started["run_dir"] = path
-    t_start = time.perf_counter()
+        return _resumed(path), None
+    header = {
+        "config": config.to_dict(),
+        "task_title": spec.reward_title(config),
+        "task_has_goal": spec.task_has_goal,
+        "reference": spec.reference,
+    }
+    supervisor = None
+    if config.run.safety_checkpoint is not None:
+        supervisor = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
+        header["safety_checkpoint"] = config.run.safety_checkpoint
+        header["supervisor_diverged"] = _nonfinite_seeds(supervisor.critic)
+    path = run_dir.start(options.out, config, _results(header, {}))
+    say(f"run folder: {path}")
+    return RunFolder(path, header, {}), supervisor
 
-    def checkpoints(key):
-        return checkpoint.ChunkCheckpoints(
-            path / "progress" / key,
+
+def _resumed(path: Path) -> RunFolder:
+    """The run folder ``path`` as ``results.json`` and ``metrics.npz`` left it."""
+    results = run_dir.read_results(path)
+    arrays = metrics_file.read(path)
+    done = {
+        key: PhaseRun(
+            learner=None,
+            results=results[key],
+            curves=results["curves"][key],
+            wall_s=results["wall_time_s"][key],
+            arrays=metrics_file.phase(arrays, key),
+        )
+        for key in PHASES
+        if key in results
+    }
+    header = {k: v for k, v in results.items() if k not in (*PHASES, *RESULTS_FROM_RECORDS)}
+    return RunFolder(path, header, done)
+
+
+# What ``_results`` makes from the phase records, beside each phase's own entry.
+RESULTS_FROM_RECORDS = ("complete", "wall_time_s", "curves", "diverged_seeds")
+
+
+def _results(header: dict, records: dict, finish: dict | None = None) -> dict:
+    """``results.json``: the header, every finished phase's results and curves,
+    their wall times and the seeds left out of the means; with ``finish``
+    (``total_s``, ``resumed``, ``devices``), the run is complete."""
+    results = {"complete": finish is not None, **header}
+    results |= {key: run.results for key, run in records.items()}
+    results["wall_time_s"] = {key: run.wall_s for key, run in records.items()}
+    results["curves"] = {key: run.curves for key, run in records.items()}
+    results["diverged_seeds"] = {k: v for k, v in report.excluded_seeds(results).items() if v}
+    if finish is not None:
+        results["wall_time_s"]["total"] = finish["total_s"]
+        results |= {"resumed": finish["resumed"], "devices": finish["devices"]}
+    return results
+
+
+def _write(path: Path, header: dict, records: dict, finish: dict | None = None) -> dict:
+    """Every output of the run so far, from the phase records, in one place:
+    ``metrics.npz``, ``results.json`` and the figures; a complete run also
+    gets ``table.md`` and loses its ``progress/`` folder. Returns the results."""
+    results = _results(header, records, finish)
+    if sharding.is_primary():
+        metrics_file.write(path, {key: run.arrays for key, run in records.items()})
+    run_dir.write_json(path / run_dir.RESULTS_FILE, results)
+    if sharding.is_primary():
+        for key in records:
+            shutil.rmtree(path / "progress" / key, ignore_errors=True)
+        if finish is not None:
+            shutil.rmtree(path / "progress", ignore_errors=True)
+            (path / "table.md").write_text(report.table(results))
+        plots.draw_run(path)
+    return results
+
+
+@dataclasses.dataclass(frozen=True)
+class _Phases:
+    """What every phase of one run trains with: the study, its config and
+    envs, the run folder and the command's options."""
+
+    spec: StudySpec
+    config: StudyConfig
+    envs: StudyEnvs
+    path: Path
+    options: Options
+
+    def _keys(self, key: str):
+        return phase_keys(self.config.run.base_seed, PHASES.index(key), self.config.run.seeds)
+
+    def _progress(self, key: str):
+        """The phase's chunk checkpoints and live log (from where they left off)."""
+        config = self.config
+        checkpoints = checkpoint.ChunkCheckpoints(
+            self.path / "progress" / key,
             every_steps=config.checkpoint_every,
             keep=config.run.keep_checkpoints,
         )
+        first_step = checkpoints.latest_step() or 0
+        log = LiveLog(self.path, key, tensorboard=config.run.tensorboard, first_step=first_step)
+        return checkpoints, log
 
-    runs = config.phases_to_run
-    if learner is None and "lss" in results:
-        learner = load_lss(path, spec, config, "--resume")
-    elif learner is None and config.run.safety_checkpoint is not None:
-        learner = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
-    elif learner is None and "lss" in runs:
-        learner = _lss_phase(spec, config, envs, path, results, checkpoints("lss"), options)
-    _release_memory()
-    _task_phase(spec, config, envs, path, results, "tlss", checkpoints, options, learner)
+    def lss(self) -> PhaseRun:
+        spec, config, envs = self.spec, self.config, self.envs
+        truth = spec.ground_truth() if spec.ground_truth is not None else None
+        checkpoints, log = self._progress("lss")
+        with log:
+            run = train_lss(
+                config.lss,
+                envs.safety,
+                self._keys("lss"),
+                hp=config.hparams("lss"),
+                eval_env=envs.lss_eval,
+                eval_every=config.eval.eval_every,
+                eval_steps=config.eval.eval_steps,
+                extra_eval_envs=envs.lss_eval_extra,
+                truth=truth,
+                progress=self.options.progress,
+                checkpoints=checkpoints,
+                on_log=log,
+            )
+        if spec.lss_arrays is None:
+            return run
+        arrays = run.arrays | spec.lss_arrays(run.learner.critic, config)
+        return dataclasses.replace(run, arrays=arrays)
+
+    def task(self, key: str, learner=None) -> PhaseRun:
+        """TL-SS from the LSS ``learner`` (its networks, and its critic as the
+        supervisor), or SAC-PA from scratch."""
+        config, envs = self.config, self.envs
+        starts = {} if learner is None else dict(learner=learner, supervisor=learner.critic)
+        checkpoints, log = self._progress(key)
+        with log:
+            return train_task(
+                config.phase(key),
+                envs.task,
+                self._keys(key),
+                hp=config.hparams(key),
+                eval_env=envs.task if envs.test is None else envs.test,
+                eval_every=config.eval.eval_every,
+                test_len=config.eval.test_len,
+                start_env=envs.start,
+                progress=self.options.progress,
+                checkpoints=checkpoints,
+                on_log=log,
+                desc=f"{PHASE_LABELS[key]} ",
+                **starts,
+            )
+
+
+def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFolder, learner):
+    """Trains every phase still to do, writing the outputs after each."""
+    phases = _Phases(spec, config, spec.make_envs(config), folder.path, options)
+    records, runs = dict(folder.done), config.phases_to_run
+    t_start = time.perf_counter()
+
+    def finished(key: str, run: PhaseRun) -> dict:
+        _save(folder.path, key, run, config)
+        diverged = [i for i, d in enumerate(run.results["diverged"]) if d]
+        if diverged:
+            say(
+                f"{PHASE_LABELS[key]}: seeds {diverged} diverged (non-finite parameters, Q "
+                "values or penalty); they are left out of the means"
+            )
+        done = {**records, key: dataclasses.replace(run, learner=None)}
+        _write(folder.path, folder.header, done)
+        return done
+
+    if "lss" in runs and "lss" not in records:
+        run = phases.lss()
+        records, learner = finished("lss", run), run.learner
+    if "tlss" in runs and "tlss" not in records:
+        if learner is None:
+            resumed = "lss" in records
+            source = folder.path if resumed else config.run.safety_checkpoint
+            learner = load_lss(
+                source, spec, config, "--resume" if resumed else "--safety-checkpoint"
+            )
+        release_freed_memory()
+        records = finished("tlss", phases.task("tlss", learner))
     # SAC-PA needs nothing of LSS: its learner goes before SAC-PA's state comes.
-    del learner
-    _release_memory()
-    _task_phase(spec, config, envs, path, results, "sacpa", checkpoints, options)
+    learner = None
+    release_freed_memory()
+    if "sacpa" in runs and "sacpa" not in records:
+        records = finished("sacpa", phases.task("sacpa"))
     # A resumed run's total counts only the session that finished it.
-    results["wall_time_s"]["total"] = time.perf_counter() - t_start
-    results["resumed"] = options.resume is not None
-    results["devices"] = [str(d) for d in jax.devices()]
-    results["complete"] = True
-    if sharding.is_primary():
-        shutil.rmtree(path / "progress", ignore_errors=True)
-        (path / "table.md").write_text(report.table(results))
-        plots.draw_run(path)
-    run_dir.write_json(path / run_dir.RESULTS_FILE, results)
+    finish = {
+        "total_s": time.perf_counter() - t_start,
+        "resumed": options.resume is not None,
+        "devices": [str(d) for d in jax.devices()],
+    }
+    results = _write(folder.path, folder.header, records, finish)
     say(report.table(results))
-    say(f"results saved in {path}")
-    return 0
+    say(f"results saved in {folder.path}")
 
 
 def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
     """The LSS learner of a checkpoint or run folder, checked against this run."""
-    path = checkpoint_path(Path(path))
+    path = loading.checkpoint_path(Path(path))
     try:
-        meta = checkpoint.read_meta(path, verify=False)
+        meta = checkpoint.read_meta(path)
     except checkpoint.CheckpointError as err:
         raise UsageError(f"{flag}: {err}") from err
     if meta["env"] != spec.env_name:
@@ -199,7 +350,7 @@ def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
             f"{list(config.tlss.hidden)}"
         )
     try:
-        return load_learner(path).learner
+        return loading.load_checkpoint(path, meta).learner
     except checkpoint.CheckpointError as err:
         raise UsageError(f"{flag}: {err}") from err
 
@@ -224,90 +375,3 @@ def _save(path: Path, key: str, run: PhaseRun, config: StudyConfig) -> None:
         env_name=config.env,
         extra={"preset": config.preset, "task": dataclasses.asdict(config.task)},
     )
-
-
-def _finish_phase(path: Path, results: dict, key: str, run: PhaseRun, arrays: dict) -> None:
-    """Records a finished phase, its metrics.npz arrays first; from then on a
-    resume skips it. Then draws the figures so far."""
-    metrics_file.write_phase(path, key, arrays)
-    results[key], results["curves"][key] = run.results, run.curves
-    results["wall_time_s"][key] = run.wall_s
-    diverged = [i for i, d in enumerate(run.results["diverged"]) if d]
-    if diverged:
-        say(
-            f"{PHASE_LABELS[key]}: seeds {diverged} diverged (non-finite parameters, Q values or "
-            "penalty); they are left out of the means"
-        )
-    results["diverged_seeds"] = {k: v for k, v in report.excluded_seeds(results).items() if v}
-    run_dir.write_json(path / run_dir.RESULTS_FILE, results)
-    if sharding.is_primary():
-        shutil.rmtree(path / "progress" / key, ignore_errors=True)
-        plots.draw_run(path)
-
-
-def _live_log(path: Path, key: str, config: StudyConfig, checkpoints) -> LiveLog:
-    return LiveLog(
-        path, key, tensorboard=config.run.tensorboard, first_step=checkpoints.latest_step() or 0
-    )
-
-
-def _lss_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, checkpoints, options):
-    truth = spec.ground_truth() if spec.ground_truth is not None else None
-    with _live_log(path, "lss", config, checkpoints) as log:
-        run = train_lss(
-            config.lss,
-            envs.safety,
-            phase_keys(config.run.base_seed, PHASES.index("lss"), config.run.seeds),
-            hp=config.hparams("lss"),
-            eval_env=envs.lss_eval,
-            eval_every=config.eval.eval_every,
-            eval_steps=config.eval.eval_steps,
-            extra_eval_envs=envs.lss_eval_extra,
-            truth=truth,
-            progress=options.progress,
-            checkpoints=checkpoints,
-            on_log=log,
-        )
-    _save(path, "lss", run, config)
-    arrays = dict(run.arrays)
-    if spec.lss_arrays is not None:
-        arrays |= spec.lss_arrays(run.learner.critic, config)
-    _finish_phase(path, results, "lss", run, arrays)
-    return run.learner
-
-
-def _task_phase(spec, config: StudyConfig, envs: StudyEnvs, path, results, key, checkpoints,
-                options, learner=None):  # fmt: skip
-    """Trains TL-SS (from the LSS ``learner``) or SAC-PA, unless it is done or not asked for."""
-    if key in results or key not in config.phases_to_run:
-        return
-    starts = dict(learner=learner, supervisor=learner.critic) if key == "tlss" else {}
-    phase_checkpoints = checkpoints(key)
-    with _live_log(path, key, config, phase_checkpoints) as log:
-        run = train_task(
-            config.phase(key),
-            envs.task,
-            phase_keys(config.run.base_seed, PHASES.index(key), config.run.seeds),
-            hp=config.hparams(key),
-            eval_env=envs.task if envs.test is None else envs.test,
-            eval_every=config.eval.eval_every,
-            test_len=config.eval.test_len,
-            start_env=envs.start,
-            progress=options.progress,
-            checkpoints=phase_checkpoints,
-            on_log=log,
-            desc=f"{PHASE_LABELS[key]} ",
-            **starts,
-        )
-    _save(path, key, run, config)
-    _finish_phase(path, results, key, run, run.arrays)
-
-
-def _release_memory() -> None:
-    """Hands a finished phase's freed heap back to the OS. glibc keeps it
-    otherwise, and each phase's peak then stacks on the last one's."""
-    gc.collect()
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
