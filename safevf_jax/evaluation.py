@@ -11,11 +11,16 @@ import jax
 import jax.numpy as jnp
 
 from safevf_jax import networks, safety_filter
+from safevf_jax.trees import where_tree
 
 
 def viable_set_estimate(critic, obs_grid, action_grid, compute_dtype=jnp.float32):
     """Q̂_V = {(s, a): min(Q1, Q2)(s, a) > 0} on a grid: bool [n_s, n_a]."""
     return safety_filter.safe_masks(critic, obs_grid, action_grid, compute_dtype)
+
+
+# The names of ``viable_set_errors``' figures, in order.
+VIABLE_SET_ERRORS = ("misclassified", "rmse", "false_safe", "false_unsafe")
 
 
 def viable_set_errors(q_hat, q_v):
@@ -26,14 +31,14 @@ def viable_set_errors(q_hat, q_v):
     square root. ``false_safe`` is the dangerous error: Q̂_V says viable and
     Q_V says not.
     """
-    wrong = q_hat != q_v
-    misclassified = jnp.mean(wrong)
-    return {
-        "misclassified": misclassified,
-        "rmse": jnp.sqrt(misclassified),
-        "false_safe": jnp.mean(q_hat & ~q_v),
-        "false_unsafe": jnp.mean(~q_hat & q_v),
-    }
+    misclassified = jnp.mean(q_hat != q_v)
+    values = (
+        misclassified,
+        jnp.sqrt(misclassified),
+        jnp.mean(q_hat & ~q_v),
+        jnp.mean(~q_hat & q_v),
+    )
+    return dict(zip(VIABLE_SET_ERRORS, values, strict=True))
 
 
 class SupervisorRates(NamedTuple):
@@ -73,8 +78,7 @@ def empty_set_and_misjudgment(
         nxt = env.step(state, action_grid[jnp.where(empty, 0, pick)])
         misjudged = ~empty & (nxt.info["failed"] > 0)
         reset = empty | (nxt.done > 0)
-        fresh = env.reset(k_reset)
-        state = jax.tree.map(lambda a, b: jnp.where(reset, a, b), fresh, nxt)
+        state = where_tree(reset, env.reset(k_reset), nxt)
         return state, (empty, misjudged)
 
     k0, k_steps = jax.random.split(key)
@@ -82,7 +86,9 @@ def empty_set_and_misjudgment(
     return SupervisorRates(jnp.mean(empty), jnp.mean(misjudged))
 
 
-def test_return(actor, env, key, n_steps: int, gamma, compute_dtype=jnp.float32) -> Episode:
+def deterministic_episode(
+    actor, env, key, n_steps: int, gamma, compute_dtype=jnp.float32
+) -> Episode:
     """One episode of the deterministic policy, at most ``n_steps`` long."""
 
     def step(carry, _):

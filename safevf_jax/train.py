@@ -21,15 +21,19 @@ under the vmap rather than a select that would run the updates every step.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import State
 from flax import struct
 
 from safevf_jax import buffer, networks, sac, safety_filter
 from safevf_jax.config import HParams, TrainConfig
+from safevf_jax.trees import all_finite, where_tree
+
+if TYPE_CHECKING:
+    # Only annotations name it; importing brax at run time loads MJX.
+    from brax.envs.base import State
 
 
 @struct.dataclass
@@ -64,23 +68,6 @@ class Trainer(NamedTuple):
     run_chunk: Callable[[TrainState, jax.Array], tuple[TrainState, dict]]
     train: Callable[..., tuple[TrainState, dict]]
     n_periods: int
-
-
-def _where_tree(cond, a, b):
-    def pick(x, y):
-        c = jnp.reshape(cond, cond.shape + (1,) * (x.ndim - cond.ndim))
-        return jnp.where(c, x, y)
-
-    return jax.tree.map(pick, a, b)
-
-
-def _all_finite(tree):
-    leaves = [
-        jnp.isfinite(x).all()
-        for x in jax.tree.leaves(tree)
-        if jnp.issubdtype(x.dtype, jnp.floating)
-    ]
-    return jnp.stack(leaves).all()
 
 
 def period_hparams(cfg: TrainConfig, hp: HParams, first) -> HParams:
@@ -128,7 +115,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         viable = pool.viable
         pick = jax.random.categorical(k_pick, jnp.where(viable, 0.0, -jnp.inf))
         chosen = jax.tree.map(lambda x: x[jnp.where(viable.any(), pick, 0)], pool.states)
-        return _where_tree(viable.any(), chosen, env.reset(k_default))
+        return where_tree(viable.any(), chosen, env.reset(k_default))
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
@@ -216,7 +203,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         }
         new_state = state.replace(
             buffer=buffer.add(state.buffer, row),
-            env_state=_where_tree(done, resets, stepped),
+            env_state=where_tree(done, resets, stepped),
             ep_len=jnp.where(done, 0, ep_len),
             key=key,
         )
@@ -257,7 +244,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         hp = period_hparams(cfg, state.hp, first)
         state, upd = jax.lax.cond(ready, updates, no_updates, state, hp)
         metrics.update(upd)
-        metrics["nonfinite"] = ~_all_finite(state.learner) | (ready & ~jnp.isfinite(upd["q_loss"]))
+        metrics["nonfinite"] = ~all_finite(state.learner) | (ready & ~jnp.isfinite(upd["q_loss"]))
         metrics["penalty"] = state.learner.penalty.value
         metrics["alpha"] = jnp.exp(state.learner.log_alpha)
         return state, metrics

@@ -18,6 +18,7 @@ from safevf_jax.study import run_dir as run_dirs
 from safevf_jax.study.config import StudyConfig
 
 
+@pytest.mark.slow
 def test_tiny_cartpole_study(cartpole_run):
     run_dir = cartpole_run
     results = json.loads((run_dir / "results.json").read_text())
@@ -53,6 +54,7 @@ def test_tiny_cartpole_study(cartpole_run):
         assert 0 <= m["lss/slices"].min() and m["lss/slices"].max() <= 1
 
 
+@pytest.mark.slow
 def test_tl_ss_for_a_new_goal_from_the_default_studys_supervisor(cartpole_run, tmp_path):
     argv = tiny.CARTPOLE + ["--phase", "transfer", "--goal", "1.0", "--out", str(tmp_path)]
     assert cartpole.main(argv + ["--safety-checkpoint", str(cartpole_run)]) == 0
@@ -73,7 +75,7 @@ def test_tl_ss_for_a_new_goal_from_the_default_studys_supervisor(cartpole_run, t
     actors = load_learner(run_dir, phase="tlss").learner.actor
     for seed in range(2):
         actor = jax.tree.map(lambda x, s=seed: x[s], actors)
-        episode = evaluation.test_return(actor, env, jax.random.PRNGKey(0), 50, 0.99)
+        episode = evaluation.deterministic_episode(actor, env, jax.random.PRNGKey(0), 50, 0.99)
         assert results["tlss"]["final_return"][seed] == pytest.approx(float(episode.ret))
 
 

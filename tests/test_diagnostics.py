@@ -10,7 +10,7 @@ from tensorboardX.proto import event_pb2
 
 from safevf_jax import load_learner
 from safevf_jax.study import live_log, plots, report
-from safevf_jax.study.phases import PERIOD_METRICS
+from safevf_jax.study.metric_names import PERIOD as PERIOD_METRICS
 
 HOVERSHIP_FIGURES = {
     "reward.png", "goal_fraction.png", "failures.png", "penalty.png",
@@ -42,6 +42,7 @@ def events(folder):
     return out
 
 
+@pytest.mark.slow
 def test_metrics_npz_holds_every_phase_per_seed_and_period(runs):
     run_dir, _ = runs
     with np.load(run_dir / "metrics.npz") as m:
@@ -65,6 +66,7 @@ def test_metrics_npz_holds_every_phase_per_seed_and_period(runs):
         assert m["lss/q_hat_mean"].shape == m["lss/q_v"].shape == (201, 161)
 
 
+@pytest.mark.slow
 def test_tensorboard_events_and_progress_csv_are_written_every_chunk(runs):
     run_dir, no_tb = runs
     for phase in ("lss", "tlss", "sacpa"):
@@ -89,7 +91,7 @@ def test_tensorboard_events_and_progress_csv_are_written_every_chunk(runs):
 
 
 def test_a_resumed_phase_drops_what_it_logged_past_its_checkpoint(tmp_path):
-    metrics = {name: np.ones((2, 2)) for name in live_log.PER_CHUNK}
+    metrics = {name: np.ones((2, 2)) for name in PERIOD_METRICS}
     with live_log.LiveLog(tmp_path, "lss", tensorboard=False) as log:
         for step in (100, 200, 300):
             log(step, metrics, {})
@@ -99,6 +101,7 @@ def test_a_resumed_phase_drops_what_it_logged_past_its_checkpoint(tmp_path):
     assert [int(r["env_steps"]) for r in rows] == [100, 200]
 
 
+@pytest.mark.slow
 def test_the_study_draws_every_figure_and_the_plots_command_redraws_them(runs, capsys):
     run_dir, _ = runs
     assert {p.name for p in run_dir.glob("*.png")} == HOVERSHIP_FIGURES
@@ -109,6 +112,7 @@ def test_the_study_draws_every_figure_and_the_plots_command_redraws_them(runs, c
     assert str(run_dir) in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_the_plots_command_overlays_several_runs(runs, tmp_path):
     out = tmp_path / "compare"
     assert plots.main([*map(str, runs), "--out", str(out)]) == 0

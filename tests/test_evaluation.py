@@ -63,21 +63,25 @@ def test_misjudgment_counts_safe_calls_that_fail():
         (1.8, -0.999, 0.0, 0.0, True),
     ],
 )
-def test_test_return_of_a_constant_policy(start, action, ret, disc, failed):
+def test_deterministic_episode_of_a_constant_policy(start, action, ret, disc, failed):
     env = Hovership(init_height=start, goal_reward=50.0, end_at_goal=True)
-    out = evaluation.test_return(constant_actor(action), env, jax.random.PRNGKey(0), 20, 0.8)
+    out = evaluation.deterministic_episode(
+        constant_actor(action), env, jax.random.PRNGKey(0), 20, 0.8
+    )
     assert float(out.ret) == ret and float(out.discounted) == pytest.approx(disc)
     assert bool(out.failed) == failed
     assert bool(out.reached_goal) == (ret > 0)
 
 
-def test_test_return_discounts_each_step_by_gamma():
+def test_deterministic_episode_discounts_each_step_by_gamma():
     # Full thrust (0.7996) from 1.8 outruns gravity (0.1 + tanh(0.15) = 0.249)
     # and sits at the ceiling h = 2, the goal, from the first step on: 20
     # steps of 50 each, 1000 undiscounted, 50 (1 - 0.8^20) / (1 - 0.8) = 247.1177
     # at γ = 0.8.
     env = Hovership(init_height=1.8, goal_height=2.0, goal_reward=50.0, end_at_goal=False)
-    out = evaluation.test_return(constant_actor(0.999), env, jax.random.PRNGKey(0), 20, 0.8)
+    out = evaluation.deterministic_episode(
+        constant_actor(0.999), env, jax.random.PRNGKey(0), 20, 0.8
+    )
     assert float(out.ret) == 1000.0
     assert float(out.discounted) == pytest.approx(247.1177, abs=1e-3)
     # The goal band pays but ends nothing: no episode-ending goal is reached.

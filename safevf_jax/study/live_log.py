@@ -1,9 +1,8 @@
 """Live logging between chunks: TensorBoard events and ``progress.csv``.
 
 After every chunk, each metric is reduced per seed over the chunk's update
-periods (the last penalty and α, the mean critic loss and violation fraction,
-the sum of failures, virtual steps, interventions and episodes), and the seeds
-are summarised by their mean and 5 / 50 / 95 % quantiles:
+periods (as ``metric_names.PERIOD`` says: the last, the mean or the sum), and
+the seeds are summarised by their mean and 5 / 50 / 95 % quantiles:
 
 - TensorBoard scalars ``<metric>/<mean|q05|q50|q95>`` under ``RUN_DIR/tb/<phase>/``,
   at the env step the chunk ends on (``tensorboard --logdir runs/``);
@@ -20,21 +19,12 @@ import numpy as np
 from tensorboardX import SummaryWriter
 
 from safevf_jax import sharding
+from safevf_jax.study import metric_names
 
-PER_CHUNK = {
-    "penalty": "last", "alpha": "last", "q_loss": "mean", "violation": "mean",
-    "failures": "sum", "virtual_steps": "sum", "interventions": "sum", "episodes": "sum",
-}  # fmt: skip
-# Evaluation outputs by the names they are logged under.
-EVALS = {
-    "misclassified": "misclassified", "false_safe": "false_safe", "false_unsafe": "false_unsafe",
-    "ret": "test_return", "discounted": "test_discounted_return", "failed": "test_failed",
-    "reached_goal": "test_reached_goal",
-}  # fmt: skip
 STATS = ("mean", "q05", "q50", "q95")
 CSV_FILE = "progress.csv"
 CSV_COLUMNS = ["phase", "env_steps", "wall_s"] + [
-    f"{name}_{stat}" for name in (*PER_CHUNK, *EVALS.values()) for stat in STATS
+    f"{name}_{stat}" for name in (*metric_names.PERIOD, *metric_names.EVALUATIONS) for stat in STATS
 ]
 
 
@@ -54,14 +44,14 @@ def chunk_values(metrics: dict, evals: dict) -> dict[str, np.ndarray]:
     reduce = {"last": lambda x: x[:, -1], "mean": lambda x: np.nanmean(x, axis=1)}
     reduce["sum"] = lambda x: x.sum(axis=1)
     out = {}
-    for name, how in PER_CHUNK.items():
+    for name, how in metric_names.PERIOD.items():
         values = np.asarray(metrics[name], np.float64)
         if how == "mean" and np.isnan(values).all():
             continue
         out[name] = reduce[how](values)
-    for key, name in EVALS.items():
-        if key in evals:
-            out[name] = np.asarray(evals[key], np.float64)
+    for name in metric_names.EVALUATIONS:
+        if name in evals:
+            out[name] = np.asarray(evals[name], np.float64)
     return out
 
 

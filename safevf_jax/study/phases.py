@@ -21,6 +21,7 @@ from safevf_jax import evaluation, sharding
 from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.runner import SeedRunner
 from safevf_jax.safety_filter import action_grid
+from safevf_jax.study import metric_names
 from safevf_jax.train import make_train
 
 
@@ -35,18 +36,11 @@ class GroundTruth:
     actions: jax.Array
 
 
-# The per-period metrics kept for metrics.npz and the live log, each [seed, period].
-PERIOD_METRICS = (
-    "penalty", "q_loss", "violation", "alpha",
-    "failures", "virtual_steps", "interventions", "episodes",
-)  # fmt: skip
-
-
 @dataclasses.dataclass(frozen=True)
 class PhaseRun:
     """A trained phase: per-seed ``results`` and ``curves`` (lists, as they go
     into ``results.json``), the learner of every seed, its wall time, and
-    ``arrays`` for ``metrics.npz``: ``PERIOD_METRICS`` [seed, period] with
+    ``arrays`` for ``metrics.npz``: ``metric_names.PERIOD`` [seed, period] with
     ``env_steps`` [period], the evaluations [seed, evaluation] with
     ``eval_steps`` [evaluation], and what the phase adds (LSS: Q̂_V maps)."""
 
@@ -60,7 +54,7 @@ class PhaseRun:
 def _period_arrays(cfg: TrainConfig, metrics: dict) -> dict:
     n_periods = metrics["penalty"].shape[1]
     env_steps = (np.arange(n_periods) + 1) * cfg.update_every
-    return {"env_steps": env_steps} | {k: metrics[k] for k in PERIOD_METRICS}
+    return {"env_steps": env_steps} | {k: metrics[k] for k in metric_names.PERIOD}
 
 
 class PhaseKeys(NamedTuple):
@@ -208,12 +202,13 @@ def train_task(
     dtype = cfg.dtype
 
     def test_one(actor, key, gamma):
-        return evaluation.test_return(actor, eval_env, key, test_len, gamma, dtype)
+        return evaluation.deterministic_episode(actor, eval_env, key, test_len, gamma, dtype)
 
     test = runner.map(test_one)
 
     def on_chunk(states, step):
-        return test(states.learner.actor, keys.eval, states.hp.gamma)._asdict()
+        episode = test(states.learner.actor, keys.eval, states.hp.gamma)
+        return {metric_names.TEST[k]: v for k, v in episode._asdict().items()}
 
     run = runner.train(
         make_train(cfg, env, start_env=start_env),
@@ -229,8 +224,9 @@ def train_task(
         desc=desc,
     )
     steps = run.evals["step"]
-    returns, disc = run.evals["ret"].T, run.evals["discounted"].T
-    test_failed, test_goal = run.evals["failed"].T, run.evals["reached_goal"].T
+    tests = {name: run.evals[name].T for name in metric_names.TEST.values()}
+    returns, disc = tests["test_return"], tests["test_discounted_return"]
+    test_failed, test_goal = tests["test_failed"], tests["test_reached_goal"]
     final = returns[:, -1]
     # A seed whose final return is 0 never learned the task: no step counts.
     reached = returns >= 0.9 * final[:, None]
@@ -247,12 +243,6 @@ def train_task(
         "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         "diverged": diverged_seeds(run.metrics).tolist(),
-    }
-    tests = {
-        "test_return": returns,
-        "test_discounted_return": disc,
-        "test_reached_goal": test_goal,
-        "test_failed": test_failed,
     }
     curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
     arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
