@@ -1,9 +1,10 @@
 """Training configuration.
 
-``TrainConfig`` holds everything a run needs. Fields that set shapes or loop
-counts are static; learning rates, γ, α, polyak and the penalty's settings are
-also gathered into ``HParams``, a pytree that travels in the train state, so
-a sweep over them can be vmapped alongside the seeds.
+``TrainConfig`` holds everything a run needs. Its sweepable fields are those
+``HParams`` names (``SWEEPABLE``): learning rates, γ, α, polyak and the
+penalty's settings. ``HParams`` is a pytree that travels in the train state,
+so a sweepable field may take one value per seed (``--sweep``), vmapped with
+the seeds; every other field is fixed for the run.
 """
 
 from __future__ import annotations
@@ -17,18 +18,15 @@ from flax import struct
 from safevf_jax import penalty
 
 
-def static(default, doc: str):
-    """A shape or loop count: fixed at trace time."""
-    return struct.field(pytree_node=False, default=default, metadata={"doc": doc})
-
-
-def traced(default, doc: str):
-    """A value that may differ per seed (see ``HParams``)."""
-    return struct.field(default=default, metadata={"doc": doc})
+def field(default, doc: str):
+    """A ``TrainConfig`` field with its one-line meaning."""
+    return dataclasses.field(default=default, metadata={"doc": doc})
 
 
 @struct.dataclass
 class HParams:
+    """The sweepable ``TrainConfig`` fields, each with one value per seed."""
+
     lr: jnp.ndarray
     gamma: jnp.ndarray
     alpha: jnp.ndarray
@@ -39,52 +37,58 @@ class HParams:
     target_entropy: jnp.ndarray
 
 
-@struct.dataclass
+SWEEPABLE = tuple(f.name for f in dataclasses.fields(HParams))
+
+
+# Frozen, not a pytree: a run closes over its config, so no field is ever traced.
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One SAC run with an auto-tuned failure penalty.
 
     The defaults are the original code's hovership LSS settings. Each field's
-    one-line meaning is ``TrainConfig.docs()[name]``.
+    one-line meaning is ``TrainConfig.docs()[name]``. A sweepable field (one in
+    ``SWEEPABLE``, i.e. in ``HParams``) may take one value per seed, vmapped
+    with the seeds; every other field is fixed for the run.
     """
 
-    total_steps: int = static(5_000, "env steps per seed")
-    num_envs: int = static(1, "envs stepped in parallel per seed")
-    hidden: tuple[int, ...] = static((256, 256), "hidden layer sizes of actor and critics")
-    batch_size: int = static(100, "rows per gradient step")
-    buffer_size: int = static(250_000, "replay rows kept (at most total_steps are allocated)")
-    start_steps: int = static(10_000, "env steps of uniform random actions before the policy acts")
-    update_after: int = static(1_000, "env steps before the first gradient step")
-    update_every: int = static(50, "env steps per update period")
-    updates_per_step: int = static(1, "gradient steps per env step")
-    pi_update_every: int = static(2, "critic steps per actor step")
-    max_ep_len: int = static(1_000, "time limit of an episode (a truncation, not a failure)")
-    auto_alpha: bool = static(False, "tune α towards target_entropy instead of keeping it fixed")
-    lr_decay: bool = static(
+    total_steps: int = field(5_000, "env steps per seed")
+    num_envs: int = field(1, "envs stepped in parallel per seed")
+    hidden: tuple[int, ...] = field((256, 256), "hidden layer sizes of actor and critics")
+    batch_size: int = field(100, "rows per gradient step")
+    buffer_size: int = field(250_000, "replay rows kept (at most total_steps are allocated)")
+    start_steps: int = field(10_000, "env steps of uniform random actions before the policy acts")
+    update_after: int = field(1_000, "env steps before the first gradient step")
+    update_every: int = field(50, "env steps per update period")
+    updates_per_step: int = field(1, "gradient steps per env step")
+    pi_update_every: int = field(2, "critic steps per actor step")
+    max_ep_len: int = field(1_000, "time limit of an episode (a truncation, not a failure)")
+    auto_alpha: bool = field(False, "tune α towards target_entropy instead of keeping it fixed")
+    lr_decay: bool = field(
         False, "decay lr linearly from the first gradient step to 0 at total_steps"
     )
-    penalty_tune: bool = static(True, "tune the penalty p by dual steps; False freezes it")
-    penalty_optimizer: str = static("sgd", "dual step on p: sgd or adam")
-    penalty_criterion: str = static("failure", "what raises p: failure, false_safe or bonus")
-    safety_filter: bool = static(False, "execute only actions the supervisor calls safe (TL-SS)")
-    filter_samples: int = static(10, "policy samples the filter tries before the action grid")
-    virtual_step: bool = static(
+    penalty_tune: bool = field(True, "tune the penalty p by dual steps; False freezes it")
+    penalty_optimizer: str = field("sgd", "dual step on p: sgd or adam")
+    penalty_criterion: str = field("failure", "what raises p: failure, false_safe or bonus")
+    safety_filter: bool = field(False, "execute only actions the supervisor calls safe (TL-SS)")
+    filter_samples: int = field(10, "policy samples the filter tries before the action grid")
+    virtual_step: bool = field(
         True, "no safe action: record a virtual failure (True) or execute the safest (False)"
     )
-    viable_start: bool = static(
+    viable_start: bool = field(
         False, "start episodes at a random state the supervisor calls viable"
     )
-    viable_start_tries: int = static(16, "candidate starts screened per update period")
-    action_grid_size: int = static(161, "grid points per action dimension for Q̂_V queries")
-    compute_dtype: str = static("float32", "matmul dtype: float32 or bfloat16")
+    viable_start_tries: int = field(16, "candidate starts screened per update period")
+    action_grid_size: int = field(161, "grid points per action dimension for Q̂_V queries")
+    compute_dtype: str = field("float32", "matmul dtype: float32 or bfloat16")
 
-    lr: float = traced(1e-3, "Adam learning rate of actor, critics and α")
-    gamma: float = traced(1.0, "discount γ")
-    alpha: float = traced(1.5, "entropy weight α (its start, with auto_alpha)")
-    polyak: float = traced(0.995, "target critic smoothing")
-    penalty_init: float = traced(10.0, "starting penalty p₀")
-    penalty_lr: float = traced(1e-2, "penalty step size")
-    penalty_max: float = traced(1e4, "upper bound of p")
-    target_entropy: float = traced(-1.0, "α's target entropy, with auto_alpha")
+    lr: float = field(1e-3, "Adam learning rate of actor, critics and α")
+    gamma: float = field(1.0, "discount γ")
+    alpha: float = field(1.5, "entropy weight α (its start, with auto_alpha)")
+    polyak: float = field(0.995, "target critic smoothing")
+    penalty_init: float = field(10.0, "starting penalty p₀")
+    penalty_lr: float = field(1e-2, "penalty step size")
+    penalty_max: float = field(1e4, "upper bound of p")
+    target_entropy: float = field(-1.0, "α's target entropy, with auto_alpha")
 
     @classmethod
     def docs(cls) -> dict[str, str]:
@@ -92,20 +96,17 @@ class TrainConfig:
         return {f.name: f.metadata["doc"] for f in dataclasses.fields(cls)}
 
     def hparams(self) -> HParams:
-        return HParams(
-            **{f.name: jnp.float32(getattr(self, f.name)) for f in dataclasses.fields(HParams)}
-        )
+        return HParams(**{name: jnp.float32(getattr(self, name)) for name in SWEEPABLE})
 
     def seed_hparams(self, n_seeds: int, **per_seed) -> HParams:
         """``hparams()`` with a leading seed axis, for ``jax.vmap(init)(keys, hp)``;
         ``per_seed`` gives some fields one value per seed, e.g. a learning-rate
         sweep ``lr=[1e-3, 3e-3]``."""
-        names = [f.name for f in dataclasses.fields(HParams)]
-        hp = {n: jnp.full((n_seeds,), getattr(self, n), jnp.float32) for n in names}
+        hp = {n: jnp.full((n_seeds,), getattr(self, n), jnp.float32) for n in SWEEPABLE}
         for name, values in per_seed.items():
-            if name not in names:
+            if name not in SWEEPABLE:
                 raise ValueError(
-                    f"{name!r} is not a per-seed hyperparameter; allowed {', '.join(names)}"
+                    f"{name!r} is not a per-seed hyperparameter; allowed {', '.join(SWEEPABLE)}"
                 )
             if len(values) != n_seeds:
                 raise ValueError(f"{name} has {len(values)} values; one per seed needs {n_seeds}")
@@ -141,10 +142,10 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r}: must be a positive integer")
-        for f in dataclasses.fields(HParams):
-            value = getattr(self, f.name)
+        for name in SWEEPABLE:
+            value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value):
-                raise ValueError(f"{f.name}={value!r}: must be a finite number")
+                raise ValueError(f"{name}={value!r}: must be a finite number")
         for name in ("start_steps", "update_after"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)!r}: must be >= 0")

@@ -16,6 +16,20 @@ from safevf_jax import networks, penalty
 from safevf_jax.buffer import Transition
 from safevf_jax.config import HParams, TrainConfig
 
+# Adam with its learning rate in the optimizer state, so that one transformation
+# serves every seed's lr and every period's decayed one (see ``train.period_hparams``);
+# the lr given here is a placeholder: the init and every step set their own. Adam's
+# other constants stay Python floats, as in ``optax.adam``: injected, they would be
+# float32 and 1 - b1 would round differently.
+_ADAM = optax.inject_hyperparams(optax.adam, static_args=("b1", "b2", "eps", "eps_root"))(
+    learning_rate=0.0
+)
+
+
+def _with_lr(opt_state: optax.OptState, lr) -> optax.OptState:
+    """``opt_state`` whose next Adam step uses ``lr``."""
+    return opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": lr})
+
 
 @struct.dataclass
 class Learner:
@@ -38,10 +52,10 @@ def learner_init(key, obs_size, action_size, cfg: TrainConfig, hp: HParams) -> L
         actor=actor,
         critic=critic,
         target_critic=critic,
-        actor_opt=optax.adam(hp.lr).init(actor),
-        critic_opt=optax.adam(hp.lr).init(critic),
+        actor_opt=_with_lr(_ADAM.init(actor), hp.lr),
+        critic_opt=_with_lr(_ADAM.init(critic), hp.lr),
         log_alpha=log_alpha,
-        alpha_opt=optax.adam(hp.lr).init(log_alpha),
+        alpha_opt=_with_lr(_ADAM.init(log_alpha), hp.lr),
         penalty=penalty.init(hp.penalty_init, cfg.penalty_optimizer, _penalty_lr(cfg, hp)),
     )
 
@@ -53,7 +67,7 @@ def _penalty_lr(cfg: TrainConfig, hp: HParams):
 def gradient_update(loss_fn, params, opt_state, lr, *args):
     """One Adam step on ``loss_fn(params, *args) -> (loss, aux)``."""
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
-    updates, opt_state = optax.adam(lr).update(grads, opt_state, params)
+    updates, opt_state = _ADAM.update(grads, _with_lr(opt_state, lr), params)
     return optax.apply_updates(params, updates), opt_state, loss, aux
 
 

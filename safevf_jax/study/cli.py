@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from safevf_jax import sharding
-from safevf_jax.config import TrainConfig
+from safevf_jax.config import SWEEPABLE, TrainConfig
 from safevf_jax.study import run_dir
 from safevf_jax.study.config import PHASES, TARGETS, StudyConfig, flag, with_setting, with_sweep
 
@@ -91,14 +91,19 @@ def sweep_setting(text: str):
 
 
 def train_config_table(config: StudyConfig) -> str:
-    """Every ``TrainConfig`` field with each phase's value and its meaning."""
-    rows = [("field", *PHASES, "meaning")]
+    """Every ``TrainConfig`` field with each phase's value, whether it is
+    sweepable, and its meaning."""
+    rows = [("field", *PHASES, "sweepable", "meaning")]
     for name, doc in TrainConfig.docs().items():
-        rows.append((name, *(str(getattr(config.phase(p), name)) for p in PHASES), doc))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(PHASES) + 1)]
+        values = (str(getattr(config.phase(p), name)) for p in PHASES)
+        rows.append((name, *values, "yes" if name in SWEEPABLE else "", doc))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(PHASES) + 2)]
     lines = [
         f"TrainConfig fields of preset {config.preset!r}, changed with --set PHASE.FIELD=VALUE",
-        "(PHASE: lss, tlss, sacpa, task = tlss and sacpa, all = all three; repeatable):",
+        "(PHASE: lss, tlss, sacpa, task = tlss and sacpa, all = all three; repeatable).",
+        "A sweepable field is one in HParams: it may take one value per seed",
+        "(--sweep PHASE.FIELD=V1,V2,...), vmapped with the seeds; all others are fixed for",
+        "the run.",
     ]
     for row in rows:
         cells = [c.ljust(w) for c, w in zip(row, widths, strict=False)]
@@ -152,8 +157,8 @@ def _parser(prog: str, description: str, presets: dict, base: StudyConfig) -> Pa
         action="append",
         default=[],
         metavar="PHASE.FIELD=V1,V2,...",
-        help="one value per seed of a hyperparameter (lr, gamma, alpha, polyak, penalty_init, "
-        "penalty_lr, penalty_max, target_entropy), vmapped with the seeds; repeatable",
+        help=f"one value per seed of a sweepable field ({', '.join(SWEEPABLE)}; "
+        "see the table below), vmapped with the seeds; repeatable",
     )
     for title, settings in (("run", base.run), ("evaluation", base.eval), ("task", base.task)):
         _add_fields(p.add_argument_group(f"{title} settings"), settings)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from safevf_jax.config import HParams, TrainConfig
+from safevf_jax.config import SWEEPABLE, TrainConfig
 
 PHASES = ("lss", "tlss", "sacpa")
 PHASE_LABELS = {"lss": "LSS", "tlss": "TL-SS", "sacpa": "SAC-PA"}
@@ -169,9 +169,6 @@ class StudyConfig:
 
 def flag(name: str) -> str:
     return name.replace("_", "-")
-
-
-SWEEPABLE = tuple(f.name for f in dataclasses.fields(HParams))
 
 
 def with_setting(config: StudyConfig, target: str, name: str, value) -> StudyConfig:
