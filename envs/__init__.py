@@ -5,16 +5,33 @@ build the same env. Each env flags failure in ``state.info["failed"]`` and has
 ``failure_obs(state)``, the observation of the closest failure state.
 """
 
-# First: safevf_jax imports brax without mujoco's warp notices.
-import safevf_jax  # noqa: F401
+import contextlib
+import io
+import sys
 
-# isort: split
-from brax import envs as _brax_envs
 
-from envs.cartpole import CartPole
-from envs.hovership import Hovership
-from envs.pendulum import SafePendulum, safe_inverted_pendulum
-from envs.safe_env import SafeEnv
+@contextlib.contextmanager
+def _without_warp_notice():
+    """mujoco's MJX prints two notices at import when the optional NVIDIA
+    Warp backend is absent; they say nothing about these envs' use of it.
+    Drops exactly those lines and passes on anything else printed."""
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        yield
+    notices = ("Failed to import warp:", "Failed to import mujoco_warp:")
+    for line in captured.getvalue().splitlines(keepends=True):
+        if not line.startswith(notices):
+            sys.stdout.write(line)
+
+
+# Before any env module: brax's first import loads MJX, and only it prints the notices.
+with _without_warp_notice():
+    from brax import envs as _brax_envs
+
+from envs.cartpole import CartPole  # noqa: E402
+from envs.hovership import Hovership  # noqa: E402
+from envs.pendulum import SafePendulum, safe_inverted_pendulum  # noqa: E402
+from envs.safe_env import SafeEnv  # noqa: E402
 
 _REGISTRY = {
     "hovership": Hovership,

@@ -8,9 +8,12 @@ The public API:
 - ``SeedRunner(n_seeds)``: every seed at once, vmapped, sharded over the
   devices, jitted, in chunks with a progress bar, checkpoints and an
   ``on_chunk`` hook; ``SeedRun`` is what its ``train`` returns.
-- ``save_learner``, ``load_learner``, ``load_supervisor``: learner checkpoints,
-  and the frozen LSS critic as a ``Supervisor`` with ``safe_mask``, ``viable``
-  and ``shield`` (the TL-SS filter for any controller).
+- ``save_learner``, ``load_learner``: every seed's learner to and from a
+  checkpoint or a run folder (a ``LoadedLearner``, with what its config says;
+  a bad checkpoint raises ``CheckpointError``).
+- ``load_supervisor``: the frozen LSS critic as a ``Supervisor`` with
+  ``safe_mask``, ``viable`` and ``shield`` (the TL-SS filter for any
+  controller).
 - ``policy(learner)``: a trained actor as ``act(obs, key)``.
 - ``viable_set_estimate``, ``compute_viable_set``: Q̂_V on a grid, and the
   brute-force Q_V of any env's per-sample step.
@@ -22,42 +25,15 @@ The public API:
   ``viable_slices`` maps Q̂_V on (θ, θ̇) slices for a cart-and-pole env.
 """
 
-import contextlib
-import io
-import sys
-
-
-@contextlib.contextmanager
-def _without_warp_notice():
-    """mujoco's MJX prints two notices at import when the optional NVIDIA
-    Warp backend is absent; they say nothing about this project's use of it.
-    Drops exactly those lines and passes on anything else printed."""
-    captured = io.StringIO()
-    with contextlib.redirect_stdout(captured):
-        yield
-    notices = ("Failed to import warp:", "Failed to import mujoco_warp:")
-    for line in captured.getvalue().splitlines(keepends=True):
-        if not line.startswith(notices):
-            sys.stdout.write(line)
-
-
-with _without_warp_notice():
-    import brax.envs  # noqa: F401  (its first import loads mujoco's MJX)
-
-from safevf_jax.checkpoint import CheckpointError, save_learner  # noqa: E402
-from safevf_jax.config import TrainConfig  # noqa: E402
-from safevf_jax.evaluation import viable_set_estimate  # noqa: E402
-from safevf_jax.policy import policy  # noqa: E402
-from safevf_jax.runner import SeedRun, SeedRunner  # noqa: E402
-from safevf_jax.supervisor import (  # noqa: E402
-    LoadedLearner,
-    Shielded,
-    Supervisor,
-    load_learner,
-    load_supervisor,
-)
-from safevf_jax.train import Trainer, TrainState, make_train  # noqa: E402
-from safevf_jax.viability import compute_viable_set  # noqa: E402
+from safevf_jax.checkpoint import CheckpointError, save_learner
+from safevf_jax.config import TrainConfig
+from safevf_jax.evaluation import viable_set_estimate
+from safevf_jax.loading import LoadedLearner, load_learner
+from safevf_jax.policy import policy
+from safevf_jax.runner import SeedRun, SeedRunner
+from safevf_jax.supervisor import Shielded, Supervisor, load_supervisor
+from safevf_jax.train import Trainer, TrainState, make_train
+from safevf_jax.viability import compute_viable_set
 
 # The study machinery pulls in matplotlib and tensorboardX: loaded on first use.
 _STUDY_NAMES = {

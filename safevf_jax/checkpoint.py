@@ -84,9 +84,9 @@ def _verify(path: Path, recorded: dict) -> None:
             )
 
 
-def read_meta(path: Path, *, verify: bool = True) -> dict:
-    """The checkpoint's ``config.json``; with ``verify``, also checks every
-    state file against its recorded checksum."""
+def read_meta(path: Path) -> dict:
+    """The checkpoint's ``config.json``, every entry checked. The state files
+    are checked against their checksums when they are restored."""
     path = Path(path)
     meta_file = path / CONFIG_FILE
     if not path.exists():
@@ -108,8 +108,6 @@ def read_meta(path: Path, *, verify: bool = True) -> dict:
         raise CheckpointError(
             f"{str(meta_file)!r} is not a valid checkpoint config: {err}"
         ) from err
-    if verify:
-        _verify(path, meta["sha256"])
     return meta
 
 
@@ -126,11 +124,13 @@ def _check_complete(state_dir: Path, name: Path) -> None:
         )
 
 
-def restore_learner(path: Path, abstract_learner):
-    """Restores into the structure of ``abstract_learner`` (shapes, dtypes and
-    shardings, e.g. from ``SeedRunner.abstract``)."""
+def restore_learner(path: Path, meta: dict, abstract_learner):
+    """Restores the checkpoint that ``meta`` (its ``read_meta``) describes into
+    the structure of ``abstract_learner`` (shapes, dtypes and shardings, e.g.
+    from ``SeedRunner.abstract``), once its state files match the checksums
+    in ``meta``; ``config.json`` is not read again."""
     path = Path(path).absolute()
-    read_meta(path)
+    _verify(path, meta["sha256"])
     target = jax.tree.map(ocp.utils.to_shape_dtype_struct, abstract_learner)
     try:
         return ocp.StandardCheckpointer().restore(path / STATE_DIR, target)

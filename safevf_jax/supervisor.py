@@ -17,49 +17,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from safevf_jax import checkpoint, networks, safety_filter
+from safevf_jax import networks, safety_filter
 from safevf_jax.config import TrainConfig
+from safevf_jax.loading import load_learner
 from safevf_jax.runner import SeedRunner
-from safevf_jax.sac import Learner, learner_init
-
-
-@dataclasses.dataclass(frozen=True)
-class LoadedLearner:
-    """Every seed's learner from a checkpoint, with what its ``config.json`` says."""
-
-    learner: Learner
-    cfg: TrainConfig
-    env_name: str
-    n_seeds: int
-    obs_size: int
-    action_size: int
-    path: Path
-
-
-def checkpoint_path(path: Path, phase: str = "lss") -> Path:
-    """``path`` itself, or a run folder's ``checkpoints/<phase>``."""
-    path = Path(path)
-    run_checkpoint = path / "checkpoints" / phase
-    return run_checkpoint if run_checkpoint.is_dir() else path
-
-
-def load_learner(path: Path, phase: str = "lss") -> LoadedLearner:
-    """Every seed's learner of a learner checkpoint, or of a run folder's
-    ``phase``, sharded over the devices as the seeds are in training.
-
-    Raises ``CheckpointError`` for a missing, incomplete or corrupt checkpoint.
-    """
-    path = checkpoint_path(path, phase)
-    meta = checkpoint.read_meta(path, verify=False)
-    cfg = TrainConfig.from_dict(meta["config"])
-    n_seeds, obs_size, act_size = meta["seeds"], meta["obs_size"], meta["action_size"]
-    runner = SeedRunner(n_seeds)
-    abstract = runner.abstract(
-        lambda k: learner_init(k, obs_size, act_size, cfg, cfg.hparams()),
-        jnp.zeros((n_seeds, 2), jnp.uint32),
-    )
-    learner = checkpoint.restore_learner(path, abstract)
-    return LoadedLearner(learner, cfg, meta["env"], n_seeds, obs_size, act_size, path)
 
 
 class Shielded(NamedTuple):

@@ -8,7 +8,7 @@ from probe_envs import constant_actor, linear_supervisor
 
 import safevf_jax as sv
 from envs.hovership import Hovership
-from safevf_jax import sac
+from safevf_jax import checkpoint, loading, sac
 
 TINY = dict(total_steps=200, update_after=100, hidden=(8, 8), batch_size=16)
 
@@ -73,6 +73,20 @@ def test_save_then_load_learner_round_trips(tiny_run, tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(sv.CheckpointError, match="does not exist"):
         sv.load_learner(tmp_path / "nothing")
+
+
+def test_a_read_description_loads_without_reading_config_json_again(tiny_run, tmp_path):
+    cfg, run = tiny_run
+    path = tmp_path / "run" / "checkpoints" / "lss"
+    sv.save_learner(path, run.states.learner, cfg=cfg, env_name="hovership")
+    assert loading.checkpoint_path(tmp_path / "run") == path
+    assert loading.checkpoint_path(path) == path
+    meta = checkpoint.read_meta(path)
+    (path / "config.json").write_text("{}")
+    loaded = loading.load_checkpoint(path, meta)
+    assert (loaded.cfg, loaded.n_seeds, loaded.path) == (cfg, 3, path)
+    with pytest.raises(sv.CheckpointError, match="has no 'config' entry"):
+        sv.load_learner(tmp_path / "run")
 
 
 def test_loaded_supervisor_answers_as_its_critic(tmp_path):

@@ -18,17 +18,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
-
-from safevf_jax.study import metrics_file  # noqa: E402
-from safevf_jax.study.cli import positive_int  # noqa: E402
-from safevf_jax.study.config import PHASE_LABELS  # noqa: E402
-from safevf_jax.study.report import seed_groups  # noqa: E402
-from safevf_jax.study.run_dir import RESULTS_FILE  # noqa: E402
+from safevf_jax.study import metric_names, metrics_file
+from safevf_jax.study.cli import positive_int
+from safevf_jax.study.config import PHASE_LABELS
+from safevf_jax.study.report import seed_groups
+from safevf_jax.study.run_dir import RESULTS_FILE
 
 FIGURES = (
     "reward.png",
@@ -40,6 +39,8 @@ FIGURES = (
     "viable_set_slices.png",
 )
 TASK_PHASES = ("tlss", "sacpa")
+DISCOUNTED = metric_names.TEST["discounted"]
+REACHED_GOAL = metric_names.TEST["reached_goal"]
 DPI = 90
 
 
@@ -82,13 +83,16 @@ def _band(ax, x, values, label, **line):
 
 
 def _figure(rows: int = 1, cols: int = 1, size=(6, 3.8), **kwargs):
-    return plt.subplots(rows, cols, figsize=size, layout="constrained", **kwargs)
+    """A figure on its own Agg canvas, and its axes: pyplot's global figures
+    and backend stay untouched."""
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(rows, cols, **kwargs)
 
 
 def _save(fig, path: Path) -> None:
     # At the resolution ``draw`` sets for its figures.
     fig.savefig(path)
-    plt.close(fig)
 
 
 def _fraction(ax, x, values, label):
@@ -118,7 +122,7 @@ def _task_curves(runs, out: Path, name: str, values_of, ylabel: str, title: str,
 def reward(runs, out: Path) -> None:
     """Fig. 5.2 / 5.4: the test return, discounted with each seed's task γ."""
     _task_curves(
-        runs, out, "reward.png", lambda a: a.get("test_discounted_return"),
+        runs, out, "reward.png", lambda a: a.get(DISCOUNTED),
         "discounted test return", runs[0].results.get("task_title", ""), "eval_steps",
     )  # fmt: skip
 
@@ -126,7 +130,7 @@ def reward(runs, out: Path) -> None:
 def goal_fraction(runs, out: Path) -> None:
     """The fraction of seeds whose test episode reaches the goal."""
     _task_curves(
-        runs, out, "goal_fraction.png", lambda a: a.get("test_reached_goal"),
+        runs, out, "goal_fraction.png", lambda a: a.get(REACHED_GOAL),
         "fraction of seeds", "test episode reaches the goal", "eval_steps", curve=_fraction,
     )  # fmt: skip
 
@@ -239,7 +243,7 @@ def failures_over_tasks(totals: dict, tasks: list[dict], out: Path, dpi: int = D
     )
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.legend(fontsize=8)
-    with plt.rc_context({"savefig.dpi": dpi}):
+    with matplotlib.rc_context({"savefig.dpi": dpi}):
         _save(fig, out / "failures_over_tasks.png")
 
 
@@ -251,16 +255,16 @@ def draw(runs: list[Run], out: Path, dpi: int = DPI) -> list[str]:
     """Every figure the runs have data for, into ``out``; returns their names."""
     drawn = []
     plans = (
-        ("reward.png", reward, any(_has(runs, p, "test_discounted_return") for p in TASK_PHASES)),
+        ("reward.png", reward, any(_has(runs, p, DISCOUNTED) for p in TASK_PHASES)),
         ("goal_fraction.png", goal_fraction, all(r.results.get("task_has_goal") for r in runs)
-         and any(_has(runs, p, "test_reached_goal") for p in TASK_PHASES)),
+         and any(_has(runs, p, REACHED_GOAL) for p in TASK_PHASES)),
         ("failures.png", failures, any(_has(runs, p, "failures") for p in TASK_PHASES)),
         ("penalty.png", penalty, any(_has(runs, p, "penalty") for p in PHASE_LABELS)),
         ("viable_set_error.png", viable_set_error, _has(runs, "lss", "misclassified")),
         ("viable_set.png", viable_set, _has(runs, "lss", "q_hat_mean")),
         ("viable_set_slices.png", viable_set_slices, _has(runs, "lss", "slices")),
     )  # fmt: skip
-    with plt.rc_context({"savefig.dpi": dpi}):
+    with matplotlib.rc_context({"savefig.dpi": dpi}):
         for name, figure, available in plans:
             if available:
                 figure(runs, out)
