@@ -33,8 +33,8 @@ from experiments.bench_report import report
 from safevf_jax import SeedRunner, TrainConfig, buffer, make_train, sac, sharding, viability
 from safevf_jax.study.cli import positive_int
 
-# vibly's own timings on this machine, from the issue: the transition map
-# takes 5.5-10 s and the fixed point 0.7 s.
+# vibly's own timings on this machine, measured once and kept as constants because
+# vibly is not a dependency: the transition map takes 5.5-10 s and the fixed point 0.7 s.
 VIBLY_MAP_S = (5.5, 10.0)
 VIBLY_FIXED_POINT_S = 0.7
 SECTIONS = ("sgemm", "viability", "env", "pendulum", "update", "gemm", "compile", "memory")

@@ -101,11 +101,12 @@ SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 51, dtype=np.float32)
 
 def viable_set_slices(critic, config: StudyConfig) -> dict:
     """Every seed's Q̂_V on the (θ, θ̇) slices, for metrics.npz."""
+    env = SafePendulum(config.task.backend)
+    supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
 
     def observe(x, theta, theta_dot):
         return np.stack([x, theta, np.zeros_like(x), theta_dot], -1)
 
-    supervisor = Supervisor(critic, config.lss, 4, 1)
     return viable_slices(supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT)
 
 
