@@ -12,6 +12,7 @@ from safevf_jax.study import run_dir as run_dirs
 from safevf_jax.study.config import StudyConfig
 
 
+@pytest.mark.slow
 def test_study_writes_every_output(hovership_runs):
     run_dir, _ = hovership_runs
     for name in (
@@ -55,6 +56,7 @@ def test_study_writes_every_output(hovership_runs):
     assert "| TL-SS |" in table and "| SAC-PA |" in table and "| LSS |" in table
 
 
+@pytest.mark.slow
 def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(hovership_runs):
     run_dir, new_dir = hovership_runs
     results = json.loads((new_dir / "results.json").read_text())
@@ -73,6 +75,7 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(hovership_runs):
         assert float(state.reward) == 50.0 and float(state.done) == 1.0
 
 
+@pytest.mark.slow
 def test_one_task_phase_alone(hovership_runs, tmp_path):
     study_dir, _ = hovership_runs
     argv = tiny.HOVERSHIP + ["--out", str(tmp_path), "--phase", "tlss"]

@@ -43,3 +43,50 @@ def test_a_start_prints_nothing_but_its_output():
     assert json.loads(proc.stdout)["preset"] == "smoke"
     # mujoco's import notices about its optional Warp backend are dropped.
     assert "Failed to import" not in proc.stdout + proc.stderr
+
+
+def module_imports() -> dict[str, set[str]]:
+    """Each project module and the project modules it imports, by dotted name
+    (``from pkg import sub`` is an import of the submodule, not of ``pkg``)."""
+    files = [p for pkg in ("safevf_jax", "envs", "experiments") for p in (ROOT / pkg).rglob("*.py")]
+
+    def name(path: Path) -> str:
+        dotted = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        return dotted.removesuffix(".__init__")
+
+    known = {name(p) for p in files}
+    graph = {}
+    for path in files:
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module in known and node.level == 0:
+                subs = {f"{node.module}.{a.name}" for a in node.names} & known
+                deps |= subs if len(subs) == len(node.names) else {node.module, *subs}
+            elif isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names} & known
+        graph[name(path)] = deps
+    return graph
+
+
+def test_imports_are_acyclic_and_the_library_never_imports_the_studies():
+    graph = module_imports()
+    # No module reaches itself through its imports.
+    for start in graph:
+        seen, frontier = set(), set(graph[start])
+        while frontier:
+            module = frontier.pop()
+            assert module != start, f"{start} imports itself back through {sorted(seen)}"
+            if module not in seen:
+                seen.add(module)
+                frontier |= graph[module]
+    for module, deps in graph.items():
+        if module.startswith("safevf_jax") and not module.startswith("safevf_jax.study"):
+            assert not {d for d in deps if d.startswith(("safevf_jax.study", "experiments"))}
+        if module.startswith(("safevf_jax", "envs")):
+            assert not {d for d in deps if d.startswith("experiments")}, module
+
+
+def test_no_module_is_over_400_lines():
+    for pkg in ("safevf_jax", "envs", "experiments"):
+        for path in (ROOT / pkg).rglob("*.py"):
+            assert len(path.read_text().splitlines()) <= 400, path.relative_to(ROOT)

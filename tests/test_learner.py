@@ -327,14 +327,14 @@ def test_lr_decay_leaves_the_first_updates_and_stills_the_last_ones():
     def run(lr_decay):
         cfg = TrainConfig(total_steps=1_000, start_steps=0, alpha=0.2, lr_decay=lr_decay, **TINY)
         trainer = make_train(cfg, OneStepEnv())
-        chunk = jax.jit(trainer.run_chunk)
+        period = jax.jit(trainer.run_chunk)
+        # One period at a time, one compile. Periods 0-2 hold the first update
+        # period (from step 100), at full lr; the last four run at 6 to 22 % of it.
+        states = [trainer.init(jax.random.PRNGKey(4))]
+        for i in range(trainer.n_periods):
+            states.append(period(states[-1], jnp.arange(i, i + 1))[0])
         n = trainer.n_periods
-        # Periods 0-2 hold the first update period (from step 100), at full lr;
-        # the last four run at 6 to 22 % of it.
-        early, _ = chunk(trainer.init(jax.random.PRNGKey(4)), jnp.arange(3))
-        before_last, _ = chunk(early, jnp.arange(3, n - 4))
-        last, _ = chunk(before_last, jnp.arange(n - 4, n))
-        return [s.learner.critic for s in (early, before_last, last)]
+        return [s.learner.critic for s in (states[3], states[n - 4], states[n])]
 
     def moved(a, b):
         pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)

@@ -57,7 +57,11 @@ def test_registered_name_builds_the_mjx_pendulum():
     assert isinstance(brax.envs.get_environment("safe_inverted_pendulum"), SafePendulum)
 
 
-@pytest.mark.parametrize("backend", study.BACKENDS)
+# The default backend in the fast suite, the others with the slow tests.
+@pytest.mark.parametrize(
+    "backend",
+    [b if b == "mjx" else pytest.param(b, marks=pytest.mark.slow) for b in study.BACKENDS],
+)
 def test_every_backend_steps_at_0_02_s(backend):
     env = SafePendulum(backend)
     assert float(env.env.dt) == pytest.approx(0.02)
@@ -167,6 +171,7 @@ def smoke_run(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_smoke_study_writes_every_output(smoke_run):
     results = json.loads((smoke_run / "results.json").read_text())
     assert results["complete"] and results["config"]["preset"] == "smoke"

@@ -93,6 +93,7 @@ def reference(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_ctrl_c_then_sigkill_then_resume_matches_an_uninterrupted_run(reference, tmp_path):
     out = tmp_path / "runs"
     proc = start(STUDY + ["--out", str(out)], tmp_path)
@@ -124,6 +125,7 @@ def test_ctrl_c_then_sigkill_then_resume_matches_an_uninterrupted_run(reference,
     assert not (run_dir / "progress").exists()
 
 
+@pytest.mark.slow
 def test_a_diverged_seed_is_reported_and_left_out_of_the_means(reference):
     results = json.loads((reference / "results.json").read_text())
     assert results["lss"]["diverged"] == [False, True]
@@ -435,6 +437,7 @@ def folder_state(path: Path) -> dict:
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv", [c[1] for c in BAD_INPUT], ids=[c[0] for c in BAD_INPUT])
 def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, reference, tmp_path, capfd):
     message = next(m for _, a, m in BAD_INPUT if a is argv)

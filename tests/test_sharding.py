@@ -10,6 +10,7 @@ import textwrap
 
 import jax
 import numpy as np
+import pytest
 import tiny
 
 SCRIPT = textwrap.dedent("""
@@ -44,6 +45,7 @@ def run(tmp_path, devices: int):
     return [int(c) for c in counts], np.load(out)
 
 
+@pytest.mark.slow
 def test_two_devices_give_the_single_device_results(tmp_path):
     (one_dev, one_used), single = run(tmp_path, 1)
     (two_dev, two_used), sharded = run(tmp_path, 2)
@@ -64,6 +66,7 @@ def numbers(tree):
     return [float(tree)] if isinstance(tree, int | float) else []
 
 
+@pytest.mark.slow
 def test_seeds_that_do_not_divide_over_the_devices_are_padded_and_dropped(tmp_path):
     runs = {}
     for devices in (1, 4):
@@ -150,6 +153,7 @@ def per_seed_results(run_dir):
     return {k: results[k] for k in ("lss", "tlss", "sacpa", "curves")}
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_two_device_results(tmp_path):
     two_devices, _ = study(tmp_path / "devices", args=["--cpu-devices", "2"])
     assert len(json.loads((two_devices / "results.json").read_text())["devices"]) == 2

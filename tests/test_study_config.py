@@ -57,6 +57,7 @@ def test_removed_flags_are_refused(capsys):
     assert "unrecognized arguments: --lss-lr" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_each_seed_discounts_its_test_return_with_its_own_gamma(cartpole_run):
     run_dir = cartpole_run
     results = json.loads((run_dir / "results.json").read_text())
