@@ -8,6 +8,7 @@ failure.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -16,6 +17,7 @@ from brax.envs.base import State
 from flax import struct
 
 from envs.base import PhysicsEnv
+from safevf_jax import reachability
 
 
 @struct.dataclass
@@ -37,6 +39,43 @@ def is_failed(state, params: CartPoleParams):
     return (jnp.abs(state[0]) > params.x_limit) | (jnp.abs(state[2]) > params.theta_limit)
 
 
+def accelerations(state, force, params: CartPoleParams):
+    """``(x_acc, theta_acc)`` at ``state`` under ``force`` (N): the cart-pole's
+    equations of motion, affine in the force."""
+    x, x_dot, theta, theta_dot = state
+    m_p, length, b, g = params.pole_mass, params.pole_length, params.friction, params.gravity
+    m = params.cart_mass + m_p
+    sin, cos = jnp.sin(theta), jnp.cos(theta)
+    x_acc = (
+        -2.0 * m_p * length * theta_dot**2 * sin
+        + 3.0 * m_p * g * sin * cos
+        + 4.0 * force
+        - 4.0 * b * x_dot
+    ) / (4.0 * m - 3.0 * m_p * cos**2)
+    theta_acc = (
+        -3.0 * m_p * length * theta_dot**2 * sin * cos
+        + 6.0 * m * g * sin
+        + 6.0 * (force - b * x_dot) * cos
+    ) / (4.0 * length * m - 3.0 * m_p * length * cos**2)
+    return x_acc, theta_acc
+
+
+def rate(state, force, params: CartPoleParams | None = None):
+    """d(x, x_dot, theta, theta_dot)/dt in continuous time, for one sample."""
+    params = CartPoleParams() if params is None else params
+    x_acc, theta_acc = accelerations(state, force, params)
+    return jnp.stack([state[1], x_acc, state[3], theta_acc])
+
+
+def failure_margin(state, params: CartPoleParams | None = None):
+    """How far ``state`` is from failure, each limit's margin relative to the
+    limit: positive inside the rail and angle limits, 0 on them."""
+    params = CartPoleParams() if params is None else params
+    x_margin = (params.x_limit - jnp.abs(state[0])) / params.x_limit
+    theta_margin = (params.theta_limit - jnp.abs(state[2])) / params.theta_limit
+    return jnp.minimum(x_margin, theta_margin)
+
+
 def transition(state, force, params: CartPoleParams | None = None):
     """One explicit Euler step of the cart-pole, for one sample.
 
@@ -55,20 +94,7 @@ def transition(state, force, params: CartPoleParams | None = None):
     state = jnp.asarray(state, jnp.float32)
     f = jnp.asarray(force, jnp.float32)
     x, x_dot, theta, theta_dot = state
-    m_p, length, b, g = params.pole_mass, params.pole_length, params.friction, params.gravity
-    m = params.cart_mass + m_p
-    sin, cos = jnp.sin(theta), jnp.cos(theta)
-    x_acc = (
-        -2.0 * m_p * length * theta_dot**2 * sin
-        + 3.0 * m_p * g * sin * cos
-        + 4.0 * f
-        - 4.0 * b * x_dot
-    ) / (4.0 * m - 3.0 * m_p * cos**2)
-    theta_acc = (
-        -3.0 * m_p * length * theta_dot**2 * sin * cos
-        + 6.0 * m * g * sin
-        + 6.0 * (f - b * x_dot) * cos
-    ) / (4.0 * length * m - 3.0 * m_p * length * cos**2)
+    x_acc, theta_acc = accelerations(state, f, params)
     dt = params.dt
     next_state = jnp.stack(
         [x + x_dot * dt, x_dot + x_acc * dt, theta + theta_dot * dt, theta_dot + theta_acc * dt]
@@ -190,3 +216,69 @@ class CartPole(PhysicsEnv):
             return jnp.zeros((), jnp.float32), jnp.zeros((), bool)
         reward = task_reward(physics_next, self.goal)
         return reward, jnp.zeros((), bool)
+
+
+# The box of the cart-pole's ground-truth grid, half-widths of (x, x_dot,
+# theta, theta_dot): just past the rail and angle limits, so that the failure
+# boundary lies inside it, and just past the kernel's fastest states (about
+# 5.1 m/s and 4.8 rad/s). A wider box spends its points where V only falls
+# and, at the velocity faces, which extrapolate, lets the kernel erode.
+TRUTH_BOX = (2.45, 5.5, 0.82, 5.5)
+
+
+# The ground truth's default grid and horizon, chosen by convergence
+# (docs/method-choices.md, "Ground truth").
+TRUTH_POINTS = 31
+TRUTH_HORIZON = 7.0
+
+
+def truth_description(params: CartPoleParams, points: int, horizon: float, accuracy: str):
+    """What defines the cart-pole's ground-truth kernel: its cache key."""
+    return {
+        "params": {f.name: float(getattr(params, f.name)) for f in dataclasses.fields(params)},
+        "box": TRUTH_BOX,
+        "points": points,
+        "horizon": horizon,
+        "accuracy": accuracy,
+    }
+
+
+def solve_viability_kernel(
+    params: CartPoleParams | None = None,
+    points: int = TRUTH_POINTS,
+    horizon: float = TRUTH_HORIZON,
+    accuracy: str = "medium",
+) -> reachability.Kernel:
+    """The continuous-time cart-pole's viability kernel by Hamilton-Jacobi
+    reachability, the force bounded as in the env, failure past the rail or
+    angle limit; ``points`` per axis over ``TRUTH_BOX``."""
+    params = CartPoleParams() if params is None else params
+    half = jnp.asarray(TRUTH_BOX, jnp.float32)
+    return reachability.viability_kernel(
+        lambda s, u: rate(s, u[0], params),
+        lambda s: failure_margin(s, params),
+        control_lo=[-params.force_scale],
+        control_hi=[params.force_scale],
+        lo=-half,
+        hi=half,
+        shape=(points,) * 4,
+        horizon=horizon,
+        accuracy=accuracy,
+    )
+
+
+def viability_kernel(
+    params: CartPoleParams | None = None,
+    points: int = TRUTH_POINTS,
+    horizon: float = TRUTH_HORIZON,
+    accuracy: str = "medium",
+) -> reachability.Kernel:
+    """``solve_viability_kernel``'s kernel, solved once per description and
+    kept in the cache (``reachability.cache_dir()``)."""
+    params = CartPoleParams() if params is None else params
+    description = truth_description(params, points, horizon, accuracy)
+    return reachability.cached(
+        "cartpole",
+        description,
+        lambda: solve_viability_kernel(params, points, horizon, accuracy),
+    )

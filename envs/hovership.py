@@ -16,7 +16,7 @@ from brax.envs.base import State
 from flax import struct
 
 from envs.base import PhysicsEnv
-from safevf_jax import viability
+from safevf_jax import reachability, viability
 
 
 @struct.dataclass
@@ -197,4 +197,43 @@ def ground_truth(params: HovershipParams | None = None) -> ViableSet:
     """The brute-force hovership viable set on vibly's grid, one jitted program."""
     s_grid, a_grid = ground_truth_grids()
     q_v, s_v = _viable_set(params or HovershipParams())
+    return ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))
+
+
+def ceiling_rate(state, thrust, params: HovershipParams | None = None):
+    """dh/dt as a function of ``state`` [1] and ``thrust`` [1], held at the
+    ceiling: a ship there cannot rise further."""
+    params = params or HovershipParams()
+    rate = height_rate(state[0], thrust[0], params)
+    return jnp.where(state[0] >= params.ceiling, jnp.minimum(rate, 0.0), rate)[None]
+
+
+def reachability_ground_truth(
+    params: HovershipParams | None = None, points: int = 2001, horizon: float = 30.0
+) -> ViableSet:
+    """Q_V on vibly's grid from a Hamilton-Jacobi viability kernel instead of
+    the brute force: (h, thrust) is viable when its one-step successor does
+    not fail and the kernel's value, interpolated there, is positive. The
+    kernel is the continuous-time avoid problem of the ground, on ``points``
+    heights over [-0.2, ceiling], solved for ``horizon`` seconds."""
+    params = params or HovershipParams()
+    kernel = reachability.viability_kernel(
+        lambda s, u: ceiling_rate(s, u, params),
+        lambda s: s[0],
+        control_lo=[0.0],
+        control_hi=[params.max_thrust],
+        lo=[-0.2],
+        hi=[params.ceiling],
+        shape=(points,),
+        horizon=horizon,
+        accuracy="high",
+    )
+    s_grid, a_grid = ground_truth_grids()
+
+    def successors(h):
+        return jax.vmap(lambda a: transition(h, a, params))(jnp.asarray(a_grid))
+
+    h_next, failed = jax.vmap(successors)(jnp.asarray(s_grid))
+    q_v = ~failed & (kernel.value(h_next[..., None]) > 0)
+    s_v = kernel.value(jnp.asarray(s_grid)[:, None]) > 0
     return ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))

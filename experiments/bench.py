@@ -1,6 +1,6 @@
 """Benchmarks: prints one table and writes ``bench.json``.
 
-    python -m experiments.bench [--only sgemm viability env pendulum update gemm compile memory]
+    python -m experiments.bench [--only SECTION ...]   (sections: SECTIONS below)
 
 With ``--cpu-devices N`` (or ``XLA_FLAGS=--xla_force_host_platform_device_count=N``)
 the update benchmark shards the seeds over N host devices.
@@ -29,6 +29,7 @@ from envs import hovership
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
 from envs.pendulum import SafePendulum
+from experiments import cartpole_truth
 from experiments.bench_report import report
 from safevf_jax import SeedRunner, TrainConfig, buffer, make_train, sac, sharding, viability
 from safevf_jax.study.cli import positive_int
@@ -37,7 +38,7 @@ from safevf_jax.study.cli import positive_int
 # vibly is not a dependency: the transition map takes 5.5-10 s and the fixed point 0.7 s.
 VIBLY_MAP_S = (5.5, 10.0)
 VIBLY_FIXED_POINT_S = 0.7
-SECTIONS = ("sgemm", "viability", "env", "pendulum", "update", "gemm", "compile", "memory")
+SECTIONS = ("sgemm", "viability", "env", "pendulum", "update", "gemm", "compile", "memory", "truth")
 PENDULUM_BACKENDS = ("mjx", "generalized", "positional", "spring")
 # A hidden 256x256 layer's three matmuls in one SAC step, per (seed, twin):
 # (lhs shape, rhs shape, lhs contracting dim, rhs contracting dim).
@@ -385,6 +386,8 @@ def main(argv=None) -> int:
         res["compile"] = bench_compile()
     if "memory" in args.only:
         res["memory"] = bench_memory()
+    if "truth" in args.only:
+        res["truth"] = cartpole_truth.solve_times()
     print(report(res))
     args.out.write_text(json.dumps(res, indent=2))
     print(f"wrote {args.out}")

@@ -79,4 +79,10 @@ def report(res: dict) -> str:
             f"peak RSS per seed (least squares): {m['peak_rss_mib_per_seed']:.2f} MiB, "
             f"plus {m['peak_rss_mib_at_0_seeds']:.0f} MiB"
         )
+    for n, v in res.get("truth", {}).items():
+        lines.append(
+            f"cart-pole ground truth {int(n)}^4, {v['horizon_s']:g} s: solved in "
+            f"{v['solve_s']:6.0f} s, kernel volume {v['volume']:.2f}, shrinking "
+            f"{100 * v['shrink_last_second']:.2f} %/s"
+        )
     return "\n".join(lines)

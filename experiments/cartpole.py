@@ -4,8 +4,9 @@
     python -m experiments.cartpole --seeds 10 [--preset paper|quick]
 
 LSS on the cart-pole with r = 0, then TL-SS and SAC-PA on the task of eq. 5.2:
-move from rest at x = 0 to x = 1.5 with the pole up. There is no ground-truth
-Q_V for the cart-pole, so the Q̂_V error fields are absent.
+move from rest at x = 0 to x = 1.5 with the pole up. Q̂_V is scored against
+a Hamilton-Jacobi ground truth (``experiments.cartpole_truth``), solved once
+and cached.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.cartpole import CartPole
+from envs.cartpole import TRUTH_HORIZON, TRUTH_POINTS, CartPole
+from experiments import cartpole_truth
 from safevf_jax import (
     EvalSettings,
     RunSettings,
@@ -40,11 +42,27 @@ class CartPoleTask:
         1.5, "task target cart position x (eq. 5.2's reward peaks there), in (0, 1.9]"
     )
 
+    truth_points: int = setting(
+        TRUTH_POINTS, "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none)"
+    )
+    truth_horizon: float = setting(
+        TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
+    )
+
     def validate(self) -> None:
         if not 0.0 < self.goal <= 1.9:
             raise ValueError(
                 f"--goal {self.goal!r}: must be in (0, 1.9], so that the reward ends on the rail"
             )
+        points = self.truth_points
+        if (
+            not isinstance(points, int)
+            or isinstance(points, bool)
+            or not (points == 0 or points >= 5)
+        ):
+            raise ValueError(f"--truth-points {points!r}: must be 0 (none) or an integer >= 5")
+        if not self.truth_horizon >= 1.0:
+            raise ValueError(f"--truth-horizon {self.truth_horizon!r}: must be >= 1 second")
 
 
 PAPER = StudyConfig(
@@ -80,13 +98,15 @@ def _shrunk(config: StudyConfig, preset: str, lss: dict, tlss: dict, sacpa: dict
     )
 
 
-# A first look in minutes: shorter phases and (64, 64) networks.
+# A first look in minutes: shorter phases, (64, 64) networks and a coarse
+# ground truth (21 points per axis, about a minute to solve once).
 QUICK = _shrunk(
     PAPER,
     "quick",
     lss=dict(total_steps=20_000, start_steps=5_000, hidden=(64, 64), lr=1e-3),
     tlss=dict(total_steps=10_000, hidden=(64, 64), lr=1e-3),
     sacpa=dict(total_steps=10_000, start_steps=2_000, hidden=(64, 64), lr=1e-3),
+    task=CartPoleTask(truth_points=21),
 )
 # Every phase and every output in about a minute on 2 cores: a check, not a result.
 SMOKE = _shrunk(
@@ -97,6 +117,7 @@ SMOKE = _shrunk(
     sacpa=dict(total_steps=2_000, start_steps=500, update_after=500),
     eval=EvalSettings(eval_every=1_000, eval_steps=500, test_len=200),
     run=RunSettings(seeds=4),
+    task=CartPoleTask(truth_points=11, truth_horizon=2.0),
 )
 
 
@@ -108,7 +129,8 @@ SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 61, dtype=np.float32)
 
 
 def viable_set_slices(critic, config: StudyConfig) -> dict:
-    """Every seed's Q̂_V on the (θ, θ̇) slices, for metrics.npz."""
+    """Every seed's Q̂_V on the (θ, θ̇) slices, and the ground truth's S_V on
+    them when the study has one, for metrics.npz."""
     env = CartPole()
     supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
 
@@ -116,9 +138,15 @@ def viable_set_slices(critic, config: StudyConfig) -> dict:
         physics = np.stack([x, np.zeros_like(x), theta, theta_dot], -1)
         return jax.vmap(env.observe)(jnp.asarray(physics))
 
-    return viable_slices(
+    slices = viable_slices(
         supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, env.params.theta_limit
     )
+    if config.task.truth_points:
+        kernel = cartpole_truth.truth_kernel(config.task.truth_points, config.task.truth_horizon)
+        slices["slice_truth"] = cartpole_truth.slice_kernel(
+            kernel, SLICE_X, SLICE_THETA, SLICE_THETA_DOT
+        )
+    return slices
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:
@@ -154,6 +182,7 @@ SPEC = StudySpec(
     make_envs=make_envs,
     reward_title=lambda config: f"cart-pole, move to x = {config.task.goal:g} with the pole up",
     lss_arrays=viable_set_slices,
+    ground_truth=cartpole_truth.ground_truth,
     reference=REFERENCE,
 )
 

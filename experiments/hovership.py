@@ -133,12 +133,13 @@ def make_envs(config: StudyConfig) -> StudyEnvs:
     )
 
 
-def ground_truth() -> GroundTruth:
-    """vibly's brute-force Q_V, with its grid as env observations and actions."""
+def ground_truth(config: StudyConfig | None = None) -> GroundTruth:
+    """vibly's brute-force Q_V, with its grid as env observations and actions
+    (the same for every config)."""
     truth = hovership.ground_truth()
     obs = jnp.asarray(truth.s_grid)[:, None]
     actions = hovership.action_from_thrust(jnp.asarray(truth.a_grid), HovershipParams())[:, None]
-    return GroundTruth(truth.s_grid, truth.a_grid, truth.q_v, obs, actions)
+    return GroundTruth(truth.q_v, obs, actions, s_grid=truth.s_grid, a_grid=truth.a_grid)
 
 
 # Table 5.3 as printed, and the original PyTorch code at its published

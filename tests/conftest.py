@@ -13,6 +13,10 @@ import tempfile
 
 _CACHE = tempfile.mkdtemp(prefix="safevf-jax-compile-cache-")
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+# Ground truths the tests solve go to a folder of the session's own, never
+# to the user's cache.
+_TRUTH_CACHE = tempfile.mkdtemp(prefix="safevf-jax-truth-cache-")
+os.environ["SAFEVF_CACHE"] = _TRUTH_CACHE
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
@@ -24,6 +28,7 @@ from experiments import cartpole, hovership  # noqa: E402
 
 def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(_CACHE, ignore_errors=True)
+    shutil.rmtree(_TRUTH_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

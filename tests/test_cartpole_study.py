@@ -25,8 +25,12 @@ def test_tiny_cartpole_study(cartpole_run):
     assert results["config"]["preset"] == "smoke"
     assert results["config"]["lss"]["total_steps"] == 300
     lss = results["lss"]
-    # No ground truth for the cart-pole: the Q̂_V error fields are absent.
-    assert "misclassified" not in lss and "rmse" not in lss
+    # Q̂_V scored against the smoke preset's coarse HJ ground truth, per seed.
+    for key in ("misclassified", "false_safe", "false_unsafe"):
+        assert len(lss[key]) == 2 and all(0 <= v <= 1 for v in lss[key])
+    np.testing.assert_allclose(
+        lss["misclassified"], np.add(lss["false_safe"], lss["false_unsafe"]), atol=1e-6
+    )
     for key in ("empty_set_rate", "misjudgment_rate", "final_penalty"):
         assert len(lss[key]) == 2 and np.all(np.isfinite(lss[key]))
     for phase in ("tlss", "sacpa"):
@@ -42,16 +46,22 @@ def test_tiny_cartpole_study(cartpole_run):
     # SAC-PA starts at rest (CartPole(init_std=0.0)) and pushes at random for
     # its first 100 steps: the pole falls.
     assert sum(results["sacpa"]["failures"]) > 0
-    for name in ("reward.png", "failures.png", "penalty.png", "viable_set_slices.png", "table.md"):
+    figures = ("reward.png", "failures.png", "penalty.png", "viable_set_slices.png",
+               "viable_set_error.png", "supervisor_error_vs_failures.png")  # fmt: skip
+    for name in (*figures, "table.md"):
         assert (run_dir / name).is_file(), name
+    # The Q̂_V map of a grid is the hovership's: the cart-pole's pairs are a sample.
     assert (
         not (run_dir / "viable_set.png").exists() and not (run_dir / "goal_fraction.png").exists()
     )
-    assert "Q̂_V" not in (run_dir / "table.md").read_text()
+    assert "Q̂_V against the ground truth" in (run_dir / "table.md").read_text()
     with np.load(run_dir / "metrics.npz") as m:
-        # The fraction of seeds viable on each (θ, dθ/dt) slice.
+        # The fraction of seeds viable on each (θ, dθ/dt) slice, and S_V there.
         assert m["lss/slices"].shape == (2, 61, 61)
         assert 0 <= m["lss/slices"].min() and m["lss/slices"].max() <= 1
+        assert m["lss/slice_truth"].shape == (2, 61, 61) and m["lss/slice_truth"].any()
+        # The error is a curve over the LSS's evaluations.
+        assert m["lss/misclassified"].shape == (2, len(m["lss/eval_steps"]))
 
 
 @pytest.mark.slow

@@ -14,7 +14,7 @@ from safevf_jax.study.metric_names import PERIOD as PERIOD_METRICS
 
 HOVERSHIP_FIGURES = {
     "reward.png", "goal_fraction.png", "failures.png", "penalty.png",
-    "viable_set_error.png", "viable_set.png",
+    "viable_set_error.png", "viable_set.png", "supervisor_error_vs_failures.png",
 }  # fmt: skip
 
 

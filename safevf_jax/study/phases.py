@@ -27,13 +27,16 @@ from safevf_jax.train import make_train
 
 @dataclasses.dataclass(frozen=True)
 class GroundTruth:
-    """A brute-force Q_V on a grid, and that grid as env observations and actions."""
+    """A ground-truth Q_V [n_obs, n_actions] at each pair of ``obs`` [n_obs,
+    obs] and ``actions`` [n_actions, act] (env observations and actions). A
+    grid's ``s_grid`` and ``a_grid`` (physical states and controls), when the
+    pairs are one, also give the Q̂_V maps of metrics.npz and viable_set.png."""
 
-    s_grid: np.ndarray
-    a_grid: np.ndarray
     q_v: np.ndarray
     obs: jax.Array
     actions: jax.Array
+    s_grid: np.ndarray | None = None
+    a_grid: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,9 +173,10 @@ def train_lss(
             k: v.T.tolist() for k, v in errors.items()
         }
         arrays |= {"eval_steps": run.evals["step"]} | {k: v.T for k, v in errors.items()}
-        q_hat = sharding.to_host(runner.map(estimate)(run.states.learner.critic))
-        arrays |= {"q_hat_mean": q_hat.mean(axis=0), "q_v": truth.q_v}
-        arrays |= {"s_grid": truth.s_grid, "a_grid": truth.a_grid}
+        if truth.s_grid is not None:
+            q_hat = sharding.to_host(runner.map(estimate)(run.states.learner.critic))
+            arrays |= {"q_hat_mean": q_hat.mean(axis=0), "q_v": truth.q_v}
+            arrays |= {"s_grid": truth.s_grid, "a_grid": truth.a_grid}
     wall = run.wall_s + time.perf_counter() - t0
     return PhaseRun(run.states.learner, results, curves, wall, arrays)
 

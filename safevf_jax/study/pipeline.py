@@ -57,7 +57,8 @@ class StudySpec:
     task_cls: type
     make_envs: Callable[[StudyConfig], StudyEnvs]
     reward_title: Callable[[StudyConfig], str]
-    ground_truth: Callable[[], GroundTruth] | None = None
+    # Q_V to score Q̂_V against, for a config; None: the study has none.
+    ground_truth: Callable[[StudyConfig], GroundTruth] | None = None
     # Whether the task has an episode-ending goal (goal_fraction.png).
     task_has_goal: bool = False
     # Arrays for metrics.npz made from every seed's trained LSS critic (Q̂_V maps).
@@ -236,7 +237,7 @@ class _Phases:
 
     def lss(self) -> PhaseRun:
         spec, config, envs = self.spec, self.config, self.envs
-        truth = spec.ground_truth() if spec.ground_truth is not None else None
+        truth = spec.ground_truth(config) if spec.ground_truth is not None else None
         checkpoints, log = self._progress("lss")
         with log:
             run = train_lss(

@@ -37,6 +37,7 @@ FIGURES = (
     "viable_set_error.png",
     "viable_set.png",
     "viable_set_slices.png",
+    "supervisor_error_vs_failures.png",
 )
 TASK_PHASES = ("tlss", "sacpa")
 DISCOUNTED = metric_names.TEST["discounted"]
@@ -204,15 +205,42 @@ def viable_set_slices(runs, out: Path) -> None:
         lss = run.phase("lss")
         theta, theta_dot, limit = lss["slice_theta"], lss["slice_theta_dot"], lss["theta_limit"]
         extent = (theta[0], theta[-1], theta_dot[0], theta_dot[-1])
-        for ax, x, frac in zip(row, lss["slice_x"], lss["slices"], strict=True):
+        truths = lss.get("slice_truth", [None] * len(lss["slice_x"]))
+        for ax, x, frac, truth in zip(row, lss["slice_x"], lss["slices"], truths, strict=True):
             im = ax.imshow(frac.T, origin="lower", aspect="auto", extent=extent,
                            vmin=0, vmax=1, cmap="viridis")  # fmt: skip
             for edge in (-limit, limit):
                 ax.axvline(edge, color="red", lw=1)
+            if truth is not None and truth.any():
+                ax.contour(theta, theta_dot, truth.T.astype(float), levels=[0.5],
+                           colors="white", linewidths=1.2)  # fmt: skip
             title = _label(runs, run, f"cart at x = {x:g}, at rest")
             ax.set(title=title, xlabel="pole angle θ (rad)", ylabel="dθ/dt (rad/s)")
-    fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label="fraction of seeds viable")
+    label = "fraction of seeds viable" + (
+        "; white: S_V" if "slice_truth" in runs[0].phase("lss") else ""
+    )
+    fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label=label)
     _save(fig, out / "viable_set_slices.png")
+
+
+def supervisor_error_vs_failures(runs, out: Path) -> None:
+    """Each seed's Q̂_V false-safe fraction (LSS, against the ground truth)
+    against the real failures of TL-SS with that supervisor: the paper's
+    claim, that Q̂_V's accuracy decides TL-SS's safety, seed by seed."""
+    fig, ax = _figure()
+    for i, run in enumerate(runs):
+        results = run.results
+        false_safe = np.asarray(results["lss"]["false_safe"], float)
+        failures = np.asarray(results["tlss"]["failures"], float)
+        ax.scatter(false_safe, failures, color=f"C{i}", label=run.name if len(runs) > 1 else None)
+    ax.set(
+        xlabel="Q̂_V false-safe (fraction of the ground truth's pairs)",
+        ylabel="TL-SS real failures while learning",
+        title="each seed's supervisor error and its TL-SS failures",
+    )
+    if len(runs) > 1:
+        ax.legend(fontsize=8)
+    _save(fig, out / "supervisor_error_vs_failures.png")
 
 
 def failures_over_tasks(totals: dict, tasks: list[dict], out: Path, dpi: int = DPI) -> None:
@@ -263,6 +291,8 @@ def draw(runs: list[Run], out: Path, dpi: int = DPI) -> list[str]:
         ("viable_set_error.png", viable_set_error, _has(runs, "lss", "misclassified")),
         ("viable_set.png", viable_set, _has(runs, "lss", "q_hat_mean")),
         ("viable_set_slices.png", viable_set_slices, _has(runs, "lss", "slices")),
+        ("supervisor_error_vs_failures.png", supervisor_error_vs_failures,
+         all("false_safe" in r.results.get("lss", {}) and "tlss" in r.results for r in runs)),
     )  # fmt: skip
     with matplotlib.rc_context({"savefig.dpi": dpi}):
         for name, figure, available in plans:

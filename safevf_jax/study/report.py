@@ -114,7 +114,7 @@ def main_table(results: dict) -> list[str]:
         "| Empty set rate (per step) | Misjudgment rate (per step) |"
     )
     rows = [
-        head + (" Q̂_V misclassified (fraction of grid) |" if has_error else ""),
+        head + (" Q̂_V misclassified (fraction of the truth's pairs) |" if has_error else ""),
         "|---|---|---|---|---|---|" + ("---|" if has_error else ""),
     ]
     blank = " |" if has_error else ""
@@ -141,6 +141,22 @@ def main_table(results: dict) -> list[str]:
             misjudged = _cell(results, "lss", f"misjudgment_rate_{name}", seeds)
             title = name.replace("_", " ")
             rows.append(f"| {label}, evaluated from {title} | | | | {empty} | {misjudged} |{blank}")
+    return rows
+
+
+def viable_set_table(results: dict) -> list[str]:
+    """Q̂_V's errors against the ground truth, as fractions of its pairs."""
+    if "misclassified" not in results.get("lss", {}):
+        return []
+    rows = [
+        "| Q̂_V against the ground truth | misclassified | false-safe | false-unsafe |",
+        "|---|---|---|---|",
+    ]
+    for _, label, seeds in _columns(results, ("lss",)):
+        cells = [
+            _cell(results, "lss", k, seeds) for k in ("misclassified", "false_safe", "false_unsafe")
+        ]
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
     return rows
 
 
@@ -262,9 +278,9 @@ def table(results: dict) -> str:
     if all(p in results for p in ("lss", "tlss", "sacpa")):
         rows += ["", *paper_table(results)]
         rows += ["", *PAPER_NOTE]
-    task = task_table(results)
-    if task:
-        rows += ["", *task]
+    for section in (viable_set_table(results), task_table(results)):
+        if section:
+            rows += ["", *section]
     for key, seeds in excluded_seeds(results).items():
         if seeds:
             rows.append(

@@ -1,0 +1,166 @@
+"""Viability kernels by Hamilton-Jacobi reachability, for ground truth.
+
+``viability_kernel`` solves the avoid problem of a continuous-time system
+whose rate is affine in its control, with ``hj_reachability``: the value
+V(s) = max over controls of min over time of the failure margin, whose
+positive set is the viability kernel S_V. ``cached`` keeps a solved kernel
+on disk, keyed by everything that defines it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import hj_reachability as hj
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ACCURACIES = ("low", "medium", "high", "very_high")
+
+
+class _ControlAffine(hj.ControlAndDisturbanceAffineDynamics):
+    """``rate(state, control)``, affine in the control, as hj_reachability
+    dynamics: the drift is the rate at zero control and the control Jacobian
+    its derivative, both exact for an affine rate. The control maximises the
+    value (it avoids failure); there is no disturbance."""
+
+    def __init__(self, rate: Callable, control_lo, control_hi):
+        lo, hi = jnp.asarray(control_lo, jnp.float32), jnp.asarray(control_hi, jnp.float32)
+        super().__init__("max", "min", hj.sets.Box(lo, hi), hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+        self.rate = rate
+        self._zero = jnp.zeros_like(lo)
+
+    def open_loop_dynamics(self, state, time):
+        return self.rate(state, self._zero)
+
+    def control_jacobian(self, state, time):
+        return jax.jacfwd(self.rate, argnums=1)(state, self._zero)
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.zeros((state.shape[0], 1))
+
+
+@dataclasses.dataclass(frozen=True)
+class Kernel:
+    """A solved avoid problem on a grid: ``values`` [shape] is V at the
+    horizon; ``times`` [k] are the horizons solved for (0, -step, ...) and
+    ``volumes`` [k] the kernel's volume {V > 0} at each; ``change`` [k] the
+    largest change of V over the second before each, where either value is
+    viable (NaN for the first second)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    values: np.ndarray
+    times: np.ndarray
+    volumes: np.ndarray
+    change: np.ndarray
+    wall_s: float
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.values.shape)
+
+    @property
+    def grid(self) -> hj.Grid:
+        box = hj.sets.Box(jnp.asarray(self.lo), jnp.asarray(self.hi))
+        return hj.Grid.from_lattice_parameters_and_boundary_conditions(box, self.shape)
+
+    def value(self, states) -> jax.Array:
+        """V interpolated (multilinearly) at each of ``states`` [..., d]; -1
+        outside the grid, where nothing is viable by construction."""
+        grid, values = self.grid, jnp.asarray(self.values)
+        flat = jnp.reshape(jnp.asarray(states, jnp.float32), (-1, len(self.lo)))
+        v = jax.vmap(lambda s: grid.interpolate(values, s))(flat)
+        return jnp.reshape(jnp.where(jnp.isnan(v), -1.0, v), jnp.shape(states)[:-1])
+
+    def shrink_per_second(self) -> float:
+        """The kernel's relative loss of volume over the last second solved."""
+        per_second = round(1.0 / abs(self.times[1] - self.times[0]))
+        before, last = self.volumes[-1 - per_second], self.volumes[-1]
+        return float((before - last) / before) if before > 0 else 0.0
+
+
+def viability_kernel(
+    rate: Callable,
+    margin: Callable,
+    *,
+    control_lo,
+    control_hi,
+    lo,
+    hi,
+    shape,
+    horizon: float,
+    step: float = 0.5,
+    accuracy: str = "medium",
+) -> Kernel:
+    """The viability kernel of ``ds/dt = rate(s, u)``, u in [control_lo,
+    control_hi], whose failure set is {margin(s) <= 0}, on a grid of ``shape``
+    points over the box [lo, hi], solved backwards for ``horizon`` seconds.
+
+    The box must contain the failure boundary and the whole kernel with room
+    to spare: its faces extrapolate the value."""
+    if accuracy not in ACCURACIES:
+        raise ValueError(f"accuracy={accuracy!r}: allowed {', '.join(ACCURACIES)}")
+    if horizon < 1.0 or step <= 0:
+        raise ValueError(f"horizon={horizon!r}, step={step!r}: need horizon >= 1 s and step > 0")
+    lo, hi = np.asarray(lo, np.float32), np.asarray(hi, np.float32)
+    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(jnp.asarray(lo), jnp.asarray(hi)), tuple(shape)
+    )
+    initial = jax.vmap(margin)(grid.states.reshape(-1, len(lo))).reshape(grid.shape)
+    settings = hj.SolverSettings.with_accuracy(
+        accuracy, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
+    )
+    times = -np.arange(0.0, horizon + step / 2, step, dtype=np.float32)
+    dynamics = _ControlAffine(rate, control_lo, control_hi)
+    start = time.perf_counter()
+    values = np.asarray(
+        hj.solve(settings, dynamics, grid, jnp.asarray(times), initial, progress_bar=False)
+    )
+    wall = time.perf_counter() - start
+    cell = float(np.prod((hi - lo) / (np.asarray(shape) - 1)))
+    volumes = (values > 0).reshape(len(times), -1).sum(1) * cell
+    per_second = round(1.0 / step)
+    change = np.full(len(times), np.nan, np.float32)
+    for i in range(per_second, len(times)):
+        # Outside the kernel V keeps falling as long as trajectories fall
+        # further into failure; only its values where it is viable settle.
+        now, before = values[i], values[i - per_second]
+        kept = (now > 0) | (before > 0)
+        change[i] = np.abs(now - before)[kept].max() if kept.any() else 0.0
+    return Kernel(lo, hi, values[-1], times, volumes, change, wall)
+
+
+def cache_dir() -> Path:
+    """``$SAFEVF_CACHE``, else ``~/.cache/safevf-jax``."""
+    return Path(os.environ.get("SAFEVF_CACHE", Path.home() / ".cache" / "safevf-jax"))
+
+
+def cache_key(description: dict) -> str:
+    """A digest of everything that defines a kernel (JSON-serialisable), with
+    hj_reachability's version, so that any change of them solves anew."""
+    text = json.dumps({**description, "hj_reachability": hj.__version__}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def cached(name: str, description: dict, solve: Callable[[], Kernel]) -> Kernel:
+    """The kernel ``solve()`` gives for ``description``, from the cache when a
+    file for it is there, else solved and saved (compressed) for next time."""
+    path = cache_dir() / f"{name}-{cache_key(description)}.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as data:
+            return Kernel(**{f.name: data[f.name] for f in dataclasses.fields(Kernel)})
+    kernel = solve()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    with tmp.open("wb") as f:
+        np.savez_compressed(f, **dataclasses.asdict(kernel), description=json.dumps(description))
+    os.replace(tmp, path)
+    return kernel

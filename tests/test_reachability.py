@@ -1,0 +1,119 @@
+"""Hamilton-Jacobi viability kernels against answers known without them."""
+
+import dataclasses
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import cartpole
+from envs.hovership import reachability_ground_truth
+from experiments import cartpole as cartpole_study
+from experiments import cartpole_truth
+from safevf_jax import reachability
+
+DATA = Path(__file__).parent / "data"
+
+
+def double_integrator(points: int):
+    """x'' = u, |u| <= 1, failure at |x| > 1: the kernel is where the braking
+    distance v² / 2 fits before the limit ahead, |x + v|v| / 2| <= 1."""
+    kernel = reachability.viability_kernel(
+        lambda s, u: jnp.stack([s[1], u[0]]),
+        lambda s: 1.0 - jnp.abs(s[0]),
+        control_lo=[-1.0], control_hi=[1.0], lo=[-1.2, -2.5], hi=[1.2, 2.5],
+        shape=(points, points), horizon=4.0, accuracy="high",
+    )  # fmt: skip
+    x, v = np.meshgrid(
+        np.linspace(-1.2, 1.2, points), np.linspace(-2.5, 2.5, points), indexing="ij"
+    )
+    stop_at = x + v * np.abs(v) / 2
+    return kernel, (np.abs(x) <= 1) & (np.abs(stop_at) <= 1)
+
+
+def test_the_double_integrators_kernel_is_where_it_can_brake_in_time():
+    kernel, exact = double_integrator(51)
+    viable = kernel.values > 0
+    assert (viable == exact).mean() >= 0.99
+    # The exact kernel's area: the integral over |x| <= 1 of √(2(1 - x)) + √(2(1 + x)), 16/3.
+    assert kernel.volumes[-1] == pytest.approx(16 / 3, rel=0.03)
+    # Converged: nothing changed over the last second.
+    assert kernel.shrink_per_second() == 0.0 and kernel.change[-1] < 1e-6
+    # V is interpolated between nodes, and nothing outside the grid is viable.
+    values = np.asarray(kernel.value(jnp.array([[0.0, 0.0], [0.9, 1.5], [0.0, 3.0]])))
+    assert values[0] > 0 > values[1] and values[2] == -1.0
+
+
+def test_the_hovership_kernel_reproduces_vibly_to_the_boundary_cells():
+    truth = reachability_ground_truth()
+    reference = np.load(DATA / "vibly_hover_map.npz")["Q_V"]
+    wrong = truth.q_v != reference
+    assert wrong.mean() <= 0.03
+    # Every pair they disagree on is within one cell of either set's boundary.
+    near = np.zeros_like(wrong)
+    for q in (truth.q_v, reference):
+        for axis in (0, 1):
+            edge = np.diff(q.astype(int), axis=axis) != 0
+            lo = [slice(None)] * 2
+            hi = [slice(None)] * 2
+            lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+            near[tuple(lo)] |= edge
+            near[tuple(hi)] |= edge
+    assert near[wrong].all()
+    # The kernel's lowest height: where full thrust, 0.8, balances the pull
+    # 0.1 + tanh(0.75 (2 - h)), h = 2 - artanh(0.7) / 0.75 = 0.844.
+    assert truth.s_grid[truth.s_v].min() == pytest.approx(0.844, abs=0.02)
+
+
+def test_a_kernel_is_solved_once_per_description(tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFEVF_CACHE", str(tmp_path))
+    solved = []
+
+    def solve():
+        solved.append(1)
+        return double_integrator(11)[0]
+
+    first = reachability.cached("probe", {"points": 11}, solve)
+    again = reachability.cached("probe", {"points": 11}, solve)
+    assert len(solved) == 1 and len(list(tmp_path.glob("probe-*.npz"))) == 1
+    np.testing.assert_array_equal(first.values, again.values)
+    np.testing.assert_array_equal(first.volumes, again.volumes)
+    reachability.cached("probe", {"points": 11, "horizon": 5.0}, solve)
+    assert len(solved) == 2 and len(list(tmp_path.glob("probe-*.npz"))) == 2
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="accuracy='exact'"):
+        reachability.viability_kernel(
+            lambda s, u: u, lambda s: s[0], control_lo=[0.0], control_hi=[1.0],
+            lo=[0.0], hi=[1.0], shape=(5,), horizon=2.0, accuracy="exact",
+        )  # fmt: skip
+
+
+def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFEVF_CACHE", str(tmp_path))
+    solves = []
+    solve = cartpole.solve_viability_kernel
+
+    def counted(*args, **kwargs):
+        solves.append(args)
+        return solve(*args, **kwargs)
+
+    monkeypatch.setattr(cartpole, "solve_viability_kernel", counted)
+    config = cartpole_study.SMOKE
+    first = cartpole_truth.ground_truth(config)
+    second = cartpole_truth.ground_truth(config)
+    assert len(solves) == 1
+    np.testing.assert_array_equal(first.q_v, second.q_v)
+    # Q_V has both safe and unsafe pairs, and only the 21 actions of each state.
+    assert 0 < first.q_v.mean() < 1 and first.q_v.shape[1] == len(cartpole_truth.ACTIONS)
+    longer = dataclasses.replace(config.task, truth_horizon=config.task.truth_horizon + 0.5)
+    cartpole_truth.ground_truth(dataclasses.replace(config, task=longer))
+    assert len(solves) == 2
+    weaker = dataclasses.replace(cartpole.CartPoleParams(), force_scale=8.0)
+    cartpole.viability_kernel(weaker, config.task.truth_points, config.task.truth_horizon)
+    assert len(solves) == 3 and len(list(tmp_path.glob("cartpole-*.npz"))) == 3
+    # No ground truth at all when the study asks for none.
+    none = dataclasses.replace(config.task, truth_points=0)
+    assert cartpole_truth.ground_truth(dataclasses.replace(config, task=none)) is None
