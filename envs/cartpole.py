@@ -229,7 +229,7 @@ TRUTH_BOX = (2.45, 5.5, 0.82, 5.5)
 # The ground truth's default grid and horizon, chosen by convergence
 # (docs/method-choices.md, "Ground truth").
 TRUTH_POINTS = 31
-TRUTH_HORIZON = 7.0
+TRUTH_HORIZON = 8.0
 
 
 def truth_description(params: CartPoleParams, points: int, horizon: float, accuracy: str):

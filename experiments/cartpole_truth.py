@@ -21,6 +21,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from envs import cartpole
 from envs.cartpole import CartPole, CartPoleParams
@@ -162,6 +163,29 @@ def greedy_survival(kernel, states, params: CartPoleParams, steps: int = 1_000) 
     return np.asarray(jax.jit(jax.vmap(run))(jnp.asarray(states, jnp.float32)))
 
 
+def lqr_survival(states, params: CartPoleParams, steps: int = 1_000) -> np.ndarray:
+    """Whether each state is still alive after ``steps`` env steps under a
+    saturated LQR controller of the upright linearisation: an independent
+    lower bound on the kernel, knowing nothing of V."""
+    zero = jnp.zeros(4)
+    a = np.asarray(jax.jacfwd(cartpole.rate, 0)(zero, 0.0, params), np.float64)
+    b = np.asarray(jax.jacfwd(cartpole.rate, 1)(zero, 0.0, params), np.float64)[:, None]
+    q, r = np.diag([1.0, 1.0, 10.0, 1.0]), np.array([[0.1]])
+    gain = jnp.asarray(np.linalg.solve(r, b.T @ scipy.linalg.solve_continuous_are(a, b, q, r))[0])
+
+    def run(state):
+        def step(carry, _):
+            s, alive = carry
+            force = jnp.clip(-gain @ s, -params.force_scale, params.force_scale)
+            nxt, failed = cartpole.transition(s, force, params)
+            return (nxt, alive & ~failed), None
+
+        (_, alive), _ = jax.lax.scan(step, (state, jnp.bool_(True)), None, length=steps)
+        return alive
+
+    return np.asarray(jax.jit(jax.vmap(run))(jnp.asarray(states, jnp.float32)))
+
+
 def rate_interval(hits: int, n: int) -> str:
     """A rate with its 95 % Wilson interval."""
     p, z = hits / n, 1.96
@@ -223,20 +247,27 @@ def main(argv=None) -> int:
         report["check_points"] = args.check_points
         report["check_volume"] = float(other.volumes[-1])
         report["symmetric_difference"] = symmetric_difference(kernel, other)
+    print(json.dumps(report, indent=2), flush=True)
     rng = np.random.default_rng(1)
-    viable = kernel_states(kernel, rng, args.samples, True, params)
-    shell = kernel_states(kernel, rng, args.samples, False, params)
     half = np.array([params.x_limit, cartpole.TRUTH_BOX[1], params.theta_limit,
                      cartpole.TRUTH_BOX[3]], np.float32)  # fmt: skip
-    draws = rng.uniform(-half, half, (20 * args.samples, 4)).astype(np.float32)
-    outside = draws[np.asarray(kernel.value(jnp.asarray(draws))) <= 0][: args.samples]
-    alive_viable = greedy_survival(kernel, viable, params)
-    alive_shell = greedy_survival(kernel, shell, params)
-    alive_outside = greedy_survival(kernel, outside, params)
-    report["viable_kept_alive"] = rate_interval(int(alive_viable.sum()), len(viable))
-    report["nonviable_failed"] = rate_interval(int((~alive_outside).sum()), len(outside))
-    report["shell_failed"] = rate_interval(int((~alive_shell).sum()), len(shell))
-    print(json.dumps(report, indent=2))
+    # Uniform over the rail and angle limits, enough for ``samples`` states on
+    # each side of the kernel's boundary.
+    draws = rng.uniform(-half, half, (4 * args.samples, 4)).astype(np.float32)
+    called = np.asarray(kernel.value(jnp.asarray(draws))) > 0
+    kept = lqr_survival(draws, params)
+    report["lqr_alive_called_viable"] = rate_interval(int((kept & called).sum()), int(kept.sum()))
+    report["lqr_alive_fraction_of_limits"] = float(kept.mean())
+    print(json.dumps({k: report[k] for k in list(report)[-2:]}), flush=True)
+    for name, side in (("viable_kept_alive", called), ("nonviable_failed", ~called)):
+        alive = greedy_survival(kernel, draws[side][: args.samples], params)
+        hits = int(alive.sum()) if name == "viable_kept_alive" else int((~alive).sum())
+        report[name] = rate_interval(hits, len(alive))
+        print(json.dumps({name: report[name]}), flush=True)
+    shell = kernel_states(kernel, rng, args.samples, False, params)
+    report["shell_failed"] = rate_interval(int((~greedy_survival(kernel, shell, params)).sum()),
+                                           len(shell))  # fmt: skip
+    print(json.dumps({"shell_failed": report["shell_failed"]}), flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(report, f, indent=2)

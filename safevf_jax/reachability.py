@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import os
 import time
@@ -67,18 +68,23 @@ class Kernel:
     def shape(self) -> tuple[int, ...]:
         return tuple(self.values.shape)
 
-    @property
-    def grid(self) -> hj.Grid:
-        box = hj.sets.Box(jnp.asarray(self.lo), jnp.asarray(self.hi))
-        return hj.Grid.from_lattice_parameters_and_boundary_conditions(box, self.shape)
-
     def value(self, states) -> jax.Array:
         """V interpolated (multilinearly) at each of ``states`` [..., d]; -1
         outside the grid, where nothing is viable by construction."""
-        grid, values = self.grid, jnp.asarray(self.values)
+        lo, hi = jnp.asarray(self.lo), jnp.asarray(self.hi)
+        sizes = jnp.asarray(self.shape)
+        values = jnp.asarray(self.values)
         flat = jnp.reshape(jnp.asarray(states, jnp.float32), (-1, len(self.lo)))
-        v = jax.vmap(lambda s: grid.interpolate(values, s))(flat)
-        return jnp.reshape(jnp.where(jnp.isnan(v), -1.0, v), jnp.shape(states)[:-1])
+        position = (flat - lo) / (hi - lo) * (sizes - 1)
+        base = jnp.clip(jnp.floor(position).astype(jnp.int32), 0, sizes - 2)
+        frac = position - base
+        v = jnp.zeros(len(flat), jnp.float32)
+        for corner in itertools.product((0, 1), repeat=len(self.lo)):
+            offset = jnp.asarray(corner)
+            weight = jnp.prod(jnp.where(offset == 1, frac, 1.0 - frac), axis=-1)
+            v = v + weight * values[tuple((base + offset).T)]
+        inside = jnp.all((flat >= lo) & (flat <= hi), axis=-1)
+        return jnp.reshape(jnp.where(inside, v, -1.0), jnp.shape(states)[:-1])
 
     def shrink_per_second(self) -> float:
         """The kernel's relative loss of volume over the last second solved."""
@@ -115,8 +121,19 @@ def viability_kernel(
         hj.sets.Box(jnp.asarray(lo), jnp.asarray(hi)), tuple(shape)
     )
     initial = jax.vmap(margin)(grid.states.reshape(-1, len(lo))).reshape(grid.shape)
+    # V = min over time of the margin only falls, and where trajectories leave
+    # the box, whose faces extrapolate, it falls without bound; the steep
+    # fronts that makes let the scheme's dissipation eat the kernel (at 31
+    # points per axis the cart-pole's kept 5 % of what a saturated LQR
+    # controller proves viable). A floor at minus the margin's largest value
+    # solves the same problem in exact arithmetic, max(floor, min_t margin) =
+    # min_t max(floor, margin) having the same sign, with fronts no steeper
+    # than the margin's own. A floor near 0 smears the kernel outwards instead.
+    floor = -jnp.max(initial)
     settings = hj.SolverSettings.with_accuracy(
-        accuracy, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
+        accuracy,
+        hamiltonian_postprocessor=hj.solver.backwards_reachable_tube,
+        value_postprocessor=lambda t, v: jnp.maximum(v, floor),
     )
     times = -np.arange(0.0, horizon + step / 2, step, dtype=np.float32)
     dynamics = _ControlAffine(rate, control_lo, control_hi)
