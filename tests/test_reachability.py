@@ -91,6 +91,7 @@ def test_bad_settings_are_refused():
         )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, monkeypatch):
     monkeypatch.setenv("SAFEVF_CACHE", str(tmp_path))
     solves = []

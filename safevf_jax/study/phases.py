@@ -1,7 +1,7 @@
 """The phases of a study: each trains every seed, evaluates it and returns a named record.
 
 - ``train_lss``: learn the safety supervisor and score Q̂_V (against a
-  brute-force Q_V when the study has one).
+  ground-truth Q_V when the study has one).
 - ``train_task``: TL-SS (``supervisor`` given: the filter on, networks from
   LSS) or SAC-PA (from scratch); one loop with options.
 """

@@ -165,14 +165,15 @@ def penalty(runs, out: Path) -> None:
 
 
 def viable_set_error(runs, out: Path) -> None:
-    """Fig. 5.3: Q̂_V's error against the brute-force Q_V over LSS training."""
+    """Fig. 5.3: Q̂_V's error against the ground-truth Q_V over LSS training."""
     fig, ax = _figure()
     for run in runs:
         lss = run.phase("lss")
         for key in ("misclassified", "false_safe", "false_unsafe"):
             for group, seeds in run.groups("lss"):
                 _band(ax, lss["eval_steps"], lss[key][seeds], _label(runs, run, key, group))
-    ax.set(xlabel="env steps", ylabel="fraction of grid", title="Q̂_V against the brute-force Q_V")
+    ax.set(xlabel="env steps", ylabel="fraction of the ground truth's pairs",
+           title="Q̂_V against the ground-truth Q_V")  # fmt: skip
     ax.legend(fontsize=8)
     _save(fig, out / "viable_set_error.png")
 
