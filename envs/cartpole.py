@@ -220,9 +220,9 @@ class CartPole(PhysicsEnv):
 
 # The box of the cart-pole's ground-truth grid, half-widths of (x, x_dot,
 # theta, theta_dot): just past the rail and angle limits, so that the failure
-# boundary lies inside it, and just past the kernel's fastest states (about
-# 5.1 m/s and 4.8 rad/s). A wider box spends its points where V only falls
-# and, at the velocity faces, which extrapolate, lets the kernel erode.
+# boundary lies inside it. Its velocity faces cut the kernel, which reaches
+# about 10 m/s and 11 rad/s (docs/method-choices.md, "Ground truth"): a wider
+# box needs more points per axis than the 15-minute budget allows.
 TRUTH_BOX = (2.45, 5.5, 0.82, 5.5)
 
 

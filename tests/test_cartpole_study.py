@@ -130,3 +130,15 @@ def test_a_task_phase_counts_failures_episodes_and_tests_where_every_step_fails(
 def test_unknown_preset_is_refused(tmp_path, capsys):
     assert cartpole.main(["--preset", "huge", "--out", str(tmp_path)]) == 2
     assert "--preset 'huge'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flag, value, message",
+    [("--truth-points", "3", "--truth-points 3: must be 0 (none) or an integer >= 5"),
+     ("--truth-horizon", "0.5", "--truth-horizon 0.5: must be >= 1 second")],
+)  # fmt: skip
+def test_a_ground_truth_too_coarse_to_mean_anything_is_refused(
+    tmp_path, capsys, flag, value, message
+):
+    assert cartpole.main([flag, value, "--out", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err and not any(tmp_path.iterdir())
