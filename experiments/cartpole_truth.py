@@ -8,7 +8,8 @@ a fixed sample of pairs (``ground_truth``). The command solves (or loads) the
 kernel and prints its convergence over the horizon, its difference from a
 kernel at another resolution, and the simulation check: from states the kernel
 calls viable, and from states it calls non-viable, a controller that takes
-the action whose successor has the largest V runs for 10 s in the env.
+the action whose successor has the largest V runs for 10 s in the env; and
+how much of what a saturated LQR controller keeps alive the kernel calls viable.
 """
 
 from __future__ import annotations
