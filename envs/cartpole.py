@@ -226,8 +226,9 @@ class CartPole(PhysicsEnv):
 TRUTH_BOX = (2.45, 5.5, 0.82, 5.5)
 
 
-# The ground truth's default grid and horizon, chosen by convergence
-# (docs/method-choices.md, "Ground truth").
+# The ground truth's default grid, the finest that solves within about 15
+# minutes on 2 cores, and its horizon, past which the kernel shrinks by less
+# than 1 % per second (docs/method-choices.md, "Ground truth").
 TRUTH_POINTS = 31
 TRUTH_HORIZON = 8.0
 

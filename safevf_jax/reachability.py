@@ -160,10 +160,16 @@ def cache_dir() -> Path:
     return Path(os.environ.get("SAFEVF_CACHE", Path.home() / ".cache" / "safevf-jax"))
 
 
+# What ``viability_kernel`` solves, beyond its arguments: a change of the
+# scheme must change every cache key.
+SCHEME = "avoid, backwards tube, V floored at -max(margin), multilinear V"
+
+
 def cache_key(description: dict) -> str:
     """A digest of everything that defines a kernel (JSON-serialisable), with
-    hj_reachability's version, so that any change of them solves anew."""
-    text = json.dumps({**description, "hj_reachability": hj.__version__}, sort_keys=True)
+    the scheme and hj_reachability's version, so that any change solves anew."""
+    versions = {"hj_reachability": hj.__version__, "scheme": SCHEME}
+    text = json.dumps({**description, **versions}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
