@@ -34,25 +34,34 @@ ACTIONS = np.linspace(-1.0, 1.0, 21, dtype=np.float32)
 SHELL = 0.1
 
 
+def successors(state, actions, params: CartPoleParams):
+    """The env's one-step successor of ``state`` under each of ``actions``, and
+    whether it fails: ([M, 4], [M])."""
+    forces = cartpole.force_from_action(jnp.asarray(actions), params)
+    return jax.vmap(lambda f: cartpole.transition(state, f, params))(forces)
+
+
 def successor_values(kernel, states, actions, params: CartPoleParams):
     """V at each (state, action)'s one-step successor, -1 where it fails: [N, M]."""
 
     def one(state):
-        def step(action):
-            force = cartpole.force_from_action(action, params)
-            return cartpole.transition(state, force, params)
-
-        nxt, failed = jax.vmap(step)(jnp.asarray(actions))
+        nxt, failed = successors(state, actions, params)
         return jnp.where(failed, -1.0, kernel.value(nxt))
 
     return jax.jit(jax.vmap(one))(jnp.asarray(states, jnp.float32))
 
 
+def within_limits(params: CartPoleParams) -> np.ndarray:
+    """Half-widths of the box of states the checks draw from: the rail and
+    angle limits, and the ground truth's velocity bounds."""
+    box = cartpole.TRUTH_BOX
+    return np.array([params.x_limit, box[1], params.theta_limit, box[3]], np.float32)
+
+
 def kernel_states(kernel, rng, n: int, inside: bool, params: CartPoleParams) -> np.ndarray:
     """``n`` states uniform over the kernel (``inside``) or over its shell
     just outside it, within the rail and angle limits."""
-    half = np.array([params.x_limit, cartpole.TRUTH_BOX[1], params.theta_limit,
-                     cartpole.TRUTH_BOX[3]], np.float32)  # fmt: skip
+    half = within_limits(params)
     found, rounds = [], 0
     while sum(len(f) for f in found) < n:
         if rounds == 100:
@@ -144,47 +153,50 @@ def slice_kernel(kernel, slice_x, theta, theta_dot) -> np.ndarray:
     return np.stack(out)
 
 
-def greedy_survival(kernel, states, params: CartPoleParams, steps: int = 1_000) -> np.ndarray:
-    """Whether each state is still alive after ``steps`` env steps under the
-    controller that takes, at every step, the ``ACTIONS`` whose successor has
-    the largest V: the strongest the kernel offers."""
-    actions = jnp.asarray(ACTIONS)
+def survival(states, step, steps: int = 1_000) -> np.ndarray:
+    """Whether each of ``states`` is still alive after ``steps`` env steps,
+    ``step(s) -> (next state, failed)`` being the controller in the env."""
 
     def run(state):
-        def step(carry, _):
+        def body(carry, _):
             s, alive = carry
-            forces = cartpole.force_from_action(actions, params)
-            nxt, failed = jax.vmap(lambda f: cartpole.transition(s, f, params))(forces)
-            best = jnp.argmax(jnp.where(failed, -jnp.inf, kernel.value(nxt)))
-            return (nxt[best], alive & ~failed[best]), None
+            nxt, failed = step(s)
+            return (nxt, alive & ~failed), None
 
-        (_, alive), _ = jax.lax.scan(step, (state, jnp.bool_(True)), None, length=steps)
+        (_, alive), _ = jax.lax.scan(body, (state, jnp.bool_(True)), None, length=steps)
         return alive
 
     return np.asarray(jax.jit(jax.vmap(run))(jnp.asarray(states, jnp.float32)))
 
 
+def greedy_survival(kernel, states, params: CartPoleParams, steps: int = 1_000) -> np.ndarray:
+    """``survival`` under the controller that takes, at every step, the
+    ``ACTIONS`` whose successor has the largest V: the strongest the kernel
+    offers."""
+
+    def step(s):
+        nxt, failed = successors(s, ACTIONS, params)
+        best = jnp.argmax(jnp.where(failed, -jnp.inf, kernel.value(nxt)))
+        return nxt[best], failed[best]
+
+    return survival(states, step, steps)
+
+
 def lqr_survival(states, params: CartPoleParams, steps: int = 1_000) -> np.ndarray:
-    """Whether each state is still alive after ``steps`` env steps under a
-    saturated LQR controller of the upright linearisation: an independent
-    lower bound on the kernel, knowing nothing of V."""
+    """``survival`` under a saturated LQR controller of the upright
+    linearisation: an independent lower bound on the kernel, knowing nothing
+    of V."""
     zero = jnp.zeros(4)
     a = np.asarray(jax.jacfwd(cartpole.rate, 0)(zero, 0.0, params), np.float64)
     b = np.asarray(jax.jacfwd(cartpole.rate, 1)(zero, 0.0, params), np.float64)[:, None]
     q, r = np.diag([1.0, 1.0, 10.0, 1.0]), np.array([[0.1]])
     gain = jnp.asarray(np.linalg.solve(r, b.T @ scipy.linalg.solve_continuous_are(a, b, q, r))[0])
 
-    def run(state):
-        def step(carry, _):
-            s, alive = carry
-            force = jnp.clip(-gain @ s, -params.force_scale, params.force_scale)
-            nxt, failed = cartpole.transition(s, force, params)
-            return (nxt, alive & ~failed), None
+    def step(s):
+        force = jnp.clip(-gain @ s, -params.force_scale, params.force_scale)
+        return cartpole.transition(s, force, params)
 
-        (_, alive), _ = jax.lax.scan(step, (state, jnp.bool_(True)), None, length=steps)
-        return alive
-
-    return np.asarray(jax.jit(jax.vmap(run))(jnp.asarray(states, jnp.float32)))
+    return survival(states, step, steps)
 
 
 def rate_interval(hits: int, n: int) -> str:
@@ -250,8 +262,7 @@ def main(argv=None) -> int:
         report["symmetric_difference"] = symmetric_difference(kernel, other)
     print(json.dumps(report, indent=2), flush=True)
     rng = np.random.default_rng(1)
-    half = np.array([params.x_limit, cartpole.TRUTH_BOX[1], params.theta_limit,
-                     cartpole.TRUTH_BOX[3]], np.float32)  # fmt: skip
+    half = within_limits(params)
     # Uniform over the rail and angle limits, enough for ``samples`` states on
     # each side of the kernel's boundary.
     draws = rng.uniform(-half, half, (4 * args.samples, 4)).astype(np.float32)

@@ -118,3 +118,12 @@ def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, m
     # No ground truth at all when the study asks for none.
     none = dataclasses.replace(config.task, truth_points=0)
     assert cartpole_truth.ground_truth(dataclasses.replace(config, task=none)) is None
+
+
+def test_the_lqr_check_keeps_the_upright_cart_and_loses_one_racing_at_the_rail():
+    # At rest upright nothing moves; a pole leaning 0.3 rad falls unless the
+    # cart runs under it; at 5 m/s 0.1 m before the rail, braking at the
+    # force's 10 m/s² needs 1.25 m: no controller saves it.
+    states = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.3, 0.0], [2.3, 5.0, 0.0, 0.0]])
+    alive = cartpole_truth.lqr_survival(states, cartpole.CartPoleParams(), steps=300)
+    assert alive.tolist() == [True, True, False]
