@@ -220,17 +220,20 @@ class CartPole(PhysicsEnv):
 
 # The box of the cart-pole's ground-truth grid, half-widths of (x, x_dot,
 # theta, theta_dot): just past the rail and angle limits, so that the failure
-# boundary lies inside it. Its velocity faces cut the kernel, which reaches
-# about 10 m/s and 11 rad/s (docs/method-choices.md, "Ground truth"): a wider
-# box needs more points per axis than the 15-minute budget allows.
-TRUTH_BOX = (2.45, 5.5, 0.82, 5.5)
+# boundary lies inside it, and past the velocities the kernel reaches (braking
+# at 10 m/s² over the 4.8 m of rail allows about 10 m/s, the pole's 40 rad/s²
+# over its 1.57 rad about 11 rad/s), so that no face cuts it.
+TRUTH_BOX = (2.45, 10.0, 0.82, 11.0)
 
 
-# The ground truth's default grid, the finest that solves within about 15
-# minutes on 2 cores, and its horizon, past which the kernel shrinks by less
-# than 1 % per second (docs/method-choices.md, "Ground truth").
+# The ground truth's default grid and scheme, the finest that solves within
+# 15 minutes on 2 cores, and its horizon, past which the kernel shrinks by less
+# than 1 % per second (docs/method-choices.md, "Ground truth"). WENO5, because
+# ENO2's dissipation erodes the kernel: on the same 31-point grid ENO2's is
+# still shrinking at 8 s and 27 % smaller.
 TRUTH_POINTS = 31
-TRUTH_HORIZON = 8.0
+TRUTH_HORIZON = 6.0
+TRUTH_ACCURACY = "very_high"
 
 
 def truth_description(params: CartPoleParams, points: int, horizon: float, accuracy: str):
@@ -248,7 +251,7 @@ def solve_viability_kernel(
     params: CartPoleParams | None = None,
     points: int = TRUTH_POINTS,
     horizon: float = TRUTH_HORIZON,
-    accuracy: str = "medium",
+    accuracy: str = TRUTH_ACCURACY,
 ) -> reachability.Kernel:
     """The continuous-time cart-pole's viability kernel by Hamilton-Jacobi
     reachability, the force bounded as in the env, failure past the rail or
@@ -272,7 +275,7 @@ def viability_kernel(
     params: CartPoleParams | None = None,
     points: int = TRUTH_POINTS,
     horizon: float = TRUTH_HORIZON,
-    accuracy: str = "medium",
+    accuracy: str = TRUTH_ACCURACY,
 ) -> reachability.Kernel:
     """``solve_viability_kernel``'s kernel, solved once per description and
     kept in the cache (``reachability.cache_dir()``)."""

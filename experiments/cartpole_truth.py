@@ -225,6 +225,23 @@ def kernel_value_in_chunks(kernel, states, chunk: int = 200_000):
     return np.concatenate(parts).reshape(states.shape[:-1])
 
 
+def uniform_draws(kernel, rng, n: int, params: CartPoleParams):
+    """States uniform over the rail and angle limits and the ground truth's
+    velocity bounds, in rounds of 100,000 until at least ``n`` lie on each
+    side of the kernel's boundary; and whether the kernel calls each viable."""
+    half = within_limits(params)
+    draws, called = [], []
+    while min(sum(c.sum() for c in called), sum((~c).sum() for c in called)) < n:
+        if len(draws) == 100:
+            raise ValueError(
+                f"fewer than {n} of 10,000,000 uniform states on one side of the kernel: "
+                f"is the grid ({kernel.shape}) too coarse?"
+            )
+        draws.append(rng.uniform(-half, half, (100_000, 4)).astype(np.float32))
+        called.append(np.asarray(kernel.value(jnp.asarray(draws[-1]))) > 0)
+    return np.concatenate(draws), np.concatenate(called)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m experiments.cartpole_truth",
@@ -262,11 +279,7 @@ def main(argv=None) -> int:
         report["symmetric_difference"] = symmetric_difference(kernel, other)
     print(json.dumps(report, indent=2), flush=True)
     rng = np.random.default_rng(1)
-    half = within_limits(params)
-    # Uniform over the rail and angle limits, enough for ``samples`` states on
-    # each side of the kernel's boundary.
-    draws = rng.uniform(-half, half, (4 * args.samples, 4)).astype(np.float32)
-    called = np.asarray(kernel.value(jnp.asarray(draws))) > 0
+    draws, called = uniform_draws(kernel, rng, args.samples, params)
     kept = lqr_survival(draws, params)
     report["lqr_alive_called_viable"] = rate_interval(int((kept & called).sum()), int(kept.sum()))
     report["lqr_alive_fraction_of_limits"] = float(kept.mean())
@@ -276,6 +289,12 @@ def main(argv=None) -> int:
         hits = int(alive.sum()) if name == "viable_kept_alive" else int((~alive).sum())
         report[name] = rate_interval(hits, len(alive))
         print(json.dumps({name: report[name]}), flush=True)
+        if name == "viable_kept_alive" and not alive.all():
+            # Of the states the greedy controller loses, those LQR keeps are
+            # the controller's fault, not the kernel's.
+            rescued = lqr_survival(draws[side][: args.samples][~alive], params)
+            report["greedy_lost_lqr_kept"] = rate_interval(int(rescued.sum()), len(rescued))
+            print(json.dumps({"greedy_lost_lqr_kept": report["greedy_lost_lqr_kept"]}), flush=True)
     shell = kernel_states(kernel, rng, args.samples, False, params)
     report["shell_failed"] = rate_interval(int((~greedy_survival(kernel, shell, params)).sum()),
                                            len(shell))  # fmt: skip

@@ -120,6 +120,16 @@ def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, m
     assert cartpole_truth.ground_truth(dataclasses.replace(config, task=none)) is None
 
 
+def test_the_cartpole_ground_truths_box_holds_its_kernel():
+    # V is extrapolated at the box's faces: a velocity face that a viable node
+    # touches cuts the kernel there.
+    kernel = cartpole.solve_viability_kernel(points=11, horizon=2.0)
+    viable = kernel.values > 0
+    assert viable.mean() > 0.05
+    for axis in (1, 3):
+        assert not np.take(viable, [0, -1], axis=axis).any()
+
+
 def test_the_lqr_check_keeps_the_upright_cart_and_loses_one_racing_at_the_rail():
     # At rest upright nothing moves; a pole leaning 0.3 rad falls unless the
     # cart runs under it; at 5 m/s 0.1 m before the rail, braking at the
