@@ -22,32 +22,83 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 _MULTI_PROCESS_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES")
+# ``--cpu-devices``'s default: one device per physical core.
+AUTO = "auto"
+
+
+def launched_as_one_of_several() -> bool:
+    """Whether this process was launched as one of a multi-process job: a
+    SLURM job of several tasks, or the JAX_COORDINATOR_ADDRESS /
+    JAX_NUM_PROCESSES variables."""
+    slurm_tasks = int(os.environ.get("SLURM_NTASKS", "1") or 1)
+    return slurm_tasks > 1 or any(v in os.environ for v in _MULTI_PROCESS_VARS)
 
 
 def initialize_distributed() -> bool:
-    """Joins a multi-process job when launched as part of one; returns whether it did.
-
-    A SLURM job with more than one task, or the JAX_COORDINATOR_ADDRESS /
-    JAX_NUM_PROCESSES variables, marks such a launch; ``jax.distributed``
-    reads the rest of its settings from the same environment.
-    """
-    slurm_tasks = int(os.environ.get("SLURM_NTASKS", "1") or 1)
-    if slurm_tasks <= 1 and not any(v in os.environ for v in _MULTI_PROCESS_VARS):
+    """Joins a multi-process job when launched as part of one; returns whether
+    it did. ``jax.distributed`` reads its settings from the environment."""
+    if not launched_as_one_of_several():
         return False
     if not jax.distributed.is_initialized():
         jax.distributed.initialize()
     return True
 
 
-def use_cpu_devices(n: int | None) -> None:
+def physical_cores(cpuinfo: str = "/proc/cpuinfo", allowed: set[int] | None = None) -> int:
+    """The physical cores this process may run on: the distinct (socket, core)
+    pairs of its ``allowed`` CPUs in ``cpuinfo``, else the allowed CPUs' count."""
+    allowed = os.sched_getaffinity(0) if allowed is None else allowed
+    cores, cpu, socket = set(), None, "0"
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                key, _, value = (part.strip() for part in line.partition(":"))
+                if key == "processor":
+                    cpu, socket = int(value), "0"
+                elif key == "physical id":
+                    socket = value
+                elif key == "core id" and cpu in allowed:
+                    cores.add((socket, value))
+    except OSError:
+        pass
+    return len(cores) or len(allowed)
+
+
+def parse_cpu_devices(text) -> int | str:
+    """``--cpu-devices``: a positive integer, or ``auto``; ValueError otherwise."""
+    if text == AUTO:
+        return AUTO
+    try:
+        value = int(text)
+    except (TypeError, ValueError):
+        value = 0
+    if value < 1:
+        raise ValueError(f"{text!r} is not a positive integer or {AUTO}")
+    return value
+
+
+def use_cpu_devices(n: int | str | None) -> None:
     """Splits the host CPU into ``n`` XLA devices (None: leave jax's default).
 
     The seed sharding then runs each device's seeds on its own core: these
     small batched matmuls run faster that way than each one spread over every
-    core. jax fixes the count at its first computation; raises ValueError if
-    that has come and gave another count.
+    core. ``auto`` is one device per physical core for a process that runs
+    alone, and jax's default in a multi-process job, whose launcher has laid
+    out its processes already, or once this process runs jax; where
+    accelerators exist the seeds go to them and the CPU's devices go unused.
+    jax fixes the count at its first computation; raises ValueError if that
+    has come and gave another count than an explicit ``n``.
     """
     if n is None:
+        return
+    if n == AUTO:
+        if launched_as_one_of_several():
+            return
+        try:
+            jax.config.update("jax_num_cpu_devices", physical_cores())
+        except RuntimeError:
+            # jax runs already; its devices are the ones there are.
+            pass
         return
     try:
         jax.config.update("jax_num_cpu_devices", n)

@@ -20,10 +20,16 @@ os.environ["SAFEVF_CACHE"] = _TRUTH_CACHE
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
+import jax  # noqa: E402
 import pytest  # noqa: E402
 import tiny  # noqa: E402
 
 from experiments import cartpole, hovership  # noqa: E402
+
+# jax starts here on its one CPU device, so that every study this process
+# runs with ``--cpu-devices auto`` keeps it, whichever test comes first; the
+# study processes the tests start get auto's count.
+jax.devices()
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 import tiny
 
+from safevf_jax import sharding
+
 SCRIPT = textwrap.dedent("""
     import sys
     import jax, numpy as np
@@ -117,23 +119,16 @@ def free_slurm_job_id() -> int:
     raise RuntimeError("no free coordinator port")
 
 
-def study(out, n_processes: int = 1, args=()):
-    """The tiny hovership study as ``n_processes`` processes of one SLURM-style job.
-    Returns the run folder and each process's stdout."""
+def launch(out, n_processes: int, argv):
+    """``python -m experiments.hovership ARGV`` as ``n_processes`` processes of
+    one SLURM-style job, logging to files in ``out``: the processes and their
+    (stdout, stderr) files."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")}
     if n_processes > 1:
         env |= {"SLURM_JOB_ID": str(free_slurm_job_id()), "SLURM_STEP_NODELIST": "localhost",
                 "SLURM_NTASKS": str(n_processes), "SLURM_STEP_NUM_NODES": "1"}  # fmt: skip
-    cmd = [
-        sys.executable,
-        "-m",
-        "experiments.hovership",
-        *tiny.HOVERSHIP,
-        *args,
-        "--out",
-        str(out / "runs"),
-    ]
-    out.mkdir()
+    cmd = [sys.executable, "-m", "experiments.hovership", *argv]
+    out.mkdir(exist_ok=True)
     # Files, not pipes: a process blocked on a full pipe would stall its peers'
     # collectives while the test waits on another process.
     logs = [(out / f"stdout{rank}", out / f"stderr{rank}") for rank in range(n_processes)]
@@ -142,10 +137,23 @@ def study(out, n_processes: int = 1, args=()):
         rank_env = env | {"SLURM_PROCID": str(rank), "SLURM_LOCALID": str(rank)}
         with stdout.open("w") as o, stderr.open("w") as e:
             procs.append(subprocess.Popen(cmd, env=rank_env, stdout=o, stderr=e, text=True))
+    return procs, logs
+
+
+def finish(procs, logs):
+    """Waits for every process to succeed; returns each one's stdout."""
     for p, (_, stderr) in zip(procs, logs, strict=True):
         assert p.wait(timeout=600) == 0, stderr.read_text()[-2000:]
+    return [stdout.read_text() for stdout, _ in logs]
+
+
+def study(out, n_processes: int = 1, args=()):
+    """The tiny hovership study as ``n_processes`` processes of one SLURM-style job.
+    Returns the run folder and each process's stdout."""
+    procs, logs = launch(out, n_processes, [*tiny.HOVERSHIP, *args, "--out", str(out / "runs")])
+    stdouts = finish(procs, logs)
     (run_dir,) = (out / "runs").iterdir()
-    return run_dir, [stdout.read_text() for stdout, _ in logs]
+    return run_dir, stdouts
 
 
 def per_seed_results(run_dir):
@@ -169,3 +177,67 @@ def test_two_processes_give_the_two_device_results(tmp_path):
     # Only the primary process reports.
     assert "results saved in" in stdouts[0]
     assert "run folder" not in stdouts[1] and "results saved in" not in stdouts[1]
+
+
+def test_physical_cores_count_cores_not_hyperthreads_and_only_allowed_ones(tmp_path):
+    # Two sockets of two cores, each core with two hyperthreads: CPUs 0-7.
+    blocks = []
+    for cpu in range(8):
+        socket, core = divmod(cpu % 4, 2)
+        blocks.append(f"processor\t: {cpu}\nphysical id\t: {socket}\ncore id\t\t: {core}\n")
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("\n".join(blocks))
+    assert sharding.physical_cores(str(cpuinfo), set(range(8))) == 4
+    # CPUs 0 and 4 are the two threads of socket 0's core 0.
+    assert sharding.physical_cores(str(cpuinfo), {0, 4}) == 1
+    assert sharding.physical_cores(str(cpuinfo), {0, 1, 4}) == 2
+    # Without core ids (some ARM kernels), each allowed CPU counts.
+    cpuinfo.write_text("processor\t: 0\n\nprocessor\t: 1\n")
+    assert sharding.physical_cores(str(cpuinfo), {0, 1}) == 2
+    assert sharding.physical_cores(str(tmp_path / "missing"), {0, 1, 2}) == 3
+
+
+@pytest.mark.parametrize("text", ["0", "-2", "2.5", "two", ""])
+def test_bad_cpu_device_counts_are_refused(text):
+    with pytest.raises(ValueError, match=f"{text!r} is not a positive integer or auto"):
+        sharding.parse_cpu_devices(text)
+    assert sharding.parse_cpu_devices("auto") == "auto"
+    assert sharding.parse_cpu_devices("3") == 3
+
+
+def device_count_after(choice, extra_env=None) -> tuple[int, int]:
+    """A new process's device count after ``use_cpu_devices(choice)``, and its physical cores."""
+    code = ("import jax; from safevf_jax import sharding; "
+            f"sharding.use_cpu_devices({choice!r}); "
+            "print(jax.device_count(), sharding.physical_cores())")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("SLURM_", "JAX_", "XLA_"))}
+    proc = subprocess.run([sys.executable, "-c", code], env=env | (extra_env or {}),
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    devices, cores = proc.stdout.split()
+    return int(devices), int(cores)
+
+
+def test_auto_gives_one_device_per_physical_core_to_a_process_alone():
+    devices, cores = device_count_after("auto")
+    assert devices == cores and 1 <= cores <= len(os.sched_getaffinity(0))
+    # In a multi-process job the launcher has laid out the processes: jax's default.
+    assert device_count_after("auto", {"JAX_NUM_PROCESSES": "2"})[0] == 1
+    assert device_count_after(3)[0] == 3
+
+
+def test_auto_keeps_the_devices_of_a_process_already_running_jax():
+    running = jax.device_count()
+    sharding.use_cpu_devices("auto")
+    assert jax.device_count() == running
+
+
+@pytest.mark.slow
+def test_a_rerun_on_auto_devices_reproduces_the_run_bit_for_bit(tmp_path):
+    first, _ = study(tmp_path / "first")
+    again, _ = study(tmp_path / "again")
+    results = json.loads((first / "results.json").read_text())
+    assert len(results["devices"]) == sharding.physical_cores()
+    assert per_seed_results(again) == per_seed_results(first)
+    count = len(results["devices"])
+    assert f"Seeds sharded over {count} cpu device" in (first / "table.md").read_text()

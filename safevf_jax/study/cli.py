@@ -56,6 +56,18 @@ def positive_int(text: str) -> int:
     return value
 
 
+def argument_type(parse):
+    """``parse``'s ValueError as argparse's usage error."""
+
+    def read(text: str):
+        try:
+            return parse(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+
+    return read
+
+
 def name_value(text: str):
     """``NAME=VALUE`` -> (name, value): VALUE as a Python literal, else the text."""
     name, sep, value = text.partition("=")
@@ -117,6 +129,9 @@ def _add_fields(group, settings) -> None:
         kwargs = {"dest": f.name, "default": default, "help": f.metadata["doc"]}
         if isinstance(default, bool):
             kwargs["action"] = argparse.BooleanOptionalAction
+        elif f.metadata.get("parse"):
+            kwargs["type"] = argument_type(f.metadata["parse"])
+            kwargs["metavar"] = f.metadata.get("metavar")
         elif f.metadata.get("positive"):
             kwargs["type"], kwargs["metavar"] = positive_int, "N"
         elif isinstance(default, int | float):

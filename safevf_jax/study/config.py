@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from safevf_jax import sharding
 from safevf_jax.config import SWEEPABLE, TrainConfig
 
 PHASES = ("lss", "tlss", "sacpa")
@@ -33,9 +34,11 @@ RUNS = {
 }
 
 
-def setting(default, doc: str, *, positive: bool = False):
-    """A settings field with its one-line meaning; ``positive`` ints must be >= 1."""
-    return dataclasses.field(default=default, metadata={"doc": doc, "positive": positive})
+def setting(default, doc: str, *, positive: bool = False, parse=None, metavar=None):
+    """A settings field with its one-line meaning; ``positive`` ints must be
+    >= 1, and ``parse(text)`` reads the flag's text (ValueError if bad)."""
+    metadata = {"doc": doc, "positive": positive, "parse": parse, "metavar": metavar}
+    return dataclasses.field(default=default, metadata=metadata)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,9 +73,10 @@ class RunSettings:
     tensorboard: bool = setting(
         True, "write TensorBoard events under RUN_DIR/tb/ after every chunk"
     )
-    cpu_devices: int | None = setting(
-        None, "split the CPU into N devices and shard the seeds over them (None: jax's default)",
-        positive=True,
+    cpu_devices: int | str = setting(
+        sharding.AUTO, "XLA devices to split the CPU into, the seeds sharded over them: N, or "
+        "auto (one per physical core; jax's default in a multi-process job; the CPU's go "
+        "unused where accelerators exist)", parse=sharding.parse_cpu_devices, metavar="N|auto",
     )  # fmt: skip
 
 

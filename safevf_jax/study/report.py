@@ -268,11 +268,21 @@ LSS_NOTE = (
 )
 
 
+def device_line(devices: list[str]) -> str:
+    """Which devices ran the seeds: the count that a bit-for-bit rerun needs."""
+    platforms = sorted({d.split(":")[0] for d in devices})
+    plural = "s" if len(devices) > 1 else ""
+    return (f"Seeds sharded over {len(devices)} {'/'.join(platforms)} device{plural}: "
+            "a rerun on as many reproduces these figures bit for bit.")  # fmt: skip
+
+
 def table(results: dict) -> str:
     """``table.md``: the main table, the paper's units, the task phases'
     per-seed figures and notes."""
     rows = main_table(results)
     rows += ["", "Each figure: the mean over seeds [95 % bootstrap interval over seeds]."]
+    if "devices" in results:
+        rows.append(device_line(results["devices"]))
     if "lss" in results:
         rows += ["", *LSS_NOTE]
     if all(p in results for p in ("lss", "tlss", "sacpa")):
