@@ -15,6 +15,9 @@ writes files.
 from __future__ import annotations
 
 import os
+import sys
+import traceback
+from typing import NoReturn
 
 import jax
 import numpy as np
@@ -24,6 +27,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 _MULTI_PROCESS_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES")
 # ``--cpu-devices``'s default: one device per physical core.
 AUTO = "auto"
+# Seconds without a heartbeat after which jax's coordinator counts a process
+# dead and stops the others (jax's default is 100): the bound on how long the
+# job outlives a process that dies outside a collective.
+HEARTBEAT_TIMEOUT_S = 20
 
 
 def launched_as_one_of_several() -> bool:
@@ -40,8 +47,28 @@ def initialize_distributed() -> bool:
     if not launched_as_one_of_several():
         return False
     if not jax.distributed.is_initialized():
-        jax.distributed.initialize()
+        jax.distributed.initialize(heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S)
     return True
+
+
+def stop_job(err: BaseException) -> NoReturn:
+    """Ends this process of a multi-process job at once, after ``err``.
+
+    jax's own exit would wait at its shutdown barrier for peers that may be
+    dead, until the heartbeat timeout; exiting here closes this process's
+    connections, so that the other processes' next collective fails at once
+    and they stop too. Checkpoints are written whole or not at all, so the
+    last complete one stays for ``--resume``."""
+    traceback.print_exception(err)
+    print(
+        f"error: process {jax.process_index()} of {jax.process_count()} stops the job: "
+        f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}; "
+        "go on with --resume RUN_FOLDER, with as many processes",
+        file=sys.stderr,
+        flush=True,
+    )
+    sys.stdout.flush()
+    os._exit(1)
 
 
 def physical_cores(cpuinfo: str = "/proc/cpuinfo", allowed: set[int] | None = None) -> int:

@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import time
 
 import jax
 import numpy as np
@@ -241,3 +242,34 @@ def test_a_rerun_on_auto_devices_reproduces_the_run_bit_for_bit(tmp_path):
     assert per_seed_results(again) == per_seed_results(first)
     count = len(results["devices"])
     assert f"Seeds sharded over {count} cpu device" in (first / "table.md").read_text()
+
+
+# How soon the job stops after one of its processes is killed: the survivor's
+# next collective fails at once (well under a second here); one computing
+# outside a collective is stopped by the coordinator's heartbeat timeout.
+STOP_BOUND_S = sharding.HEARTBEAT_TIMEOUT_S + 10
+
+
+@pytest.mark.slow
+def test_a_killed_process_stops_the_job_fast_and_resume_finishes_it(tmp_path):
+    args = ["--set", "all.total_steps=1000"]
+    whole, _ = study(tmp_path / "whole", n_processes=2, args=args)
+    out = tmp_path / "killed"
+    procs, logs = launch(out, 2, [*tiny.HOVERSHIP, *args, "--out", str(out / "runs")])
+    # Kill process 1 once LSS has written a checkpoint, mid-phase.
+    deadline = time.monotonic() + 300
+    while not list(out.glob("runs/*/progress/lss/*")) and time.monotonic() < deadline:
+        assert procs[0].poll() is None, logs[0][1].read_text()[-2000:]
+        time.sleep(0.1)
+    procs[1].kill()
+    killed = time.monotonic()
+    procs[1].wait()
+    assert procs[0].wait(timeout=STOP_BOUND_S + 60) != 0
+    assert time.monotonic() - killed <= STOP_BOUND_S
+    assert "error: process 0 of 2 stops the job" in logs[0][1].read_text()
+    (folder,) = (out / "runs").iterdir()
+    assert not (folder / "checkpoints" / "lss").exists()
+    resumed = out / "resumed"
+    finish(*launch(resumed, 2, ["--resume", str(folder), "--no-progress"]))
+    assert json.loads((folder / "results.json").read_text())["complete"]
+    assert per_seed_results(folder) == per_seed_results(whole)

@@ -237,10 +237,15 @@ def cli(main: Callable, argv=None) -> int:
     """Runs ``main(argv)``; bad input becomes one line on stderr and exit status 2.
 
     A process launched as one of a multi-host job joins it first: jax allows
-    that only before its first computation."""
-    sharding.initialize_distributed()
+    that only before its first computation. There, any other error stops the
+    whole job at once (``sharding.stop_job``)."""
+    joined = sharding.initialize_distributed()
     try:
         return main(argv)
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except Exception as err:
+        if joined:
+            sharding.stop_job(err)
+        raise
