@@ -304,12 +304,12 @@ MEMORY_RUN = [
     "--phase", "lss", "--set", "lss.total_steps=1000", "--set", "lss.update_after=950",
     "--eval-every", "500", "--no-progress", "--no-tensorboard",
 ]  # fmt: skip
+# The child's own peak: VmHWM starts afresh at exec, where ru_maxrss keeps
+# the parent's size at the fork (a false floor once earlier sections grew it).
 _PEAK_CHILD = (
-    "import resource, sys\n"
-    "from experiments import hovership\n"
-    "code = hovership.main(sys.argv[1:])\n"
-    "print('peak_kib', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
-    "sys.exit(code)\n"
+    "import sys\nfrom experiments import hovership\ncode = hovership.main(sys.argv[1:])\n"
+    "hwm = next(line for line in open('/proc/self/status') if line.startswith('VmHWM'))\n"
+    "print('peak_kib', hwm.split()[1])\nsys.exit(code)\n"
 )
 
 
