@@ -58,22 +58,27 @@ def within_limits(params: CartPoleParams) -> np.ndarray:
     return np.array([params.x_limit, box[1], params.theta_limit, box[3]], np.float32)
 
 
+def uniform_rounds(kernel, rng, params: CartPoleParams, n: int, where: str):
+    """Rounds of 100,000 states uniform within the rail and angle limits and
+    the ground truth's velocity bounds, each with V at them; after 100 rounds,
+    a ValueError saying that fewer than ``n`` states lie ``where``."""
+    half = within_limits(params)
+    for _ in range(100):
+        draws = rng.uniform(-half, half, (100_000, 4)).astype(np.float32)
+        yield draws, np.asarray(kernel.value(jnp.asarray(draws)))
+    raise ValueError(f"fewer than {n} of 10,000,000 uniform states lie {where}: "
+                     f"is the grid ({kernel.shape}) too coarse?")  # fmt: skip
+
+
 def kernel_states(kernel, rng, n: int, inside: bool, params: CartPoleParams) -> np.ndarray:
     """``n`` states uniform over the kernel (``inside``) or over its shell
     just outside it, within the rail and angle limits."""
-    half = within_limits(params)
-    found, rounds = [], 0
-    while sum(len(f) for f in found) < n:
-        if rounds == 100:
-            where = "inside the kernel" if inside else "in its shell"
-            raise ValueError(f"fewer than {n} of 10,000,000 uniform states lie {where}: "
-                             f"is the grid ({kernel.shape}) too coarse?")  # fmt: skip
-        draws = rng.uniform(-half, half, (100_000, 4)).astype(np.float32)
-        v = np.asarray(kernel.value(jnp.asarray(draws)))
-        keep = v > 0 if inside else (v <= 0) & (v > -SHELL)
-        found.append(draws[keep])
-        rounds += 1
-    return np.concatenate(found)[:n]
+    found = []
+    where = "inside the kernel" if inside else "in its shell"
+    for draws, v in uniform_rounds(kernel, rng, params, n, where):
+        found.append(draws[v > 0 if inside else (v <= 0) & (v > -SHELL)])
+        if sum(len(f) for f in found) >= n:
+            return np.concatenate(found)[:n]
 
 
 def visited_states(rng, n: int, params: CartPoleParams) -> np.ndarray:
@@ -227,19 +232,15 @@ def kernel_value_in_chunks(kernel, states, chunk: int = 200_000):
 
 def uniform_draws(kernel, rng, n: int, params: CartPoleParams):
     """States uniform over the rail and angle limits and the ground truth's
-    velocity bounds, in rounds of 100,000 until at least ``n`` lie on each
-    side of the kernel's boundary; and whether the kernel calls each viable."""
-    half = within_limits(params)
+    velocity bounds, until at least ``n`` lie on each side of the kernel's
+    boundary; and whether the kernel calls each viable."""
     draws, called = [], []
-    while min(sum(c.sum() for c in called), sum((~c).sum() for c in called)) < n:
-        if len(draws) == 100:
-            raise ValueError(
-                f"fewer than {n} of 10,000,000 uniform states on one side of the kernel: "
-                f"is the grid ({kernel.shape}) too coarse?"
-            )
-        draws.append(rng.uniform(-half, half, (100_000, 4)).astype(np.float32))
-        called.append(np.asarray(kernel.value(jnp.asarray(draws[-1]))) > 0)
-    return np.concatenate(draws), np.concatenate(called)
+    for d, v in uniform_rounds(kernel, rng, params, n, "on each side of the kernel"):
+        draws.append(d)
+        called.append(v > 0)
+        viable = np.concatenate(called)
+        if min(viable.sum(), (~viable).sum()) >= n:
+            return np.concatenate(draws), viable
 
 
 def main(argv=None) -> int:
