@@ -8,7 +8,6 @@ failure.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import jax
@@ -236,17 +235,6 @@ TRUTH_HORIZON = 6.0
 TRUTH_ACCURACY = "very_high"
 
 
-def truth_description(params: CartPoleParams, points: int, horizon: float, accuracy: str):
-    """What defines the cart-pole's ground-truth kernel: its cache key."""
-    return {
-        "params": {f.name: float(getattr(params, f.name)) for f in dataclasses.fields(params)},
-        "box": TRUTH_BOX,
-        "points": points,
-        "horizon": horizon,
-        "accuracy": accuracy,
-    }
-
-
 def solve_viability_kernel(
     params: CartPoleParams | None = None,
     points: int = TRUTH_POINTS,
@@ -257,17 +245,14 @@ def solve_viability_kernel(
     reachability, the force bounded as in the env, failure past the rail or
     angle limit; ``points`` per axis over ``TRUTH_BOX``."""
     params = CartPoleParams() if params is None else params
-    half = jnp.asarray(TRUTH_BOX, jnp.float32)
-    return reachability.viability_kernel(
-        lambda s, u: rate(s, u[0], params),
+    return reachability.centred_box_kernel(
+        lambda s, f: rate(s, f, params),
         lambda s: failure_margin(s, params),
-        control_lo=[-params.force_scale],
-        control_hi=[params.force_scale],
-        lo=-half,
-        hi=half,
-        shape=(points,) * 4,
-        horizon=horizon,
-        accuracy=accuracy,
+        params.force_scale,
+        TRUTH_BOX,
+        points,
+        horizon,
+        accuracy,
     )
 
 
@@ -280,7 +265,7 @@ def viability_kernel(
     """``solve_viability_kernel``'s kernel, solved once per description and
     kept in the cache (``reachability.cache_dir()``)."""
     params = CartPoleParams() if params is None else params
-    description = truth_description(params, points, horizon, accuracy)
+    description = reachability.description(params, TRUTH_BOX, points, horizon, accuracy)
     return reachability.cached(
         "cartpole",
         description,

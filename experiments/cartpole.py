@@ -30,6 +30,8 @@ from safevf_jax import (
     TrainConfig,
     run_study,
     setting,
+    slice_kernel,
+    validate_truth_settings,
     viable_slices,
 )
 
@@ -54,15 +56,7 @@ class CartPoleTask:
             raise ValueError(
                 f"--goal {self.goal!r}: must be in (0, 1.9], so that the reward ends on the rail"
             )
-        points = self.truth_points
-        if (
-            not isinstance(points, int)
-            or isinstance(points, bool)
-            or not (points == 0 or points >= 5)
-        ):
-            raise ValueError(f"--truth-points {points!r}: must be 0 (none) or an integer >= 5")
-        if not self.truth_horizon >= 1.0:
-            raise ValueError(f"--truth-horizon {self.truth_horizon!r}: must be >= 1 second")
+        validate_truth_settings(self.truth_points, self.truth_horizon)
 
 
 PAPER = StudyConfig(
@@ -142,10 +136,9 @@ def viable_set_slices(critic, config: StudyConfig) -> dict:
         supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, env.params.theta_limit
     )
     if config.task.truth_points:
-        kernel = cartpole_truth.truth_kernel(config.task.truth_points, config.task.truth_horizon)
-        slices["slice_truth"] = cartpole_truth.slice_kernel(
-            kernel, SLICE_X, SLICE_THETA, SLICE_THETA_DOT
-        )
+        truth = cartpole_truth.truth(env.params)
+        kernel = truth.kernel(config.task.truth_points, config.task.truth_horizon)
+        slices["slice_truth"] = slice_kernel(truth, kernel, SLICE_X, SLICE_THETA, SLICE_THETA_DOT)
     return slices
 
 

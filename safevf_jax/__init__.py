@@ -23,6 +23,13 @@ The public API:
   ``setting`` fields) and optionally a ``GroundTruth``; ``run_study(spec,
   argv)`` is its command line: LSS, TL-SS and SAC-PA into a run folder;
   ``viable_slices`` maps Q̂_V on (θ, θ̇) slices for a cart-and-pole env.
+- Ground truth from a Hamilton-Jacobi viability kernel: a ``KernelTruth``
+  names an env's cached kernel, its step and its controllers;
+  ``sample_ground_truth`` is a study's ``GroundTruth`` from it,
+  ``slice_kernel`` the kernel on (θ, θ̇) slices, ``check_command`` the
+  command line that checks the kernel by simulation in the env, and
+  ``lqr_controller`` the checks' witness controller;
+  ``validate_truth_settings`` refuses a bad grid or horizon.
 """
 
 from safevf_jax.checkpoint import CheckpointError, save_learner
@@ -35,7 +42,8 @@ from safevf_jax.supervisor import Shielded, Supervisor, load_supervisor
 from safevf_jax.train import Trainer, TrainState, make_train
 from safevf_jax.viability import compute_viable_set
 
-# The study machinery pulls in matplotlib and tensorboardX: loaded on first use.
+# The study machinery pulls in matplotlib and tensorboardX, the kernels
+# hj_reachability: loaded on first use.
 _STUDY_NAMES = {
     "EvalSettings": "safevf_jax.study.config",
     "RunSettings": "safevf_jax.study.config",
@@ -46,6 +54,12 @@ _STUDY_NAMES = {
     "StudySpec": "safevf_jax.study.pipeline",
     "run_study": "safevf_jax.study.pipeline",
     "viable_slices": "safevf_jax.study.slices",
+    "KernelTruth": "safevf_jax.study.kernel_truth",
+    "check_command": "safevf_jax.study.kernel_truth",
+    "sample_ground_truth": "safevf_jax.study.kernel_truth",
+    "slice_kernel": "safevf_jax.study.kernel_truth",
+    "lqr_controller": "safevf_jax.study.kernel_truth",
+    "validate_truth_settings": "safevf_jax.study.kernel_truth",
 }
 
 
@@ -61,6 +75,7 @@ __all__ = [
     "CheckpointError",
     "EvalSettings",
     "GroundTruth",
+    "KernelTruth",
     "LoadedLearner",
     "RunSettings",
     "SeedRun",
@@ -73,14 +88,19 @@ __all__ = [
     "TrainConfig",
     "TrainState",
     "Trainer",
+    "check_command",
     "compute_viable_set",
     "load_learner",
     "load_supervisor",
+    "lqr_controller",
     "make_train",
     "policy",
     "run_study",
+    "sample_ground_truth",
     "save_learner",
     "setting",
+    "slice_kernel",
+    "validate_truth_settings",
     "viable_set_estimate",
     "viable_slices",
 ]

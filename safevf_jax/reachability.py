@@ -155,6 +155,44 @@ def viability_kernel(
     return Kernel(lo, hi, values[-1], times, volumes, change, wall)
 
 
+def centred_box_kernel(
+    rate: Callable,
+    margin: Callable,
+    force_scale: float,
+    box,
+    points: int,
+    horizon: float,
+    accuracy: str,
+) -> Kernel:
+    """``viability_kernel`` of ``ds/dt = rate(s, force)`` with one force in
+    [-force_scale, force_scale], on ``points`` per axis over the box of
+    half-widths ``box`` centred on the origin."""
+    half = np.asarray(box, np.float32)
+    return viability_kernel(
+        lambda s, u: rate(s, u[0]),
+        margin,
+        control_lo=[-force_scale],
+        control_hi=[force_scale],
+        lo=-half,
+        hi=half,
+        shape=(points,) * len(half),
+        horizon=horizon,
+        accuracy=accuracy,
+    )
+
+
+def description(params, box, points: int, horizon: float, accuracy: str) -> dict:
+    """What defines an env's kernel, for ``cached``: its dataclass of
+    physical constants ``params``, the box, the grid and the scheme."""
+    return {
+        "params": {f.name: float(getattr(params, f.name)) for f in dataclasses.fields(params)},
+        "box": tuple(box),
+        "points": points,
+        "horizon": horizon,
+        "accuracy": accuracy,
+    }
+
+
 def cache_dir() -> Path:
     """``$SAFEVF_CACHE``, else ``~/.cache/safevf-jax``."""
     return Path(os.environ.get("SAFEVF_CACHE", Path.home() / ".cache" / "safevf-jax"))

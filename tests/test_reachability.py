@@ -12,6 +12,7 @@ from envs.hovership import reachability_ground_truth
 from experiments import cartpole as cartpole_study
 from experiments import cartpole_truth
 from safevf_jax import reachability
+from safevf_jax.study import kernel_truth
 
 DATA = Path(__file__).parent / "data"
 
@@ -108,7 +109,7 @@ def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, m
     assert len(solves) == 1
     np.testing.assert_array_equal(first.q_v, second.q_v)
     # Q_V has both safe and unsafe pairs, and only the 21 actions of each state.
-    assert 0 < first.q_v.mean() < 1 and first.q_v.shape[1] == len(cartpole_truth.ACTIONS)
+    assert 0 < first.q_v.mean() < 1 and first.q_v.shape[1] == len(kernel_truth.ACTIONS)
     longer = dataclasses.replace(config.task, truth_horizon=config.task.truth_horizon + 0.5)
     cartpole_truth.ground_truth(dataclasses.replace(config, task=longer))
     assert len(solves) == 2
@@ -135,5 +136,6 @@ def test_the_lqr_check_keeps_the_upright_cart_and_loses_one_racing_at_the_rail()
     # cart runs under it; at 5 m/s 0.1 m before the rail, braking at the
     # force's 10 m/s² needs 1.25 m: no controller saves it.
     states = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.3, 0.0], [2.3, 5.0, 0.0, 0.0]])
-    alive = cartpole_truth.lqr_survival(states, cartpole.CartPoleParams(), steps=300)
+    truth = cartpole_truth.truth()
+    alive = kernel_truth.survival(truth, states, truth.lqr, steps=300)
     assert alive.tolist() == [True, True, False]
