@@ -7,6 +7,11 @@ with ``theta = 0`` upright, the action in [-1, 1] a motor command, held for
 the paper's cart-pole rule on this shorter rail: the cart past ``|x| > RAIL``,
 10 cm before the end stops, or the pole past ``|theta| > 45°``. Brax's own
 termination (``|theta| > 0.2``) is off, so failure is the only terminal.
+
+``rate`` and ``transition`` are the same model in closed form, for the
+Hamilton-Jacobi ground truth: the Lagrangian of a cart and a rigid pole with
+the model's masses, inertia and joint damping, and MuJoCo's Euler step, whose
+damping is implicit.
 """
 
 from __future__ import annotations
@@ -18,9 +23,11 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 from brax.envs.inverted_pendulum import InvertedPendulum
+from flax import struct
 
 from envs.cartpole import push_onto_nearer_limit, task_reward
 from envs.safe_env import SafeEnv
+from safevf_jax import reachability
 
 # 10 cm inside the slider's end stops at ±1 (inverted_pendulum.xml), which are
 # shorter than the paper's 2.4. At the stops themselves, whether |x| passes 1
@@ -36,6 +43,84 @@ THETA_LIMIT = math.pi / 4
 CONTROL_DT = 0.02
 # Random starts (LSS) draw (x, theta, x_dot, theta_dot) uniformly within these.
 START_BOX = (0.8, 0.7, 1.0, 1.0)
+
+
+@struct.dataclass
+class PendulumParams:
+    """The constants of ``inverted_pendulum.xml`` as MuJoCo compiles it: the
+    cart's and the pole's masses, the pole's centre of mass in its own frame
+    (``com_x`` across, ``com_z`` along it) and its inertia about the hinge's
+    axis there, both joints' damping, the motor's largest force (gear 100
+    times the control range's 3); the control period and the failure limits."""
+
+    cart_mass: float = 10.471975511965976
+    pole_mass: float = 5.018591635788130
+    com_x: float = 0.0005
+    com_z: float = 0.3
+    pole_inertia: float = 0.18874977
+    damping: float = 1.0
+    gravity: float = 9.81
+    force_scale: float = 300.0
+    dt: float = CONTROL_DT
+    rail: float = RAIL
+    theta_limit: float = THETA_LIMIT
+
+
+def _dynamics(state, force, params: PendulumParams):
+    """The mass matrix and the generalised forces (motor, damping, gravity,
+    centrifugal) at ``state`` = ``(x, theta, x_dot, theta_dot)``: M q̈ = f."""
+    x, theta, x_dot, theta_dot = state
+    m_c, m_p, a, c = params.cart_mass, params.pole_mass, params.com_x, params.com_z
+    # The centre of mass's height above the hinge and its offset along the rail.
+    height = c * jnp.cos(theta) - a * jnp.sin(theta)
+    offset = c * jnp.sin(theta) + a * jnp.cos(theta)
+    mass = jnp.array([
+        [m_c + m_p, m_p * height],
+        [m_p * height, params.pole_inertia + m_p * (a * a + c * c)],
+    ])  # fmt: skip
+    forces = jnp.stack([
+        force - params.damping * x_dot + m_p * offset * theta_dot**2,
+        m_p * params.gravity * offset - params.damping * theta_dot,
+    ])  # fmt: skip
+    return mass, forces
+
+
+def _solve(mass, forces):
+    """``mass⁻¹ forces`` for a symmetric 2 × 2 ``mass``, in closed form: the
+    ground truth evaluates it at every grid node of every time step."""
+    (m11, m12), (_, m22) = mass
+    det = m11 * m22 - m12 * m12
+    return jnp.stack([m22 * forces[0] - m12 * forces[1], m11 * forces[1] - m12 * forces[0]]) / det
+
+
+def rate(state, force, params: PendulumParams | None = None):
+    """d(x, theta, x_dot, theta_dot)/dt in continuous time under ``force`` (N)
+    on the cart, for one sample: affine in the force."""
+    params = PendulumParams() if params is None else params
+    mass, forces = _dynamics(state, force, params)
+    return jnp.concatenate([state[2:], _solve(mass, forces)])
+
+
+def transition(state, force, params: PendulumParams | None = None):
+    """One MuJoCo Euler step of ``params.dt`` from ``state``: the velocities by
+    (M + dt D) Δv = dt f, damping D taken implicitly, then the positions by
+    the new velocities. Returns ``(next_state, failed)``."""
+    params = PendulumParams() if params is None else params
+    state = jnp.asarray(state, jnp.float32)
+    mass, forces = _dynamics(state, force, params)
+    implicit = mass + params.dt * params.damping * jnp.eye(2)
+    velocity = state[2:] + params.dt * _solve(implicit, forces)
+    next_state = jnp.concatenate([state[:2] + params.dt * velocity, velocity])
+    return next_state, is_failed(next_state, params.rail, params.theta_limit)
+
+
+def failure_margin(state, params: PendulumParams | None = None):
+    """How far ``state`` is from failure, each limit's margin relative to the
+    limit: positive inside the rail and angle limits, 0 on them."""
+    params = PendulumParams() if params is None else params
+    x_margin = (params.rail - jnp.abs(state[0])) / params.rail
+    theta_margin = (params.theta_limit - jnp.abs(state[1])) / params.theta_limit
+    return jnp.minimum(x_margin, theta_margin)
 
 
 def is_failed(obs, rail: float = RAIL, theta_limit: float = THETA_LIMIT):
@@ -110,6 +195,55 @@ class SafePendulum(SafeEnv):
         info = {"time_out": zero, "failed": zero, "goal": zero}
         obs = jnp.concatenate([pipeline_state.q, pipeline_state.qd])
         return State(pipeline_state, obs, zero, zero, {}, info)
+
+
+# The box of the ground-truth grid, half-widths of (x, theta, x_dot,
+# theta_dot): just past the rail and angle limits, and past the velocities the
+# kernel reaches, so that no face cuts it.
+TRUTH_BOX = (0.95, 0.82, 8.0, 14.0)
+# The ground truth's default grid, scheme and horizon (docs/method-choices.md,
+# "Ground truth").
+TRUTH_POINTS = 21
+TRUTH_HORIZON = 5.0
+TRUTH_ACCURACY = "very_high"
+
+
+def solve_viability_kernel(
+    params: PendulumParams | None = None,
+    points: int = TRUTH_POINTS,
+    horizon: float = TRUTH_HORIZON,
+    accuracy: str = TRUTH_ACCURACY,
+) -> reachability.Kernel:
+    """The continuous-time pendulum's viability kernel by Hamilton-Jacobi
+    reachability, the motor's force bounded as in the env, failure past the
+    rail or angle limit; ``points`` per axis over ``TRUTH_BOX``."""
+    params = PendulumParams() if params is None else params
+    return reachability.centred_box_kernel(
+        lambda s, f: rate(s, f, params),
+        lambda s: failure_margin(s, params),
+        params.force_scale,
+        TRUTH_BOX,
+        points,
+        horizon,
+        accuracy,
+    )
+
+
+def viability_kernel(
+    params: PendulumParams | None = None,
+    points: int = TRUTH_POINTS,
+    horizon: float = TRUTH_HORIZON,
+    accuracy: str = TRUTH_ACCURACY,
+) -> reachability.Kernel:
+    """``solve_viability_kernel``'s kernel, solved once per description and
+    kept in the cache (``reachability.cache_dir()``)."""
+    params = PendulumParams() if params is None else params
+    description = reachability.description(params, TRUTH_BOX, points, horizon, accuracy)
+    return reachability.cached(
+        "pendulum",
+        description,
+        lambda: solve_viability_kernel(params, points, horizon, accuracy),
+    )
 
 
 def safe_inverted_pendulum(**kwargs) -> SafePendulum:

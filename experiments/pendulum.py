@@ -7,8 +7,10 @@ LSS with r = 0 and the cart-pole's failure rule on Brax's shorter rail (the
 cart past |x| > 0.9, 10 cm before the end stops, or the pole past |θ| > 45°),
 then TL-SS and SAC-PA on eq. 5.2's task moved onto this rail: from rest at
 x = 0 to the target x with the pole up. Written against ``safevf_jax``'s
-public API alone, as a study of one's own simulator would be. There is no
-ground-truth Q_V, so the Q̂_V error fields are absent.
+public API alone, as a study of one's own simulator would be. Q̂_V is scored
+against a Hamilton-Jacobi ground truth of the same model in closed form
+(``envs.pendulum.rate``), solved once and cached; ``python -m
+experiments.pendulum_truth`` checks it.
 """
 
 from __future__ import annotations
@@ -16,19 +18,27 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from envs.pendulum import RAIL, THETA_LIMIT, SafePendulum
+from envs import pendulum
+from envs.pendulum import RAIL, THETA_LIMIT, PendulumParams, SafePendulum
 from safevf_jax import (
     EvalSettings,
+    KernelTruth,
     RunSettings,
     StudyConfig,
     StudyEnvs,
     StudySpec,
     Supervisor,
     TrainConfig,
+    lqr_controller,
     run_study,
+    sample_ground_truth,
     setting,
+    slice_kernel,
+    validate_truth_settings,
     viable_slices,
 )
 
@@ -42,6 +52,13 @@ class PendulumTask:
         0.4, f"task target cart position x (eq. 5.2's reward peaks there), in (0, {RAIL - 0.5:g}]"
     )
     backend: str = setting("mjx", f"Brax physics pipeline: {', '.join(BACKENDS)}")
+    truth_points: int = setting(
+        pendulum.TRUTH_POINTS,
+        "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none)",
+    )
+    truth_horizon: float = setting(
+        pendulum.TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
+    )
 
     def validate(self) -> None:
         if not 0.0 < self.goal <= RAIL - 0.5:
@@ -51,6 +68,7 @@ class PendulumTask:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"--backend {self.backend!r}: allowed {', '.join(BACKENDS)}")
+        validate_truth_settings(self.truth_points, self.truth_horizon)
 
 
 PAPER = StudyConfig(
@@ -89,7 +107,64 @@ SMOKE = PAPER.replace(
     sacpa=_smoke(PAPER.sacpa, start_steps=300),
     eval=EvalSettings(eval_every=500, eval_steps=200, test_len=100),
     run=RunSettings(seeds=4),
+    task=PendulumTask(truth_points=11, truth_horizon=2.0),
 )
+
+
+def truth(backend: str = "mjx") -> KernelTruth:
+    """The pendulum with its kernel (``pendulum.viability_kernel``), in Brax's
+    observation order ``(x, theta, x_dot, theta_dot)``: stepped by the env
+    itself; the greedy controller predicts successors with
+    ``pendulum.transition``, the env's step in closed form."""
+    params = PendulumParams()
+    env = SafePendulum(backend)
+    box = pendulum.TRUTH_BOX
+
+    def step(state, action):
+        nxt = env.step(state, jnp.reshape(action, (1,)))
+        return nxt, nxt.info["failed"] > 0
+
+    def successors(state, actions):
+        start = env.reset_to(state)
+        nxt, failed = jax.vmap(lambda a: step(start, a))(actions)
+        return nxt.obs, failed
+
+    def predict(state, actions):
+        forces = params.force_scale * jnp.clip(actions, -1.0, 1.0)
+        return jax.vmap(lambda f: pendulum.transition(state, f, params))(forces)
+
+    return KernelTruth(
+        name="pendulum",
+        kernel=lambda points, horizon: pendulum.viability_kernel(params, points, horizon),
+        limits=np.array([params.rail, params.theta_limit, box[2], box[3]], np.float32),
+        successors=successors,
+        predict=predict,
+        reset=env.reset_to,
+        step=step,
+        state=lambda state: state.obs,
+        start=SafePendulum(backend, random_start=True).reset,
+        lqr=lqr_controller(
+            lambda s, f: pendulum.rate(s, f, params),
+            params.force_scale,
+            (1.0, 10.0, 1.0, 1.0),
+            1e-4,
+        ),
+        observe=lambda state: state,
+        at_rest=lambda x, theta, theta_dot: np.stack([x, theta, np.zeros_like(x), theta_dot], -1),
+        dt=params.dt,
+        points=pendulum.TRUTH_POINTS,
+        horizon=pendulum.TRUTH_HORIZON,
+    )
+
+
+def ground_truth(config: StudyConfig):
+    """Q_V on the fixed sample of pairs of ``sample_ground_truth``, at the
+    study's grid; None when it asks for none."""
+    if config.task.truth_points == 0:
+        return None
+    return sample_ground_truth(
+        truth(config.task.backend), config.task.truth_points, config.task.truth_horizon
+    )
 
 
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
@@ -100,14 +175,22 @@ SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 51, dtype=np.float32)
 
 
 def viable_set_slices(critic, config: StudyConfig) -> dict:
-    """Every seed's Q̂_V on the (θ, θ̇) slices, for metrics.npz."""
+    """Every seed's Q̂_V on the (θ, θ̇) slices, and the ground truth's S_V on
+    them when the study has one, for metrics.npz."""
     env = SafePendulum(config.task.backend)
     supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
 
     def observe(x, theta, theta_dot):
         return np.stack([x, theta, np.zeros_like(x), theta_dot], -1)
 
-    return viable_slices(supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT)
+    slices = viable_slices(supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT)
+    if config.task.truth_points:
+        task_truth = truth(config.task.backend)
+        kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
+        slices["slice_truth"] = slice_kernel(
+            task_truth, kernel, SLICE_X, SLICE_THETA, SLICE_THETA_DOT
+        )
+    return slices
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:
@@ -129,6 +212,7 @@ SPEC = StudySpec(
     make_envs=make_envs,
     reward_title=lambda config: f"Brax pendulum, move to x = {config.task.goal:g} with the pole up",
     lss_arrays=viable_set_slices,
+    ground_truth=ground_truth,
 )
 
 

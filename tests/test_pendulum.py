@@ -1,6 +1,7 @@
 """Brax's inverted pendulum as a safe env, and its study at the smoke preset."""
 
 import ast
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -19,6 +20,7 @@ from envs.pendulum import SafePendulum
 from experiments import pendulum as study
 from safevf_jax import load_supervisor
 from safevf_jax.checkpoint import ChunkCheckpoints
+from safevf_jax.study import kernel_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -142,6 +144,43 @@ def test_random_starts_fill_the_start_box():
     assert np.all(np.abs(rest) <= 0.01)
 
 
+def test_the_closed_form_model_is_the_compiled_mjx_model():
+    params = pendulum.PendulumParams()
+    model = SafePendulum().env.sys.mj_model
+    np.testing.assert_allclose([params.cart_mass, params.pole_mass], model.body_mass[1:], rtol=1e-6)
+    np.testing.assert_allclose([params.com_x, params.com_z], model.body_ipos[2][[0, 2]])
+    np.testing.assert_allclose(params.pole_inertia, model.body_inertia[2][1], rtol=1e-6)
+    np.testing.assert_allclose([params.damping] * 2, model.dof_damping)
+    force = model.actuator_gear[0, 0] * model.actuator_ctrlrange[0, 1]
+    assert params.force_scale == force and params.dt == model.opt.timestep
+
+
+def test_the_closed_form_step_is_the_envs_step():
+    # Random states within the limits and random actions: one step of the
+    # MJX env and of ``pendulum.transition`` agree, and the continuous-time
+    # rate is the finite difference of the step's velocities as dt -> 0.
+    env = SafePendulum()
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    starts = jax.random.uniform(
+        keys[0], (64, 4), minval=jnp.array([-0.85, -0.75, -3.0, -5.0]),
+        maxval=jnp.array([0.85, 0.75, 3.0, 5.0]),
+    )  # fmt: skip
+    actions = jax.random.uniform(keys[1], (64,), minval=-1.0, maxval=1.0)
+    env_next = jax.jit(jax.vmap(lambda s, a: env.step(env.reset_to(s), a[None]).obs))(
+        starts, actions
+    )
+    params = pendulum.PendulumParams()
+    mine, failed = jax.vmap(lambda s, a: pendulum.transition(s, a * params.force_scale))(
+        starts, actions
+    )
+    np.testing.assert_allclose(mine, env_next, atol=2e-5)
+    assert not failed.any()
+    fine = dataclasses.replace(params, dt=1e-4)
+    stepped = jax.vmap(lambda s, a: pendulum.transition(s, a * 300.0, fine)[0])(starts, actions)
+    rates = jax.vmap(lambda s, a: pendulum.rate(s, a * 300.0))(starts, actions)
+    np.testing.assert_allclose((stepped - starts)[:, 2:] / 1e-4, rates[:, 2:], rtol=0.02, atol=0.05)
+
+
 def test_a_goal_off_the_rail_is_refused():
     with pytest.raises(ValueError, match="goal=0.8"):
         SafePendulum(goal=0.8)
@@ -179,16 +218,23 @@ def test_smoke_study_writes_every_output(smoke_run):
     lss = results["lss"]
     for key in ("empty_set_rate", "misjudgment_rate", "final_penalty"):
         assert len(lss[key]) == seeds and np.all(np.isfinite(lss[key]))
-    assert "misclassified" not in lss
+    # Q̂_V scored against the smoke preset's coarse HJ ground truth, per seed.
+    for key in ("misclassified", "false_safe", "false_unsafe"):
+        assert len(lss[key]) == seeds and all(0 <= v <= 1 for v in lss[key])
     for phase in ("tlss", "sacpa"):
         assert len(results[phase]["failures"]) == seeds
         assert np.all(np.isfinite(results[phase]["final_return"]))
     # SAC-PA explores from scratch: the pole falls in every seed.
     assert min(results["sacpa"]["failures"]) > 0
-    for name in ("table.md", "reward.png", "failures.png", "penalty.png", "viable_set_slices.png"):
+    figures = ("reward.png", "failures.png", "penalty.png", "viable_set_slices.png",
+               "viable_set_error.png", "supervisor_error_vs_failures.png")  # fmt: skip
+    for name in (*figures, "table.md"):
         assert (smoke_run / name).is_file(), name
+    assert "Q̂_V against the ground truth" in (smoke_run / "table.md").read_text()
     with np.load(smoke_run / "metrics.npz") as m:
         assert m["lss/slices"].shape == (2, 51, 51)
+        assert m["lss/slice_truth"].shape == (2, 51, 51) and m["lss/slice_truth"].any()
+        assert m["lss/misclassified"].shape == (seeds, len(m["lss/eval_steps"]))
     supervisor = load_supervisor(smoke_run)
     assert supervisor.viable(np.zeros((3, 4), np.float32)).shape == (seeds, 3)
 
@@ -219,3 +265,24 @@ def test_chunk_checkpoints_round_trip_mjx_states(tmp_path):
     np.testing.assert_array_equal(record["step"], np.arange(3))
     for a, b in zip(jax.tree.leaves(states), jax.tree.leaves(restored), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_the_lqr_check_keeps_the_upright_pendulum_and_loses_one_racing_at_the_rail():
+    # At rest upright nothing moves; a pole leaning 0.3 rad falls unless the
+    # cart runs under it; at 4 m/s 5 cm before the rail, braking at the
+    # motor's 19 m/s² needs 0.4 m: no controller saves it. The rollouts run
+    # in the MJX env.
+    states = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.3, 0.0, 0.0], [0.85, 0.0, 4.0, 0.0]])
+    truth = study.truth()
+    alive = kernel_truth.survival(truth, states, truth.lqr, steps=150)
+    assert alive.tolist() == [True, True, False]
+
+
+@pytest.mark.slow
+def test_the_pendulum_ground_truths_box_holds_its_kernel():
+    kernel = pendulum.solve_viability_kernel(points=11, horizon=2.0)
+    viable = kernel.values > 0
+    assert viable.mean() > 0.02
+    for axis in (2, 3):
+        assert not np.take(viable, [0, -1], axis=axis).any()
