@@ -54,7 +54,8 @@ class PendulumTask:
     backend: str = setting("mjx", f"Brax physics pipeline: {', '.join(BACKENDS)}")
     truth_points: int = setting(
         pendulum.TRUTH_POINTS,
-        "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none)",
+        "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none; with "
+        "the mjx backend only, whose model it solves)",
     )
     truth_horizon: float = setting(
         pendulum.TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
@@ -111,13 +112,13 @@ SMOKE = PAPER.replace(
 )
 
 
-def truth(backend: str = "mjx") -> KernelTruth:
-    """The pendulum with its kernel (``pendulum.viability_kernel``), in Brax's
-    observation order ``(x, theta, x_dot, theta_dot)``: stepped by the env
-    itself; the greedy controller predicts successors with
+def truth() -> KernelTruth:
+    """The MJX pendulum with its kernel (``pendulum.viability_kernel``), in
+    Brax's observation order ``(x, theta, x_dot, theta_dot)``: stepped by the
+    env itself; the greedy controller predicts successors with
     ``pendulum.transition``, the env's step in closed form."""
     params = PendulumParams()
-    env = SafePendulum(backend)
+    env = SafePendulum("mjx")
     box = pendulum.TRUTH_BOX
 
     def step(state, action):
@@ -142,7 +143,7 @@ def truth(backend: str = "mjx") -> KernelTruth:
         reset=env.reset_to,
         step=step,
         state=lambda state: state.obs,
-        start=SafePendulum(backend, random_start=True).reset,
+        start=SafePendulum("mjx", random_start=True).reset,
         lqr=lqr_controller(
             lambda s, f: pendulum.rate(s, f, params),
             params.force_scale,
@@ -157,14 +158,18 @@ def truth(backend: str = "mjx") -> KernelTruth:
     )
 
 
+def has_truth(config: StudyConfig) -> bool:
+    """Whether the study scores Q̂_V: the kernel is of the MJX model, whose
+    closed form the other pipelines' physics is not."""
+    return config.task.truth_points > 0 and config.task.backend == "mjx"
+
+
 def ground_truth(config: StudyConfig):
     """Q_V on the fixed sample of pairs of ``sample_ground_truth``, at the
-    study's grid; None when it asks for none."""
-    if config.task.truth_points == 0:
+    study's grid; None without a ground truth (``has_truth``)."""
+    if not has_truth(config):
         return None
-    return sample_ground_truth(
-        truth(config.task.backend), config.task.truth_points, config.task.truth_horizon
-    )
+    return sample_ground_truth(truth(), config.task.truth_points, config.task.truth_horizon)
 
 
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
@@ -184,8 +189,8 @@ def viable_set_slices(critic, config: StudyConfig) -> dict:
         return np.stack([x, theta, np.zeros_like(x), theta_dot], -1)
 
     slices = viable_slices(supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT)
-    if config.task.truth_points:
-        task_truth = truth(config.task.backend)
+    if has_truth(config):
+        task_truth = truth()
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
         slices["slice_truth"] = slice_kernel(
             task_truth, kernel, SLICE_X, SLICE_THETA, SLICE_THETA_DOT

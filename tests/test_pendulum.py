@@ -181,6 +181,16 @@ def test_the_closed_form_step_is_the_envs_step():
     np.testing.assert_allclose((stepped - starts)[:, 2:] / 1e-4, rates[:, 2:], rtol=0.02, atol=0.05)
 
 
+def test_the_ground_truth_is_the_mjx_models_only():
+    # The kernel solves the MJX model's closed form: another pipeline's
+    # physics gets no Q̂_V scores rather than scores against another model.
+    for backend in ("spring", "positional", "generalized"):
+        task = dataclasses.replace(study.SMOKE.task, backend=backend)
+        assert study.ground_truth(study.SMOKE.replace(task=task)) is None
+    none = dataclasses.replace(study.SMOKE.task, truth_points=0)
+    assert study.ground_truth(study.SMOKE.replace(task=none)) is None
+
+
 def test_a_goal_off_the_rail_is_refused():
     with pytest.raises(ValueError, match="goal=0.8"):
         SafePendulum(goal=0.8)
