@@ -117,7 +117,7 @@ def uniform_rounds(truth: KernelTruth, kernel: Kernel, rng, n: int, where: str):
     for _ in range(100):
         draws = rng.uniform(-half, half, (100_000, len(half))).astype(np.float32)
         yield draws, np.asarray(kernel.value(jnp.asarray(draws)))
-    raise ValueError(f"fewer than {n} of 10,000,000 uniform states lie {where}: "
+    raise ValueError(f"fewer than {n} of 10,000,000 uniform {truth.name} states lie {where}: "
                      f"is the grid ({kernel.shape}) too coarse?")  # fmt: skip
 
 
