@@ -38,7 +38,10 @@ from safevf_jax.study.cli import positive_int
 # vibly is not a dependency: the transition map takes 5.5-10 s and the fixed point 0.7 s.
 VIBLY_MAP_S = (5.5, 10.0)
 VIBLY_FIXED_POINT_S = 0.7
-SECTIONS = ("sgemm", "viability", "env", "pendulum", "update", "gemm", "compile", "memory", "truth")
+SECTIONS = (
+    "sgemm", "viability", "env", "pendulum", "update", "ensemble", "gemm", "compile", "memory",
+    "truth",
+)  # fmt: skip
 PENDULUM_BACKENDS = ("mjx", "generalized", "positional", "spring")
 # A hidden 256x256 layer's three matmuls in one SAC step, per (seed, twin):
 # (lhs shape, rhs shape, lhs contracting dim, rhs contracting dim).
@@ -232,6 +235,30 @@ def bench_update(
     return out
 
 
+def bench_ensemble(
+    repeats: int,
+    members=(2, 5, 10),
+    explorations=("none", "disagreement"),
+    n_seeds: int = 10,
+    n_steps: int = 50,
+):
+    """Seed-updates/s of LSS's gradient step with E critics per seed, and each
+    E's cost against the twin pair's, measured in this one run."""
+    out = {}
+    for form in explorations:
+        per = {}
+        for e in members:
+            cfg = TrainConfig(critic_ensemble=e, exploration=form)
+            run, learners, keys = make_update_bench(cfg, n_seeds, n_steps)
+            t = timed(lambda run=run, learners=learners, keys=keys: run(learners, keys), repeats)
+            per[str(e)] = {"seconds": t, "updates_per_s": n_seeds * n_steps / t["median"]}
+        twins = per[str(members[0])]["updates_per_s"]
+        for v in per.values():
+            v["cost_vs_first"] = twins / v["updates_per_s"]
+        out[form] = per
+    return {"seeds": n_seeds, "by_exploration": out}
+
+
 def bench_gemm(repeats: int, n_seeds: int = 50):
     """The hidden layer's three matmuls alone, batched over ``n_seeds`` seeds
     and the twin critics as in the update (sharded as its seeds are), and the
@@ -380,6 +407,8 @@ def main(argv=None) -> int:
     if "update" in args.only:
         with jax.profiler.trace(str(args.trace)) if args.trace else contextlib.nullcontext():
             res["update"] = bench_update(args.repeats, tuple(args.seeds))
+    if "ensemble" in args.only:
+        res["ensemble"] = bench_ensemble(args.repeats)
     if "gemm" in args.only:
         res["gemm"] = bench_gemm(args.repeats)
     if "compile" in args.only:

@@ -57,6 +57,16 @@ def report(res: dict) -> str:
                     f"  per-seed cost at 50 / at 10 seeds: "
                     f"{per['50']['ms_per_seed_update'] / per['10']['ms_per_seed_update']:.2f}"
                 )
+    if "ensemble" in res:
+        ens = res["ensemble"]
+        for form, per in ens["by_exploration"].items():
+            first = next(iter(per))
+            lines.append(f"LSS update, {ens['seeds']} seeds, exploration {form}, E critics:")
+            for e, v in per.items():
+                lines.append(
+                    f"  E = {int(e):2d}: {v['updates_per_s']:9,.0f} seed-updates/s, "
+                    f"{v['cost_vs_first']:5.2f}x the cost at E = {first}"
+                )
     if "gemm" in res:
         peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
         lines.append("a 256x256 layer's matmuls, 50 seeds x 2 twins of [100, 256]:")

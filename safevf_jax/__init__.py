@@ -5,6 +5,9 @@ The public API:
 - ``TrainConfig``, ``make_train(cfg, env)``: one SAC run with an auto-tuned
   failure penalty, as pure functions of one seed (LSS, TL-SS and SAC-PA are
   this one loop with options).
+- An ensemble of critics and LSS's active exploration on Q̂_V are
+  ``TrainConfig`` options: ``critic_ensemble``, ``critic_quantile`` (the
+  members' Q that Q̂_V reads) and ``exploration`` (``safevf_jax.exploration``).
 - ``SeedRunner(n_seeds)``: every seed at once, vmapped, sharded over the
   devices, jitted, in chunks with a progress bar, checkpoints and an
   ``on_chunk`` hook; ``SeedRun`` is what its ``train`` returns.

@@ -15,7 +15,7 @@ import math
 import jax.numpy as jnp
 from flax import struct
 
-from safevf_jax import penalty
+from safevf_jax import exploration, penalty
 
 
 def field(default, doc: str):
@@ -77,7 +77,21 @@ class TrainConfig:
     viable_start: bool = field(
         False, "start episodes at a random state the supervisor calls viable"
     )
-    viable_start_tries: int = field(16, "candidate starts screened per update period")
+    viable_start_tries: int = field(
+        16, "candidate starts screened per update period (viable_start, uncertain_starts)"
+    )
+    critic_ensemble: int = field(2, "critics per seed: 2 is SAC's twin pair, more an ensemble")
+    critic_quantile: float = field(
+        0.0, "quantile of the critics' Q that the backup, the actor and Q̂_V use (0: minimum)"
+    )
+    exploration: str = field(
+        "none", "active exploration: none, disagreement, boundary or uncertain_starts"
+    )
+    exploration_bonus: float = field(1.0, "β, the weight of the disagreement or boundary bonus")
+    boundary_scale: float = field(1.0, "τ, the Q scale of the boundary bonus's vote σ(Q/τ)")
+    uncertain_start_share: float = field(
+        0.5, "share of episodes uncertain_starts starts at a disputed candidate"
+    )
     action_grid_size: int = field(161, "grid points per action dimension for Q̂_V queries")
     compute_dtype: str = field("float32", "matmul dtype: float32 or bfloat16")
 
@@ -137,12 +151,14 @@ class TrainConfig:
             "max_ep_len",
             "action_grid_size",
             "filter_samples",
+            "viable_start_tries",
+            "critic_ensemble",
         )
         for name in positive:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r}: must be a positive integer")
-        for name in SWEEPABLE:
+        for name in (*SWEEPABLE, "critic_quantile", "exploration_bonus", "boundary_scale"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value):
                 raise ValueError(f"{name}={value!r}: must be a finite number")
@@ -189,6 +205,28 @@ class TrainConfig:
             raise ValueError(
                 f"penalty_criterion={self.penalty_criterion!r}: allowed "
                 f"{', '.join(penalty.CRITERIA)}"
+            )
+        if self.critic_ensemble < 2:
+            raise ValueError(
+                f"critic_ensemble={self.critic_ensemble}: must be >= 2 (the twin pair or more)"
+            )
+        if not 0 <= self.critic_quantile < 1:
+            raise ValueError(f"critic_quantile={self.critic_quantile!r}: must be in [0, 1)")
+        if self.exploration not in exploration.EXPLORATIONS:
+            raise ValueError(
+                f"exploration={self.exploration!r}: allowed {', '.join(exploration.EXPLORATIONS)}"
+            )
+        if self.exploration_bonus < 0:
+            raise ValueError(f"exploration_bonus={self.exploration_bonus!r}: must be >= 0")
+        if self.boundary_scale <= 0:
+            raise ValueError(f"boundary_scale={self.boundary_scale!r}: must be > 0")
+        share = self.uncertain_start_share
+        if not isinstance(share, int | float) or not 0 <= share <= 1:
+            raise ValueError(f"uncertain_start_share={share!r}: must be in [0, 1]")
+        if self.exploration == "uncertain_starts" and self.viable_start:
+            raise ValueError(
+                "exploration='uncertain_starts' and viable_start both choose the starts; "
+                "allowed one of them"
             )
         if self.compute_dtype not in ("float32", "bfloat16"):
             raise ValueError(f"compute_dtype={self.compute_dtype!r}: allowed float32, bfloat16")

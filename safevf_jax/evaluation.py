@@ -14,9 +14,12 @@ from safevf_jax import networks, safety_filter
 from safevf_jax.trees import where_tree
 
 
-def viable_set_estimate(critic, obs_grid, action_grid, compute_dtype=jnp.float32):
-    """Q̂_V = {(s, a): min(Q1, Q2)(s, a) > 0} on a grid: bool [n_s, n_a]."""
-    return safety_filter.safe_masks(critic, obs_grid, action_grid, compute_dtype)
+def viable_set_estimate(
+    critic, obs_grid, action_grid, compute_dtype=jnp.float32, quantile: float = 0.0
+):
+    """Q̂_V = {(s, a): min(Q1, Q2)(s, a) > 0} on a grid: bool [n_s, n_a]
+    (an ensemble's members reduced by ``quantile``, as in ``safety_filter``)."""
+    return safety_filter.safe_masks(critic, obs_grid, action_grid, compute_dtype, quantile)
 
 
 # The names of ``viable_set_errors``' figures, in order.
@@ -59,7 +62,7 @@ class Episode(NamedTuple):
 
 
 def empty_set_and_misjudgment(
-    key, critic, env, action_grid, n_steps: int, compute_dtype=jnp.float32
+    key, critic, env, action_grid, n_steps: int, compute_dtype=jnp.float32, quantile: float = 0.0
 ) -> SupervisorRates:
     """The paper's empty-set and misjudgment rates for one supervisor.
 
@@ -72,7 +75,7 @@ def empty_set_and_misjudgment(
     def step(carry, key):
         state = carry
         k_pick, k_reset = jax.random.split(key)
-        safe = safety_filter.safe_mask(critic, state.obs, action_grid, compute_dtype)
+        safe = safety_filter.safe_mask(critic, state.obs, action_grid, compute_dtype, quantile)
         empty = ~safe.any()
         pick = jax.random.categorical(k_pick, jnp.where(safe, 0.0, -jnp.inf))
         nxt = env.step(state, action_grid[jnp.where(empty, 0, pick)])

@@ -1,8 +1,9 @@
 """The SAC networks as pure functions over parameter pytrees.
 
-An MLP's parameters are a list of ``{"w", "b"}`` layers. The twin critics are
-one MLP whose parameters carry a leading axis of 2, so both run as one batched
-matmul, and under a vmap over seeds as one matmul for all seeds and twins.
+An MLP's parameters are a list of ``{"w", "b"}`` layers. The critics (SAC's
+twin pair, or an ensemble of E members) are one MLP whose parameters carry a
+leading axis of E, so all run as one batched matmul, and under a vmap over
+seeds as one matmul for all seeds and members.
 """
 
 from __future__ import annotations
@@ -10,8 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-# An MLP's parameters: one {"w", "b"} dict per layer (the twin critics' with a
-# leading axis of 2).
+# An MLP's parameters: one {"w", "b"} dict per layer (the critics' with a
+# leading axis of E, the members).
 MLPParams = list[dict[str, jax.Array]]
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -56,11 +57,16 @@ def actor_init(key, obs_size, action_size, hidden):
     return mlp_init(key, (obs_size, *hidden, 2 * action_size))
 
 
-def critic_init(key, obs_size, action_size, hidden):
-    """Twin critics, stacked on a leading axis of 2."""
+def critic_init(key, obs_size, action_size, hidden, members: int = 2):
+    """``members`` critics (2: SAC's twins), stacked on a leading axis."""
     return jax.vmap(lambda k: mlp_init(k, (obs_size + action_size, *hidden, 1)))(
-        jax.random.split(key, 2)
+        jax.random.split(key, members)
     )
+
+
+def critic_members(params) -> int:
+    """How many critics ``critic_init`` stacked in ``params`` (its leading axis)."""
+    return int(params[0]["b"].shape[-2])
 
 
 def actor_dist(params, obs, compute_dtype=jnp.float32):
@@ -97,6 +103,19 @@ def actor_deterministic(params, obs, compute_dtype=jnp.float32):
 
 
 def critic_apply(params, obs, action, compute_dtype=jnp.float32):
-    """Both twins' Q values: [2, ...]."""
+    """Every member's Q value: [E, ...]."""
     x = jnp.concatenate([obs, action], axis=-1)
     return jax.vmap(lambda p: mlp_apply(p, x, compute_dtype)[..., 0])(params)
+
+
+def reduce_members(q, quantile: float = 0.0):
+    """The members' Q values [E, ...] as one: their minimum at ``quantile`` 0
+    (SAC's twin rule, and Q̂_V's), else that quantile of them. The minimum is
+    taken as such, not as a 0-quantile, so that the twin rule stays bit for
+    bit what it was."""
+    return q.min(0) if quantile == 0.0 else jnp.quantile(q, quantile, axis=0)
+
+
+def critic_value(params, obs, action, compute_dtype=jnp.float32, quantile: float = 0.0):
+    """The critics' one Q value, ``reduce_members`` of ``critic_apply``: [...]."""
+    return reduce_members(critic_apply(params, obs, action, compute_dtype), quantile)

@@ -2,7 +2,10 @@
 
 The critic regresses onto R + γ(1 - terminal)(min Q_targ(s', ã') - α log π(ã'|s'))
 with R = r - p·failed; p is the penalty's current value, applied when the row
-is sampled, so every row sees the latest p.
+is sampled, so every row sees the latest p. With an ensemble of critics, each
+member regresses onto the same target, and "min" is ``cfg.critic_quantile``'s
+reduction of the members (``networks.reduce_members``). The actor maximises
+that Q, less α log π, plus the exploration bonus of ``cfg.exploration``.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from safevf_jax import networks, penalty
+from safevf_jax import exploration, networks, penalty
 from safevf_jax.buffer import Transition
 from safevf_jax.config import HParams, TrainConfig
 
@@ -46,7 +49,7 @@ class Learner:
 def learner_init(key, obs_size, action_size, cfg: TrainConfig, hp: HParams) -> Learner:
     k_actor, k_critic = jax.random.split(key)
     actor = networks.actor_init(k_actor, obs_size, action_size, cfg.hidden)
-    critic = networks.critic_init(k_critic, obs_size, action_size, cfg.hidden)
+    critic = networks.critic_init(k_critic, obs_size, action_size, cfg.hidden, cfg.critic_ensemble)
     log_alpha = jnp.log(hp.alpha)
     return Learner(
         actor=actor,
@@ -72,21 +75,27 @@ def gradient_update(loss_fn, params, opt_state, lr, *args):
 
 
 def make_losses(cfg: TrainConfig):
-    dtype = cfg.dtype
+    dtype, quantile = cfg.dtype, cfg.critic_quantile
+    with_bonus = cfg.exploration in exploration.BONUSES
 
     def critic_loss(critic, target_critic, actor, batch: Transition, p, alpha, gamma, key):
         next_action, next_logp = networks.actor_sample(actor, batch.next_obs, key, dtype)
-        q_next = networks.critic_apply(target_critic, batch.next_obs, next_action, dtype).min(0)
+        q_next = networks.critic_value(target_critic, batch.next_obs, next_action, dtype, quantile)
         reward = batch.reward - p * batch.failed
         backup = reward + gamma * (1.0 - batch.terminal) * (q_next - alpha * next_logp)
         q = networks.critic_apply(critic, batch.obs, batch.action, dtype)
         loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(backup)) ** 2, axis=-1))
-        return loss, q.min(0)
+        return loss, networks.reduce_members(q, quantile)
 
-    def actor_loss(actor, critic, obs, alpha, key):
+    def actor_loss(actor, critic, obs, alpha, p, key):
         action, logp = networks.actor_sample(actor, obs, key, dtype)
-        q = networks.critic_apply(critic, obs, action, dtype).min(0)
-        return jnp.mean(alpha * logp - q), logp
+        q_members = networks.critic_apply(critic, obs, action, dtype)
+        objective = networks.reduce_members(q_members, quantile)
+        if with_bonus:
+            objective = objective + exploration.actor_bonus(
+                q_members, cfg.exploration, cfg.exploration_bonus, p, cfg.boundary_scale
+            )
+        return jnp.mean(alpha * logp - objective), logp
 
     def alpha_loss(log_alpha, logp, target_entropy):
         return jnp.mean(-log_alpha * jax.lax.stop_gradient(logp + target_entropy)), None
@@ -136,6 +145,7 @@ def make_update(cfg: TrainConfig):
                 critic,
                 batch.obs,
                 alpha,
+                learner.penalty.value,
                 k_actor,
             )
             learner = learner.replace(actor=actor, actor_opt=actor_opt)

@@ -1,7 +1,9 @@
 """The TL-SS safety supervisor: the safe-action filter and the virtual step.
 
 The supervisor is a frozen LSS critic; it calls (s, a) safe when
-min(Q1, Q2)(s, a) > 0, its estimate of the viable set Q̂_V.
+min(Q1, Q2)(s, a) > 0, its estimate of the viable set Q̂_V. An ensemble's
+members reduce to one Q by ``quantile`` (``networks.reduce_members``: 0 is
+their minimum, the twin rule).
 """
 
 from __future__ import annotations
@@ -59,15 +61,15 @@ def policy_grid_logits(mu, log_std, n: int):
     return sum(jnp.meshgrid(*log_mass, indexing="ij")).reshape(-1)
 
 
-def supervisor_q(supervisor, obs, actions, compute_dtype=jnp.float32):
+def supervisor_q(supervisor, obs, actions, compute_dtype=jnp.float32, quantile: float = 0.0):
     """min(Q1, Q2)(obs, a) for each row of ``actions`` [n, act]: [n]."""
     obs_b = jnp.broadcast_to(obs, (actions.shape[0], obs.shape[-1]))
-    return networks.critic_apply(supervisor, obs_b, actions, compute_dtype).min(0)
+    return networks.critic_value(supervisor, obs_b, actions, compute_dtype, quantile)
 
 
-def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32):
+def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32, quantile: float = 0.0):
     """Q̂_V membership of (obs, a) for each row of ``actions`` [n, act]: bool [n]."""
-    return supervisor_q(supervisor, obs, actions, compute_dtype) > 0.0
+    return supervisor_q(supervisor, obs, actions, compute_dtype, quantile) > 0.0
 
 
 # States whose action grids are scored together by ``safe_masks``: its memory
@@ -76,10 +78,10 @@ def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32):
 STATES_PER_BATCH = 2
 
 
-def safe_masks(supervisor, obs, actions, compute_dtype=jnp.float32):
+def safe_masks(supervisor, obs, actions, compute_dtype=jnp.float32, quantile: float = 0.0):
     """``safe_mask`` for each row of ``obs`` [m, obs]: bool [m, n], a few states at a time."""
     return jax.lax.map(
-        lambda o: safe_mask(supervisor, o, actions, compute_dtype),
+        lambda o: safe_mask(supervisor, o, actions, compute_dtype, quantile),
         obs,
         batch_size=STATES_PER_BATCH,
     )
@@ -97,6 +99,7 @@ def filter_action(
     grid_logits,
     compute_dtype=jnp.float32,
     when_empty: str = "proposal",
+    quantile: float = 0.0,
 ):
     """Picks a safe action as close to the policy as the supervisor allows.
 
@@ -116,10 +119,10 @@ def filter_action(
     """
     if when_empty not in WHEN_EMPTY:
         raise ValueError(f"when_empty={when_empty!r}: allowed {', '.join(WHEN_EMPTY)}")
-    prop_safe = safe_mask(supervisor, obs, proposals, compute_dtype)
+    prop_safe = safe_mask(supervisor, obs, proposals, compute_dtype, quantile)
     grid_q = jax.lax.cond(
         any_over_batch(~prop_safe.any()),
-        lambda: supervisor_q(supervisor, obs, grid, compute_dtype),
+        lambda: supervisor_q(supervisor, obs, grid, compute_dtype, quantile),
         lambda: jnp.full(grid.shape[0], -jnp.inf, jnp.float32),
     )
     grid_safe = grid_q > 0.0

@@ -39,7 +39,8 @@ class Shielded(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class Supervisor:
-    """Every seed's frozen critic and the Q̂_V = {(s, a): min(Q1, Q2) > 0} it defines.
+    """Every seed's frozen critic and the Q̂_V = {(s, a): min(Q1, Q2) > 0} it defines
+    (an ensemble's members reduced by ``cfg.critic_quantile``).
 
     ``viable`` and ``shield`` search ``action_grid``: ``cfg.action_grid_size``
     points per action dimension over [-1, 1].
@@ -107,27 +108,31 @@ class Supervisor:
     def _safe_mask(self):
         dtype = self.cfg.dtype
 
+        quantile = self.cfg.critic_quantile
+
         def one(critic, obs, actions):
-            return networks.critic_apply(critic, obs, actions, dtype).min(0) > 0.0
+            return networks.critic_value(critic, obs, actions, dtype, quantile) > 0.0
 
         return SeedRunner(self.n_seeds).map(one)
 
     @functools.cached_property
     def _viable(self):
-        grid, dtype = self.action_grid, self.cfg.dtype
+        grid, dtype, quantile = self.action_grid, self.cfg.dtype, self.cfg.critic_quantile
 
         def one(critic, obs):
-            return safety_filter.safe_masks(critic, obs, grid, dtype).any(axis=-1)
+            return safety_filter.safe_masks(critic, obs, grid, dtype, quantile).any(axis=-1)
 
         return SeedRunner(self.n_seeds).map(one)
 
     @functools.cached_property
     def _shield(self):
-        grid, dtype = self.action_grid, self.cfg.dtype
+        grid, dtype, quantile = self.action_grid, self.cfg.dtype, self.cfg.critic_quantile
 
         def one(critic, keys, obs, proposals, logits):
             return jax.vmap(
-                lambda k, o, p, lg: safety_filter.filter_action(k, critic, o, p, grid, lg, dtype)
+                lambda k, o, p, lg: safety_filter.filter_action(
+                    k, critic, o, p, grid, lg, dtype, quantile=quantile
+                )
             )(keys, obs, proposals, logits)
 
         return SeedRunner(self.n_seeds).map(one)

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from safevf_jax import buffer, networks, sac, safety_filter
+from safevf_jax import buffer, exploration, networks, sac, safety_filter
 from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.trees import all_finite, where_tree
 
@@ -38,10 +38,12 @@ if TYPE_CHECKING:
 
 @struct.dataclass
 class StartPool:
-    """``viable_start``'s candidate starts and whether the supervisor calls each viable."""
+    """Candidate starts and each one's weight in the draw of a start: for
+    ``viable_start`` 1 where the supervisor calls it viable, else 0; for
+    ``uncertain_starts`` the critics' dispute over it."""
 
     states: State
-    viable: jax.Array
+    weight: jax.Array
 
 
 @struct.dataclass
@@ -53,7 +55,7 @@ class TrainState:
     supervisor: networks.MLPParams | None
     buffer: buffer.BufferState
     env_state: State
-    # None unless ``viable_start``.
+    # None unless ``viable_start`` or ``uncertain_starts``.
     start_pool: StartPool | None
     ep_len: jax.Array
     key: jax.Array
@@ -95,33 +97,53 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     n_rounds = -(-gradient_steps // cfg.pi_update_every)
     grid = safety_filter.action_grid(cfg.action_grid_size, act_size)
     update = sac.make_update(cfg)
-    dtype = cfg.dtype
+    dtype, quantile = cfg.dtype, cfg.critic_quantile
     start_env = env if start_env is None else start_env
+    uncertain_starts = cfg.exploration == "uncertain_starts"
+    pooled = cfg.viable_start or uncertain_starts
 
-    def start_pool(key, supervisor) -> StartPool:
-        """Candidate starts for ``viable_start``, screened by the supervisor.
-        Drawn once per update period, since screening costs a grid of critic
+    def start_pool(key, state_critic, supervisor) -> StartPool:
+        """Candidate starts, weighted by the supervisor's Q̂_V (``viable_start``)
+        or by the dispute of the run's own critics (``uncertain_starts``).
+        Drawn once per update period, since scoring costs a grid of critic
         calls per candidate."""
         candidates = jax.vmap(start_env.reset)(jax.random.split(key, cfg.viable_start_tries))
-        viable = safety_filter.safe_masks(supervisor, candidates.obs, grid, dtype).any(axis=-1)
-        return StartPool(candidates, viable)
+        if uncertain_starts:
+            weight = exploration.start_dispute(state_critic, candidates.obs, grid, dtype)
+        else:
+            safe = safety_filter.safe_masks(supervisor, candidates.obs, grid, dtype, quantile)
+            weight = safe.any(axis=-1).astype(jnp.float32)
+        return StartPool(candidates, weight)
 
     def reset(key, pool: StartPool | None):
-        """A fresh episode; with ``viable_start``, a random viable candidate of
-        the pool, else (or when none is viable) the env's own start."""
-        if not cfg.viable_start:
+        """A fresh episode. With ``viable_start``, a random viable candidate of
+        the pool; with ``uncertain_starts``, in a share of the episodes, a
+        candidate drawn by its dispute. Otherwise, or when every weight is 0,
+        the env's own start."""
+        if not pooled:
             return env.reset(key)
-        k_default, k_pick = jax.random.split(key)
-        viable = pool.viable
-        pick = jax.random.categorical(k_pick, jnp.where(viable, 0.0, -jnp.inf))
-        chosen = jax.tree.map(lambda x: x[jnp.where(viable.any(), pick, 0)], pool.states)
-        return where_tree(viable.any(), chosen, env.reset(k_default))
+        if uncertain_starts:
+            k_default, k_pick, k_share = jax.random.split(key, 3)
+        else:
+            k_default, k_pick = jax.random.split(key)
+        weight = pool.weight
+        usable = (weight > 0).any()
+        if uncertain_starts:
+            usable &= jax.random.uniform(k_share) < cfg.uncertain_start_share
+        pick = jax.random.categorical(k_pick, jnp.log(weight))
+        chosen = jax.tree.map(lambda x: x[jnp.where(usable, pick, 0)], pool.states)
+        return where_tree(usable, chosen, env.reset(k_default))
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
     ) -> TrainState:
         if supervisor is None and (cfg.safety_filter or cfg.viable_start):
             raise ValueError("safety_filter and viable_start need a supervisor critic")
+        if learner is not None and networks.critic_members(learner.critic) != cfg.critic_ensemble:
+            raise ValueError(
+                f"the learner to start from has {networks.critic_members(learner.critic)} "
+                f"critics; critic_ensemble is {cfg.critic_ensemble}"
+            )
         hp = cfg.hparams() if hp is None else hp
         key, k_learner, k_env, k_pool = jax.random.split(key, 4)
         fresh = sac.learner_init(k_learner, obs_size, act_size, cfg, hp)
@@ -131,7 +153,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
                 critic=learner.critic,
                 target_critic=learner.target_critic,
             )
-        pool = start_pool(k_pool, supervisor) if cfg.viable_start else None
+        pool = start_pool(k_pool, fresh.critic, supervisor) if pooled else None
         env_state = jax.vmap(lambda k: reset(k, pool))(jax.random.split(k_env, n_envs))
         return TrainState(
             learner=fresh,
@@ -169,7 +191,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
 
         def one(key, o, props, lg):
             return safety_filter.filter_action(
-                key, state.supervisor, o, props, grid, lg, dtype, when_empty
+                key, state.supervisor, o, props, grid, lg, dtype, when_empty, quantile
             )
 
         return jax.vmap(one)(keys, obs, proposals, logits)
@@ -233,9 +255,10 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
 
     def period(state: TrainState, period_idx):
-        if cfg.viable_start:
+        if pooled:
             key, k_pool = jax.random.split(state.key)
-            state = state.replace(key=key, start_pool=start_pool(k_pool, state.supervisor))
+            pool = start_pool(k_pool, state.learner.critic, state.supervisor)
+            state = state.replace(key=key, start_pool=pool)
         first = period_idx * cfg.update_every
         steps = first + jnp.arange(steps_per_period) * n_envs
         state, m = jax.lax.scan(env_step, state, steps)

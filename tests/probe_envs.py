@@ -1,5 +1,6 @@
 """Probe problems with known answers, and a supervisor with a known Q."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
@@ -55,3 +56,20 @@ def constant_actor(action: float):
     """An actor of one observation and no hidden layer whose deterministic
     action is ``action`` everywhere, tanh(arctanh(action)), with log std 0."""
     return [{"w": jnp.zeros((1, 2)), "b": jnp.array([np.arctanh(action), 0.0])}]
+
+
+def ensemble_critic(offsets, slopes=None, obs_size: int = 1, on_obs: bool = False):
+    """One critic member per offset, member i with Q_i(s, a) = slopes[i] · a +
+    offsets[i] exactly (or of s[0] with ``on_obs``; slopes 1 by default), one
+    hidden layer of 2 ReLUs as in ``linear_supervisor``."""
+    slopes = [1.0] * len(offsets) if slopes is None else slopes
+    row = 0 if on_obs else obs_size
+    w1 = jnp.zeros((obs_size + 1, 2)).at[row].set(jnp.array([1.0, -1.0]))
+    members = [
+        [
+            {"w": w1, "b": jnp.zeros(2)},
+            {"w": jnp.array([[s], [-s]]), "b": jnp.array([o])},
+        ]
+        for o, s in zip(offsets, slopes, strict=True)
+    ]
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *members)

@@ -163,6 +163,13 @@ class StudyConfig:
                 "TL-SS starts from LSS's networks, so their hidden sizes must match; "
                 f"lss {list(self.lss.hidden)}, tlss {list(self.tlss.hidden)}"
             )
+        for name in ("critic_ensemble", "critic_quantile"):
+            lss, tlss = getattr(self.lss, name), getattr(self.tlss, name)
+            if lss != tlss:
+                raise ValueError(
+                    f"TL-SS starts from LSS's critics and reads Q̂_V as LSS does, so their "
+                    f"{name} must match; lss {lss}, tlss {tlss}"
+                )
         for name in self.sweep:
             try:
                 self.hparams(name)

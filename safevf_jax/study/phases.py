@@ -125,7 +125,9 @@ def train_lss(
         q_v = jnp.asarray(truth.q_v)
 
         def estimate(critic):
-            return evaluation.viable_set_estimate(critic, truth.obs, truth.actions, dtype)
+            return evaluation.viable_set_estimate(
+                critic, truth.obs, truth.actions, dtype, cfg.critic_quantile
+            )
 
         errors_of = runner.map(lambda critic: evaluation.viable_set_errors(estimate(critic), q_v))
 
@@ -152,7 +154,7 @@ def train_lss(
 
         def esm_one(key, critic, one_env=one_env):
             return evaluation.empty_set_and_misjudgment(
-                key, critic, one_env, grid, eval_steps, dtype
+                key, critic, one_env, grid, eval_steps, dtype, cfg.critic_quantile
             )
 
         rates = sharding.to_host(runner.map(esm_one)(streams[:, i], run.states.learner.critic))

@@ -20,6 +20,7 @@ import jax
 import numpy as np
 
 from safevf_jax import checkpoint, loading, sharding
+from safevf_jax.config import TrainConfig
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
 from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig
@@ -350,6 +351,14 @@ def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
             f"{flag} {str(path)!r} has hidden sizes {hidden}; this run needs "
             f"{list(config.tlss.hidden)}"
         )
+    saved = TrainConfig.from_dict(meta["config"])
+    for name in ("critic_ensemble", "critic_quantile"):
+        theirs = getattr(saved, name)
+        if theirs != getattr(config.tlss, name):
+            raise UsageError(
+                f"{flag} {str(path)!r} has {name} {theirs}; this run needs "
+                f"{getattr(config.tlss, name)}"
+            )
     try:
         return loading.load_checkpoint(path, meta).learner
     except checkpoint.CheckpointError as err:

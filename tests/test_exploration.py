@@ -1,0 +1,211 @@
+"""Critic ensembles and active exploration: each form on a probe whose answer is known,
+and the default path unchanged."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from probe_envs import ensemble_critic
+
+from envs.hovership import Hovership
+from safevf_jax import exploration, networks, sac, safety_filter
+from safevf_jax.config import TrainConfig
+from safevf_jax.study.config import with_setting
+from safevf_jax.train import make_train
+
+REFERENCE = Path(__file__).parent / "data" / "default_path_reference.json"
+
+
+def test_an_ensemble_has_its_members_and_its_quantile_rule_reads_q_hat_v():
+    critic = networks.critic_init(jax.random.PRNGKey(0), 1, 1, (8,), members=5)
+    assert critic[0]["w"].shape == (5, 2, 8) and networks.critic_members(critic) == 5
+    # Q_i(s, a) = a + o_i: at a = 0 the minimum (-1) says unsafe, the median (2)
+    # and the 0.2-quantile (-1 + 0.8 * 2 = 0.6) say safe.
+    members = ensemble_critic([-1.0, 1.0, 2.0, 3.0, 4.0])
+    obs, actions = jnp.zeros(1), jnp.array([[-0.7], [-0.5], [0.0], [0.5]])
+    np.testing.assert_array_equal(
+        safety_filter.safe_mask(members, obs, actions), [False, False, False, False]
+    )
+    np.testing.assert_array_equal(
+        safety_filter.safe_mask(members, obs, actions, quantile=0.2), [False, True, True, True]
+    )
+    np.testing.assert_array_equal(
+        safety_filter.safe_mask(members, obs, actions, quantile=0.5), [True, True, True, True]
+    )
+
+
+def train_actor(critic, cfg: TrainConfig, penalty_value=10.0, steps=400):
+    """The deterministic action at s = 0 after ``steps`` Adam steps of the
+    actor alone on the fixed ``critic``, with α = 0.01."""
+    _, actor_loss, _ = sac.make_losses(cfg)
+    actor = networks.actor_init(jax.random.PRNGKey(1), 1, 1, (16,))
+    opt = sac._with_lr(sac._ADAM.init(actor), 1e-2)
+    obs = jnp.zeros((64, 1))
+
+    def step(carry, key):
+        actor, opt = carry
+        actor, opt, _, _ = sac.gradient_update(
+            actor_loss, actor, opt, 1e-2, critic, obs, 0.01, penalty_value, key
+        )
+        return (actor, opt), None
+
+    keys = jax.random.split(jax.random.PRNGKey(2), steps)
+    (actor, _), _ = jax.jit(lambda c: jax.lax.scan(step, c, keys))((actor, opt))
+    return float(networks.actor_deterministic(actor, jnp.zeros(1))[0])
+
+
+def test_the_disagreement_bonus_draws_the_actor_to_where_the_members_disagree():
+    # Q_i = ±a: the minimum, -|a|, is best at a = 0, where the members agree;
+    # their standard deviation is |a|, so with β = 2 the objective is |a|.
+    critic = ensemble_critic([0.0, 0.0], slopes=[-1.0, 1.0])
+    plain = train_actor(critic, TrainConfig())
+    active = train_actor(critic, TrainConfig(exploration="disagreement", exploration_bonus=2.0))
+    assert abs(plain) < 0.2 and abs(active) > 0.8
+
+
+def test_the_boundary_bonus_draws_the_actor_to_where_the_members_split_on_safety():
+    # Q_i = a ∓ 0.5: the minimum, a - 0.5, is best at a = 1, where both say
+    # safe; they split evenly at a = 0, where the bonus is β · p.
+    critic = ensemble_critic([-0.5, 0.5])
+    plain = train_actor(critic, TrainConfig())
+    cfg = TrainConfig(exploration="boundary", exploration_bonus=1.0, boundary_scale=0.1)
+    active = train_actor(critic, cfg)
+    assert plain > 0.9 and abs(active) < 0.3
+    # In units of p: the same pull is gone when the penalty is tiny.
+    assert train_actor(critic, cfg, penalty_value=0.01) > 0.9
+
+
+def test_the_boundary_bonus_is_largest_at_an_even_split_and_zero_when_members_agree():
+    q = jnp.array([[-3.0, -0.01, 5.0], [3.0, 0.01, 6.0]])
+    bonus = exploration.actor_bonus(q, "boundary", 2.0, 10.0, 0.001)
+    np.testing.assert_allclose(bonus, [20.0, 20 * 4 * 0.5 * 0.5 * 1.0, 0.0], atol=1e-3)
+    assert float(exploration.actor_bonus(q, "none", 2.0, 10.0, 1.0).sum()) == 0.0
+
+
+def hovership_starts(exploration_form: str, share: float, offsets=(-1.0, -1.4)):
+    """Where the episodes of a run with a fixed critic ensemble (member i:
+    Q_i(s, a) = s + offsets[i]; they disagree on every action for s between
+    1.0 and 1.4) start, on a hovership with random starts over (0, 2)."""
+    cfg = TrainConfig(
+        total_steps=400,
+        max_ep_len=1,
+        update_after=10_000,
+        hidden=(2,),
+        batch_size=8,
+        exploration=exploration_form,
+        uncertain_start_share=share,
+    )
+    env = Hovership(random_start=True, start_range=(0.0, 2.0))
+    tr = make_train(cfg, env)
+    fresh = tr.init(jax.random.PRNGKey(0)).learner
+    critic = ensemble_critic(list(offsets), on_obs=True)
+    learner = fresh.replace(critic=critic, target_critic=critic)
+    state = tr.init(jax.random.PRNGKey(0), learner=learner)
+    state, _ = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
+    starts = np.asarray(state.buffer.data.obs[:, 0])
+    return np.mean((starts > 1.0) & (starts < 1.4))
+
+
+def test_uncertain_starts_start_the_chosen_share_of_episodes_where_the_members_disagree():
+    # Uniform starts put a fifth of them in (1.0, 1.4).
+    assert hovership_starts("none", 0.5) == pytest.approx(0.2, abs=0.07)
+    assert hovership_starts("uncertain_starts", 1.0) > 0.9
+    assert hovership_starts("uncertain_starts", 0.5) == pytest.approx(0.6, abs=0.1)
+
+
+def test_start_dispute_is_one_where_members_split_evenly_and_zero_where_they_agree():
+    critic = ensemble_critic([-1.0, -1.4], on_obs=True)
+    obs = jnp.array([[0.5], [1.2], [1.8]])
+    actions = safety_filter.action_grid(5)
+    np.testing.assert_allclose(exploration.start_dispute(critic, obs, actions), [0.0, 1.0, 0.0])
+
+
+def test_an_ensemble_lss_trains_every_member_and_transfers_only_to_its_own_size():
+    cfg = TrainConfig(total_steps=200, update_after=100, hidden=(8, 8), batch_size=16)
+    big = dataclasses.replace(cfg, critic_ensemble=4, critic_quantile=0.25)
+    tr = make_train(big, Hovership(random_start=True))
+    state, _ = jax.jit(tr.train)(jax.random.PRNGKey(0))
+    w = np.asarray(state.learner.critic[0]["w"])
+    assert w.shape[0] == 4 and np.isfinite(w).all()
+    init = np.asarray(tr.init(jax.random.PRNGKey(0)).learner.critic[0]["w"])
+    assert not np.allclose(w, init) and not np.allclose(w[0], w[1])
+    with pytest.raises(ValueError, match="has 4 critics; critic_ensemble is 2"):
+        make_train(cfg, Hovership()).init(jax.random.PRNGKey(0), learner=state.learner)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(critic_ensemble=1), "critic_ensemble=1: must be >= 2"),
+        (dict(critic_quantile=1.0), r"critic_quantile=1.0: must be in \[0, 1\)"),
+        (dict(exploration="curious"), "exploration='curious': allowed none, disagreement"),
+        (dict(exploration_bonus=-1.0), "exploration_bonus=-1.0: must be >= 0"),
+        (dict(boundary_scale=0.0), "boundary_scale=0.0: must be > 0"),
+        (dict(uncertain_start_share=1.5), r"uncertain_start_share=1.5: must be in \[0, 1\]"),
+        (dict(exploration="uncertain_starts", viable_start=True), "allowed one of them"),
+    ],
+)
+def test_bad_ensemble_and_exploration_settings_are_refused(change, message):
+    with pytest.raises(ValueError, match=message):
+        TrainConfig(**change).validate()
+
+
+def test_a_study_whose_tl_ss_reads_q_hat_v_otherwise_than_its_lss_is_refused():
+    from experiments import hovership
+
+    config = hovership.SPEC.presets["smoke"]
+    with pytest.raises(ValueError, match="critic_ensemble must match; lss 5, tlss 2"):
+        with_setting(config, "lss", "critic_ensemble", 5).validate()
+    assert with_setting(config, "all", "critic_ensemble", 5).validate().tlss.critic_ensemble == 5
+
+
+def reference_numbers() -> dict:
+    """A tiny LSS on the hovership for 2 seeds, then TL-SS from it with viable
+    starts, on the default critics (the twin pair, the minimum rule): the
+    penalty and critic loss per period, and Q at fixed pairs."""
+    env = Hovership(random_start=True)
+    lss_cfg = TrainConfig(total_steps=300, update_after=100, hidden=(16, 16), batch_size=32)
+    lss = make_train(lss_cfg, env)
+    keys = jax.random.split(jax.random.PRNGKey(7), 2)
+    lss_state, lss_metrics = jax.jit(jax.vmap(lss.train))(keys)
+    tl_cfg = dataclasses.replace(lss_cfg, safety_filter=True, viable_start=True, start_steps=0)
+    tl = make_train(tl_cfg, Hovership(), start_env=env)
+    learner, critic = lss_state.learner, lss_state.learner.critic
+    tl_state = jax.vmap(lambda k, lr, c: tl.init(k, learner=lr, supervisor=c))(
+        keys, learner, critic
+    )
+    tl_state, tl_metrics = jax.jit(jax.vmap(tl.run_chunk, in_axes=(0, None)))(
+        tl_state, jnp.arange(tl.n_periods)
+    )
+    obs = jnp.linspace(0.0, 2.0, 5)[:, None]
+    actions = jnp.linspace(-1.0, 1.0, 5)[:, None]
+    pairs_obs = jnp.repeat(obs, 5, axis=0)
+    pairs_act = jnp.tile(actions, (5, 1))
+
+    def q(c):
+        return networks.critic_apply(c, pairs_obs, pairs_act)
+
+    return {
+        "lss_penalty": np.asarray(lss_metrics["penalty"]).tolist(),
+        "lss_q_loss": np.asarray(lss_metrics["q_loss"]).tolist(),
+        "lss_q": np.asarray(jax.vmap(q)(critic)).tolist(),
+        "tlss_virtual_steps": np.asarray(tl_metrics["virtual_steps"]).tolist(),
+        "tlss_start_obs": np.asarray(tl_state.buffer.data.obs[:, :, 0]).sum(1).tolist(),
+        "tlss_q": np.asarray(jax.vmap(q)(tl_state.learner.critic)).tolist(),
+    }
+
+
+def test_the_default_twin_critics_train_as_before_the_ensemble_existed():
+    # REFERENCE holds ``reference_numbers()`` as the code computed it before
+    # the ensemble and the exploration forms existed; a change to the default
+    # path (an init, a key split, a reduction) moves them by far more than
+    # the tolerance, which allows for another CPU's rounding.
+    expected = json.loads(REFERENCE.read_text())
+    got = reference_numbers()
+    assert got.keys() == expected.keys()
+    for name in expected:
+        np.testing.assert_allclose(got[name], expected[name], rtol=1e-4, atol=1e-4, err_msg=name)
