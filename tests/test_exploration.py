@@ -209,3 +209,25 @@ def test_the_default_twin_critics_train_as_before_the_ensemble_existed():
     assert got.keys() == expected.keys()
     for name in expected:
         np.testing.assert_allclose(got[name], expected[name], rtol=1e-4, atol=1e-4, err_msg=name)
+
+
+@pytest.mark.parametrize("quantile, safe_above", [(0.0, 1.0), (0.5, -0.5)])
+def test_a_loaded_ensemble_supervisor_reads_q_hat_v_by_its_own_rule(tmp_path, quantile, safe_above):
+    # Members Q_i(s, a) = a + o_i, o = (-1, 0.5, 1): the minimum is a - 1 (never
+    # above 0 for a in [-1, 1]), the median a + 0.5.
+    import safevf_jax as sv
+
+    cfg = TrainConfig(hidden=(2,), critic_ensemble=3, critic_quantile=quantile)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    learner = jax.vmap(lambda k: sac.learner_init(k, 1, 1, cfg, cfg.hparams()))(keys)
+    one = ensemble_critic([-1.0, 0.5, 1.0])
+    critic = jax.tree.map(lambda x: jnp.stack([x, x]), one)
+    learner = learner.replace(critic=critic, target_critic=critic)
+    sv.save_learner(tmp_path / "lss", learner, cfg=cfg, env_name="hovership")
+    supervisor = sv.load_supervisor(tmp_path / "lss")
+    assert supervisor.cfg.critic_ensemble == 3 and supervisor.n_seeds == 2
+    actions = jnp.linspace(-1.0, 1.0, 9)[:, None]
+    obs = jnp.zeros((9, 1))
+    expected = np.asarray(actions[:, 0]) > safe_above
+    np.testing.assert_array_equal(supervisor.safe_mask(obs, actions), [expected, expected])
+    np.testing.assert_array_equal(supervisor.viable(obs[:1]), [[expected.any()]] * 2)
