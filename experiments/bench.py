@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,7 +30,9 @@ from envs.hovership import Hovership, HovershipParams
 from envs.pendulum import SafePendulum
 from experiments import cartpole_truth
 from experiments.bench_report import report
-from safevf_jax import SeedRunner, TrainConfig, buffer, make_train, sac, sharding, viability
+from experiments.bench_timing import first_call_s, timed
+from experiments.bench_update import bench_ensemble, bench_update
+from safevf_jax import SeedRunner, TrainConfig, make_train, sharding, viability
 from safevf_jax.study.cli import positive_int
 
 # vibly's own timings on this machine, measured once and kept as constants because
@@ -50,27 +51,6 @@ LAYER_GEMMS = {
     "input grad g·Wᵀ": ((100, 256), (256, 256), 1, 1),
     "weight grad xᵀ·g": ((100, 256), (100, 256), 0, 0),
 }
-
-
-def timed(fn, repeats: int):
-    """Median, min and max seconds of ``fn()`` over ``repeats``, after one warm-up."""
-    jax.block_until_ready(fn())
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t)
-    return {"median": statistics.median(times), "min": min(times), "max": max(times)}
-
-
-def first_call_s(fn) -> float:
-    """Seconds of ``fn()``'s first call (tracing and compiling) beyond its second."""
-    t = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t
-    t = time.perf_counter()
-    jax.block_until_ready(fn())
-    return first - (time.perf_counter() - t)
 
 
 def bench_sgemm(repeats: int):
@@ -161,102 +141,6 @@ def bench_pendulum(repeats: int, batches=(10, 1_000), steps: int = 200):
                 "max_abs_x": float(np.nanmax(np.abs(obs[..., 0]))) if finite else None,
             }
     return out
-
-
-def update_flops(cfg: TrainConfig, obs_size: int, action_size: int) -> float:
-    """FLOPs of one SAC gradient step: forward and backward of the three MLPs.
-
-    A dense layer costs 2·B·in·out FLOPs forward; its backward costs twice
-    that when the weights need gradients and once when only its input does.
-    Per step: actor forward on s' (for the target), both target critics
-    forward on s', both critics forward and backward on (s, a); and every
-    ``pi_update_every`` steps the actor forward and backward plus both critics
-    forward and input-backward on (s, π(s)).
-    """
-    b = cfg.batch_size
-
-    def mlp(sizes):
-        return sum(2 * b * i * o for i, o in zip(sizes[:-1], sizes[1:], strict=True))
-
-    actor = mlp((obs_size, *cfg.hidden, 2 * action_size))
-    critic = mlp((obs_size + action_size, *cfg.hidden, 1))
-    critic_step = actor + 2 * critic + 2 * 3 * critic
-    actor_step = 3 * actor + 2 * 2 * critic
-    return critic_step + actor_step / cfg.pi_update_every
-
-
-def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
-    """``n_steps`` SAC gradient steps for ``n_seeds`` seeds in one jitted scan."""
-    env = Hovership()
-    update = sac.make_update(cfg)
-    hp = cfg.hparams()
-    keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
-    learners = SeedRunner(n_seeds).map(lambda k: sac.learner_init(k, 1, 1, cfg, hp))(keys)
-    buf = buffer.init(1000, env.observation_size, env.action_size)
-    rows = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(2), x.shape), buf.data)
-    buf = buf.replace(data=rows, size=jnp.int32(1000))
-
-    def one_seed(learner, key):
-        def body(carry, k):
-            learner = carry
-            for j in range(cfg.pi_update_every):
-                k, kb, ku = jax.random.split(k, 3)
-                batch = buffer.sample(buf, kb, cfg.batch_size)
-                learner, _ = update(learner, batch, hp, ku, j == cfg.pi_update_every - 1)
-            return learner, None
-
-        steps = jax.random.split(key, n_steps // cfg.pi_update_every)
-        return jax.lax.scan(body, learner, steps)[0]
-
-    # Over several devices (--cpu-devices 2, or the same through XLA_FLAGS),
-    # the seeds are sharded as the studies shard them.
-    runner = SeedRunner(n_seeds)
-    return runner.map(one_seed), runner.shard(learners), runner.shard(keys)
-
-
-def bench_update(
-    repeats: int, seeds=(1, 10, 50, 100), n_steps: int = 50, dtypes=("float32", "bfloat16")
-):
-    out = {}
-    for dtype in dtypes:
-        cfg = TrainConfig(compute_dtype=dtype)
-        flops = update_flops(cfg, 1, 1)
-        out[dtype] = {"flops_per_update": flops}
-        for s in seeds:
-            run, learners, keys = make_update_bench(cfg, s, n_steps)
-            t = timed(lambda run=run, learners=learners, keys=keys: run(learners, keys), repeats)
-            ups = s * n_steps / t["median"]
-            out[dtype][str(s)] = {
-                "seconds": t,
-                "updates_per_s": ups,
-                "gflops": ups * flops / 1e9,
-                "ms_per_seed_update": 1e3 / ups,
-            }
-    return out
-
-
-def bench_ensemble(
-    repeats: int,
-    members=(2, 5, 10),
-    explorations=("none", "disagreement"),
-    n_seeds: int = 10,
-    n_steps: int = 50,
-):
-    """Seed-updates/s of LSS's gradient step with E critics per seed, and each
-    E's cost against the twin pair's, measured in this one run."""
-    out = {}
-    for form in explorations:
-        per = {}
-        for e in members:
-            cfg = TrainConfig(critic_ensemble=e, exploration=form)
-            run, learners, keys = make_update_bench(cfg, n_seeds, n_steps)
-            t = timed(lambda run=run, learners=learners, keys=keys: run(learners, keys), repeats)
-            per[str(e)] = {"seconds": t, "updates_per_s": n_seeds * n_steps / t["median"]}
-        twins = per[str(members[0])]["updates_per_s"]
-        for v in per.values():
-            v["cost_vs_first"] = twins / v["updates_per_s"]
-        out[form] = per
-    return {"seeds": n_seeds, "by_exploration": out}
 
 
 def bench_gemm(repeats: int, n_seeds: int = 50):

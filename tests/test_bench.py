@@ -6,7 +6,7 @@ import dataclasses
 import jax
 import pytest
 
-from experiments.bench import update_flops
+from experiments.bench_update import update_flops
 from safevf_jax import buffer, sac
 from safevf_jax.config import TrainConfig
 
