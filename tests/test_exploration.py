@@ -86,7 +86,7 @@ def test_the_boundary_bonus_is_largest_at_an_even_split_and_zero_when_members_ag
     assert float(exploration.actor_bonus(q, "none", 2.0, 10.0, 1.0).sum()) == 0.0
 
 
-def hovership_starts(exploration_form: str, share: float, offsets=(-1.0, -1.4)):
+def hovership_starts(share: float, offsets=(-1.0, -1.4)):
     """Where the episodes of a run with a fixed critic ensemble (member i:
     Q_i(s, a) = s + offsets[i]; they disagree on every action for s between
     1.0 and 1.4) start, on a hovership with random starts over (0, 2)."""
@@ -96,7 +96,7 @@ def hovership_starts(exploration_form: str, share: float, offsets=(-1.0, -1.4)):
         update_after=10_000,
         hidden=(2,),
         batch_size=8,
-        exploration=exploration_form,
+        exploration="uncertain_starts",
         uncertain_start_share=share,
     )
     env = Hovership(random_start=True, start_range=(0.0, 2.0))
@@ -111,10 +111,10 @@ def hovership_starts(exploration_form: str, share: float, offsets=(-1.0, -1.4)):
 
 
 def test_uncertain_starts_start_the_chosen_share_of_episodes_where_the_members_disagree():
-    # Uniform starts put a fifth of them in (1.0, 1.4).
-    assert hovership_starts("none", 0.5) == pytest.approx(0.2, abs=0.07)
-    assert hovership_starts("uncertain_starts", 1.0) > 0.9
-    assert hovership_starts("uncertain_starts", 0.5) == pytest.approx(0.6, abs=0.1)
+    # Nearly every pool of 16 uniform candidates holds a disputed one (all but
+    # 0.8 ** 16 = 3 %); the env's own starts put a fifth of theirs in (1.0, 1.4).
+    assert hovership_starts(1.0) > 0.9
+    assert hovership_starts(0.5) == pytest.approx(0.5 * 0.97 + 0.5 * 0.2, abs=0.1)
 
 
 def test_start_dispute_is_one_where_members_split_evenly_and_zero_where_they_agree():
@@ -164,38 +164,28 @@ def test_a_study_whose_tl_ss_reads_q_hat_v_otherwise_than_its_lss_is_refused():
 
 
 def reference_numbers() -> dict:
-    """A tiny LSS on the hovership for 2 seeds, then TL-SS from it with viable
-    starts, on the default critics (the twin pair, the minimum rule): the
-    penalty and critic loss per period, and Q at fixed pairs."""
+    """A tiny LSS on the hovership, then TL-SS from it with viable starts, on
+    the default critics (the twin pair, the minimum rule): the penalty and
+    critic loss per period, the starts, and Q at fixed pairs."""
     env = Hovership(random_start=True)
-    lss_cfg = TrainConfig(total_steps=300, update_after=100, hidden=(16, 16), batch_size=32)
-    lss = make_train(lss_cfg, env)
-    keys = jax.random.split(jax.random.PRNGKey(7), 2)
-    lss_state, lss_metrics = jax.jit(jax.vmap(lss.train))(keys)
+    lss_cfg = TrainConfig(
+        total_steps=300, update_after=100, hidden=(16,), batch_size=32, action_grid_size=21
+    )
+    lss_state, lss_metrics = jax.jit(make_train(lss_cfg, env).train)(jax.random.PRNGKey(7))
     tl_cfg = dataclasses.replace(lss_cfg, safety_filter=True, viable_start=True, start_steps=0)
     tl = make_train(tl_cfg, Hovership(), start_env=env)
-    learner, critic = lss_state.learner, lss_state.learner.critic
-    tl_state = jax.vmap(lambda k, lr, c: tl.init(k, learner=lr, supervisor=c))(
-        keys, learner, critic
-    )
-    tl_state, tl_metrics = jax.jit(jax.vmap(tl.run_chunk, in_axes=(0, None)))(
-        tl_state, jnp.arange(tl.n_periods)
-    )
-    obs = jnp.linspace(0.0, 2.0, 5)[:, None]
-    actions = jnp.linspace(-1.0, 1.0, 5)[:, None]
-    pairs_obs = jnp.repeat(obs, 5, axis=0)
-    pairs_act = jnp.tile(actions, (5, 1))
-
-    def q(c):
-        return networks.critic_apply(c, pairs_obs, pairs_act)
-
+    learner = lss_state.learner
+    tl_state = tl.init(jax.random.PRNGKey(8), learner=learner, supervisor=learner.critic)
+    tl_state, tl_metrics = jax.jit(tl.run_chunk)(tl_state, jnp.arange(tl.n_periods))
+    obs = jnp.repeat(jnp.linspace(0.0, 2.0, 5), 5)[:, None]
+    actions = jnp.tile(jnp.linspace(-1.0, 1.0, 5), 5)[:, None]
     return {
         "lss_penalty": np.asarray(lss_metrics["penalty"]).tolist(),
         "lss_q_loss": np.asarray(lss_metrics["q_loss"]).tolist(),
-        "lss_q": np.asarray(jax.vmap(q)(critic)).tolist(),
-        "tlss_virtual_steps": np.asarray(tl_metrics["virtual_steps"]).tolist(),
-        "tlss_start_obs": np.asarray(tl_state.buffer.data.obs[:, :, 0]).sum(1).tolist(),
-        "tlss_q": np.asarray(jax.vmap(q)(tl_state.learner.critic)).tolist(),
+        "lss_q": np.asarray(networks.critic_apply(learner.critic, obs, actions)).tolist(),
+        "tlss_interventions": np.asarray(tl_metrics["interventions"]).tolist(),
+        "tlss_start_obs": np.asarray(tl_state.buffer.data.obs[:, 0]).tolist(),
+        "tlss_q": np.asarray(networks.critic_apply(tl_state.learner.critic, obs, actions)).tolist(),
     }
 
 
