@@ -24,6 +24,9 @@ TARGETS = {
     "task": ("tlss", "sacpa"),
     "all": PHASES,
 }
+# The TrainConfig fields that shape LSS's critics and how Q̂_V reads them: a
+# TL-SS that starts from LSS's critics must have the same.
+SUPERVISOR_FIELDS = ("critic_ensemble", "critic_quantile")
 # What ``--phase`` accepts, and the phases each runs.
 RUNS = {
     "all": PHASES,
@@ -163,7 +166,7 @@ class StudyConfig:
                 "TL-SS starts from LSS's networks, so their hidden sizes must match; "
                 f"lss {list(self.lss.hidden)}, tlss {list(self.tlss.hidden)}"
             )
-        for name in ("critic_ensemble", "critic_quantile"):
+        for name in SUPERVISOR_FIELDS:
             lss, tlss = getattr(self.lss, name), getattr(self.tlss, name)
             if lss != tlss:
                 raise ValueError(

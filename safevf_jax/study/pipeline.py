@@ -23,7 +23,7 @@ from safevf_jax import checkpoint, loading, sharding
 from safevf_jax.config import TrainConfig
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
-from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig
+from safevf_jax.study.config import PHASE_LABELS, PHASES, SUPERVISOR_FIELDS, StudyConfig
 from safevf_jax.study.live_log import LiveLog
 from safevf_jax.study.memory import release_freed_memory
 from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
@@ -352,7 +352,7 @@ def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
             f"{list(config.tlss.hidden)}"
         )
     saved = TrainConfig.from_dict(meta["config"])
-    for name in ("critic_ensemble", "critic_quantile"):
+    for name in SUPERVISOR_FIELDS:
         theirs = getattr(saved, name)
         if theirs != getattr(config.tlss, name):
             raise UsageError(
