@@ -139,3 +139,36 @@ def test_the_lqr_check_keeps_the_upright_cart_and_loses_one_racing_at_the_rail()
     truth = cartpole_truth.truth()
     alive = kernel_truth.survival(truth, states, truth.lqr, steps=300)
     assert alive.tolist() == [True, True, False]
+
+
+def test_the_greedy_check_sees_the_force_move_the_cart_only_when_it_holds_it():
+    # V = ±x, exact under multilinear interpolation. One explicit Euler step
+    # moves the cart with its old velocity, whatever the force, so every
+    # action's one-step successor has the same V; held three steps, the
+    # force's acceleration shows in x, and the controller pushes whichever
+    # way V rises.
+    truth = cartpole_truth.truth()
+    lo, hi = -np.array(cartpole.TRUTH_BOX), np.array(cartpole.TRUTH_BOX)
+    x_at_corners = np.broadcast_to(np.array([lo[0], hi[0]])[:, None, None, None], (2,) * 4)
+    at_rest = jnp.zeros(4)
+    one_step = truth.successors(at_rest, jnp.asarray(kernel_truth.ACTIONS))[0][:, 0]
+    assert np.ptp(np.asarray(one_step)) == 0.0
+    for sign in (1.0, -1.0):
+        kernel = reachability.Kernel(
+            lo=lo, hi=hi, values=sign * x_at_corners, times=np.zeros(1), volumes=np.zeros(1),
+            change=np.zeros(1), wall_s=0.0,
+        )  # fmt: skip
+        chosen = kernel_truth.greedy_controller(truth, kernel, hold=3)(at_rest)
+        assert float(chosen) == sign
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [(["--hold", "0"], "--hold 0: must be at least 1"),
+     (["--points", "3"], "--points 3: must be at least 5"),
+     (["--check-points", "2"], "--check-points 2: must be 0 (none) or at least 5")],
+)  # fmt: skip
+def test_the_truth_check_refuses_bad_settings_before_solving(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cartpole_truth.main(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err

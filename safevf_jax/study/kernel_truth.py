@@ -202,14 +202,27 @@ def survival(truth: KernelTruth, states, controller, steps: int | None = None) -
     return np.asarray(jax.jit(jax.vmap(run))(jnp.asarray(states, jnp.float32)))
 
 
-def greedy_controller(truth: KernelTruth, kernel: Kernel):
+def greedy_controller(truth: KernelTruth, kernel: Kernel, hold: int = 1):
     """The controller that takes the ``ACTIONS`` whose successor has the
-    largest V: the strongest the kernel offers."""
+    largest V: the strongest the kernel offers. With ``hold`` > 1 the
+    successor is where each action, held that many steps, leads (a failure on
+    the way counts): the cart-pole's explicit Euler step advances positions
+    with the old velocities, so one step sees the force only in them."""
     predict = truth.successors if truth.predict is None else truth.predict
     actions = jnp.asarray(ACTIONS)
 
+    def one_step(state, action):
+        nxt, failed = predict(state, action[None])
+        return nxt[0], failed[0]
+
+    def held(carry, _):
+        states, failed = carry
+        nxt, now = jax.vmap(one_step)(states, actions)
+        return (nxt, failed | now), None
+
     def controller(state):
         nxt, failed = predict(state, actions)
+        (nxt, failed), _ = jax.lax.scan(held, (nxt, failed), None, length=hold - 1)
         return actions[jnp.argmax(jnp.where(failed, -jnp.inf, kernel.value(nxt)))]
 
     return controller
@@ -281,15 +294,18 @@ def convergence(kernel: Kernel, points: int, horizon: float) -> dict:
     }
 
 
-def simulation_checks(truth: KernelTruth, kernel: Kernel, samples: int, report=print) -> dict:
+def simulation_checks(
+    truth: KernelTruth, kernel: Kernel, samples: int, report=print, hold: int = 1
+) -> dict:
     """The simulation checks, each rate with its interval: of ``samples``
     uniform states the kernel calls viable, how many the greedy controller
     keeps alive for 10 s (and of those it loses, how many LQR keeps: the
     controller's fault, not the kernel's); of as many called non-viable, and
     of as many in the shell, how many fail under it; of the LQR controller's
     survivors from the first ``WITNESS_DRAWS * samples`` uniform states, how
-    many the kernel calls viable. ``report(dict)`` sees
-    each figure as it comes."""
+    many the kernel calls viable. The greedy controller looks ``hold``
+    steps ahead (``greedy_controller``). ``report(dict)`` sees each figure as
+    it comes."""
     out = {}
 
     def add(**figures):
@@ -303,7 +319,7 @@ def simulation_checks(truth: KernelTruth, kernel: Kernel, samples: int, report=p
     add(lqr_alive_called_viable=rate_interval(int((kept & called[witnessed]).sum()),
                                               int(kept.sum())),
         lqr_alive_fraction_of_limits=float(kept.mean()))  # fmt: skip
-    greedy = greedy_controller(truth, kernel)
+    greedy = greedy_controller(truth, kernel, hold)
     viable = draws[called][:samples]
     alive = survival(truth, viable, greedy)
     add(viable_kept_alive=rate_interval(int(alive.sum()), len(alive)))
@@ -332,9 +348,12 @@ def check_command(truth: KernelTruth, argv=None, *, prog: str, description: str)
         "--check-points", type=int, default=0, help="also solve this resolution, compare (0: no)"
     )
     parser.add_argument("--samples", type=int, default=10_000, help="states per simulation check")
+    parser.add_argument("--hold", type=int, default=1, help="steps each action is held to judge it")
     parser.add_argument("--out", default=None, help="write the figures as JSON here")
     args = parser.parse_args(argv)
-    for flag, value, least in (("--points", args.points, 5), ("--samples", args.samples, 1)):
+    for flag, value, least in (
+        ("--points", args.points, 5), ("--samples", args.samples, 1), ("--hold", args.hold, 1)
+    ):  # fmt: skip
         if value < least:
             parser.error(f"{flag} {value}: must be at least {least}")
     if args.check_points and args.check_points < 5:
@@ -346,10 +365,12 @@ def check_command(truth: KernelTruth, argv=None, *, prog: str, description: str)
         report["check_points"] = args.check_points
         report["check_volume"] = float(other.volumes[-1])
         report["symmetric_difference"] = symmetric_difference(kernel, other)
+    report["hold"] = args.hold
     print(json.dumps(report, indent=2), flush=True)
     report |= simulation_checks(
-        truth, kernel, args.samples, report=lambda f: print(json.dumps(f), flush=True)
-    )
+        truth, kernel, args.samples, report=lambda f: print(json.dumps(f), flush=True),
+        hold=args.hold,
+    )  # fmt: skip
     if args.out:
         with open(args.out, "w") as f:
             json.dump(report, f, indent=2)
