@@ -207,7 +207,8 @@ def greedy_controller(truth: KernelTruth, kernel: Kernel, hold: int = 1):
     largest V: the strongest the kernel offers. With ``hold`` > 1 the
     successor is where each action, held that many steps, leads (a failure on
     the way counts): the cart-pole's explicit Euler step advances positions
-    with the old velocities, so one step sees the force only in them."""
+    with the old velocities, so after one step the force shows only in the
+    velocities."""
     predict = truth.successors if truth.predict is None else truth.predict
     actions = jnp.asarray(ACTIONS)
 
