@@ -1,6 +1,6 @@
 """The cart-pole's ground truth, Q_V from a Hamilton-Jacobi viability kernel, and its checks.
 
-    python -m experiments.cartpole_truth [--points N] [--horizon S] [--check-points N]
+    python -m experiments.cartpole_truth [--points N] [--horizon S] [--check-points N] [--hold H]
 
 The study scores Q̂_V against Q_V = {(s, a): the env's one-step successor of
 (s, a) does not fail and the kernel's V, interpolated there, is positive}, on

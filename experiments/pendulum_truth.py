@@ -1,6 +1,6 @@
 """The Brax pendulum's ground truth, Q_V from a Hamilton-Jacobi viability kernel, and its checks.
 
-    python -m experiments.pendulum_truth [--points N] [--horizon S] [--check-points N]
+    python -m experiments.pendulum_truth [--points N] [--horizon S] [--check-points N] [--hold H]
 
 The same checks as ``experiments.cartpole_truth``'s, for the kernel of the
 pendulum's model in closed form (``envs.pendulum.rate``): its convergence over
