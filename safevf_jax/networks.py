@@ -111,8 +111,8 @@ def critic_apply(params, obs, action, compute_dtype=jnp.float32):
 def reduce_members(q, quantile: float = 0.0):
     """The members' Q values [E, ...] as one: their minimum at ``quantile`` 0
     (SAC's twin rule, and Q̂_V's), else that quantile of them. The minimum is
-    taken as such, not as a 0-quantile, so that the twin rule stays bit for
-    bit what it was."""
+    taken as such, not as a 0-quantile, so that the twin rule is SAC's plain
+    minimum to the bit."""
     return q.min(0) if quantile == 0.0 else jnp.quantile(q, quantile, axis=0)
 
 

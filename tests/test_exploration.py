@@ -189,11 +189,11 @@ def reference_numbers() -> dict:
     }
 
 
-def test_the_default_twin_critics_train_as_before_the_ensemble_existed():
-    # REFERENCE holds ``reference_numbers()`` as the code computed it before
-    # the ensemble and the exploration forms existed; a change to the default
-    # path (an init, a key split, a reduction) moves them by far more than
-    # the tolerance, which allows for another CPU's rounding.
+def test_the_default_twin_critics_train_to_the_stored_reference():
+    # REFERENCE holds ``reference_numbers()`` of the default path, stored once:
+    # the landed results depend on that path, and a change to it (an init, a
+    # key split, a reduction) moves these numbers by far more than the
+    # tolerance, which allows for another CPU's rounding.
     expected = json.loads(REFERENCE.read_text())
     got = reference_numbers()
     assert got.keys() == expected.keys()
