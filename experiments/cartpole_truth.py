@@ -1,15 +1,19 @@
 """The cart-pole's ground truth, Q_V from a Hamilton-Jacobi viability kernel, and its checks.
 
-    python -m experiments.cartpole_truth [--points N] [--horizon S] [--check-points N] [--hold H]
+    python -m experiments.cartpole_truth [--points N] [--horizon S] [--check-points N]
+        [--controller greedy|synthesis] [--hold H] [--witness-points N]
 
 The study scores Q̂_V against Q_V = {(s, a): the env's one-step successor of
 (s, a) does not fail and the kernel's V, interpolated there, is positive}, on
 a fixed sample of pairs (``ground_truth``). The command solves (or loads) the
 kernel and prints its convergence over the horizon, its difference from a
 kernel at another resolution, and the simulation check: from states the kernel
-calls viable, and from states it calls non-viable, a controller that takes
-the action whose successor has the largest V runs for 10 s in the env; and
-how much of what a saturated LQR controller keeps alive the kernel calls viable.
+calls viable, and from states it calls non-viable, a controller of V runs for
+10 s in the env (by default the one that takes the action whose successor has
+the largest V; ``--controller synthesis``, the one V's slope gives); how much
+of what a saturated LQR controller keeps alive the kernel calls viable; and,
+with ``--witness-points N``, how many of the same states the N-point kernel's
+synthesis controller keeps alive.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import numpy as np
 from envs import cartpole
 from envs.cartpole import CartPole, CartPoleParams
 from safevf_jax.study import kernel_truth
+from safevf_jax.study.check_controllers import lqr_controller
 from safevf_jax.study.kernel_truth import KernelTruth
 
 
@@ -47,7 +52,7 @@ def truth(params: CartPoleParams | None = None) -> KernelTruth:
         step=step,
         state=lambda state: state,
         start=CartPole(params).initial_physics,
-        lqr=kernel_truth.lqr_controller(
+        lqr=lqr_controller(
             lambda s, f: cartpole.rate(s, f, params), params.force_scale, (1.0, 1.0, 10.0, 1.0), 0.1
         ),
         observe=CartPole(params).observe,
@@ -55,6 +60,7 @@ def truth(params: CartPoleParams | None = None) -> KernelTruth:
         dt=params.dt,
         points=cartpole.TRUTH_POINTS,
         horizon=cartpole.TRUTH_HORIZON,
+        rate=lambda s, a: cartpole.rate(s, cartpole.force_from_action(a, params), params),
     )
 
 

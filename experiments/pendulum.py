@@ -155,6 +155,7 @@ def truth() -> KernelTruth:
         dt=params.dt,
         points=pendulum.TRUTH_POINTS,
         horizon=pendulum.TRUTH_HORIZON,
+        rate=lambda s, a: pendulum.rate(s, params.force_scale * jnp.clip(a, -1.0, 1.0), params),
     )
 
 

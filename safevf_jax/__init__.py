@@ -31,7 +31,7 @@ The public API:
   ``sample_ground_truth`` is a study's ``GroundTruth`` from it,
   ``slice_kernel`` the kernel on (θ, θ̇) slices, ``check_command`` the
   command line that checks the kernel by simulation in the env, and
-  ``lqr_controller`` the checks' witness controller;
+  ``lqr_controller`` the checks' witness controller, which knows nothing of V;
   ``validate_truth_settings`` refuses a bad grid or horizon.
 """
 
@@ -61,7 +61,7 @@ _STUDY_NAMES = {
     "check_command": "safevf_jax.study.kernel_truth",
     "sample_ground_truth": "safevf_jax.study.kernel_truth",
     "slice_kernel": "safevf_jax.study.kernel_truth",
-    "lqr_controller": "safevf_jax.study.kernel_truth",
+    "lqr_controller": "safevf_jax.study.check_controllers",
     "validate_truth_settings": "safevf_jax.study.kernel_truth",
 }
 

@@ -3,6 +3,7 @@
 import dataclasses
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from envs.hovership import reachability_ground_truth
 from experiments import cartpole as cartpole_study
 from experiments import cartpole_truth
 from safevf_jax import reachability
-from safevf_jax.study import kernel_truth
+from safevf_jax.study import check_controllers, kernel_truth
 
 DATA = Path(__file__).parent / "data"
 
@@ -44,6 +45,71 @@ def test_the_double_integrators_kernel_is_where_it_can_brake_in_time():
     # V is interpolated between nodes, and nothing outside the grid is viable.
     values = np.asarray(kernel.value(jnp.array([[0.0, 0.0], [0.9, 1.5], [0.0, 3.0]])))
     assert values[0] > 0 > values[1] and values[2] == -1.0
+
+
+def double_integrator_truth(kernel, dt: float = 0.01):
+    """The double integrator as an env of explicit Euler steps, its state
+    its kernel's coordinates."""
+
+    def step(state, action):
+        nxt = jnp.stack([state[0] + state[1] * dt, state[1] + jnp.clip(action, -1.0, 1.0) * dt])
+        return nxt, jnp.abs(nxt[0]) > 1.0
+
+    return kernel_truth.KernelTruth(
+        name="double integrator", kernel=lambda points, horizon: kernel,
+        limits=np.array([1.0, 2.5], np.float32),
+        successors=lambda state, actions: jax.vmap(lambda a: step(state, a))(actions),
+        reset=lambda state: state, step=step, state=lambda state: state, start=None,
+        lqr=check_controllers.lqr_controller(lambda s, f: jnp.stack([s[1], f]), 1.0, (1, 1), 1.0),
+        observe=None, at_rest=None, dt=dt, points=kernel.shape[0], horizon=4.0,
+        rate=lambda state, action: jnp.stack([state[1], action]),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", check_controllers.CONTROLLERS)
+def test_each_check_controller_brakes_the_double_integrator_in_time(name):
+    # Braking at full force stops at x + v|v|/2: every state that stops short
+    # of the limit by 0.05 stays alive, every one that stops past it by 0.05
+    # fails, whatever the controller does.
+    kernel, _ = double_integrator(51)
+    truth = double_integrator_truth(kernel)
+    states = np.random.default_rng(0).uniform([-1, -2.5], [1, 2.5], (2000, 2)).astype(np.float32)
+    stop_at = np.abs(states[:, 0] + states[:, 1] * np.abs(states[:, 1]) / 2)
+    control = check_controllers.controller(name, truth, kernel)
+    alive = kernel_truth.survival(truth, states, control, steps=400)
+    assert alive[stop_at <= 0.95].all() and not alive[stop_at >= 1.05].any()
+
+
+def test_the_simulation_checks_pass_on_a_kernel_that_is_right():
+    kernel, _ = double_integrator(51)
+    out = kernel_truth.simulation_checks(
+        double_integrator_truth(kernel), kernel, 500, report=lambda figures: None,
+        controller_name="synthesis", witness=kernel,
+    )  # fmt: skip
+    rate = {k: float(v.split()[0]) for k, v in out.items() if isinstance(v, str) and "[" in v}
+    assert rate["viable_kept_alive"] >= 0.99 and rate["nonviable_failed"] >= 0.99
+    # The witness runs from the same states: the same controller keeps the same ones.
+    assert out["witness_kept_viable"] == out["viable_kept_alive"]
+    assert rate["nonviable_kept_by_any"] <= 0.01
+
+
+def test_the_synthesis_controller_pushes_up_the_slope_of_v():
+    # V = ±x_dot, exact under multilinear interpolation: the force raises
+    # x_dot, so the controller pushes all the way up V's slope; on a flat V it
+    # does nothing. Without a rate there is no synthesis.
+    truth = cartpole_truth.truth()
+    lo, hi = -np.array(cartpole.TRUTH_BOX), np.array(cartpole.TRUTH_BOX)
+    x_dot_at_corners = np.broadcast_to(np.array([lo[1], hi[1]])[None, :, None, None], (2,) * 4)
+    state = jnp.array([0.5, 1.0, 0.1, -0.5])
+    for sign, values in ((1.0, x_dot_at_corners), (-1.0, -x_dot_at_corners),
+                         (0.0, np.zeros((2,) * 4))):  # fmt: skip
+        kernel = reachability.Kernel(
+            lo=lo, hi=hi, values=values, times=np.zeros(1), volumes=np.zeros(1),
+            change=np.zeros(1), wall_s=0.0,
+        )  # fmt: skip
+        assert float(check_controllers.synthesis_controller(truth, kernel)(state)) == sign
+    with pytest.raises(ValueError, match="cart-pole: the synthesis controller needs"):
+        check_controllers.synthesis_controller(dataclasses.replace(truth, rate=None), kernel)
 
 
 def test_the_hovership_kernel_reproduces_vibly_to_the_boundary_cells():
@@ -158,7 +224,7 @@ def test_the_greedy_check_sees_the_force_move_the_cart_only_when_it_holds_it():
             lo=lo, hi=hi, values=sign * x_at_corners, times=np.zeros(1), volumes=np.zeros(1),
             change=np.zeros(1), wall_s=0.0,
         )  # fmt: skip
-        chosen = kernel_truth.greedy_controller(truth, kernel, hold=3)(at_rest)
+        chosen = check_controllers.greedy_controller(truth, kernel, hold=3)(at_rest)
         assert float(chosen) == sign
 
 
@@ -166,7 +232,11 @@ def test_the_greedy_check_sees_the_force_move_the_cart_only_when_it_holds_it():
     "argv, message",
     [(["--hold", "0"], "--hold 0: must be at least 1"),
      (["--points", "3"], "--points 3: must be at least 5"),
-     (["--check-points", "2"], "--check-points 2: must be 0 (none) or at least 5")],
+     (["--check-points", "2"], "--check-points 2: must be 0 (none) or at least 5"),
+     (["--witness-points", "4"], "--witness-points 4: must be 0 (none) or at least 5"),
+     (["--witness-horizon", "0.5"], "--witness-horizon 0.5: must be at least 1 second"),
+     (["--controller", "synthesis", "--hold", "3"], "--hold 3: only the greedy controller"),
+     (["--controller", "lqr"], "argument --controller: invalid choice: 'lqr'")],
 )  # fmt: skip
 def test_the_truth_check_refuses_bad_settings_before_solving(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:

@@ -8,8 +8,8 @@ one-step successor of (s, a) does not fail and the kernel's V, interpolated
 there, is positive}, and ``check_command`` the command line that solves the
 kernel and checks it: its convergence over the horizon, its difference from a
 kernel at another resolution, and simulations from states it calls viable and
-non-viable under the controller that takes the action whose successor has the
-largest V, with a saturated LQR controller as an independent witness.
+non-viable under a controller of V (``check_controllers``), with a saturated
+LQR controller, and optionally a finer kernel's, as witnesses.
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from safevf_jax.reachability import Kernel
+from safevf_jax.study import check_controllers
+from safevf_jax.study.check_controllers import ACTIONS, CONTROLLERS
 from safevf_jax.study.phases import GroundTruth
 
-# The actions of every sampled state, evenly over [-1, 1].
-ACTIONS = np.linspace(-1.0, 1.0, 21, dtype=np.float32)
 # States just outside the kernel: V in (-SHELL, 0].
 SHELL = 0.1
 # How long the simulation checks run.
@@ -65,6 +65,8 @@ class KernelTruth:
         the (θ, θ̇) slices.
       dt: seconds per env step.
       points, horizon: the default grid's points per axis and seconds solved.
+      rate: ``(state, action) -> ds/dt``, the kernel's continuous-time
+        dynamics, for the synthesis controller (none without it).
     """
 
     name: str
@@ -82,6 +84,7 @@ class KernelTruth:
     points: int
     horizon: float
     predict: Callable | None = None
+    rate: Callable | None = None
 
     @property
     def check_steps(self) -> int:
@@ -202,48 +205,6 @@ def survival(truth: KernelTruth, states, controller, steps: int | None = None) -
     return np.asarray(jax.jit(jax.vmap(run))(jnp.asarray(states, jnp.float32)))
 
 
-def greedy_controller(truth: KernelTruth, kernel: Kernel, hold: int = 1):
-    """The controller that takes the ``ACTIONS`` whose successor has the
-    largest V: the strongest the kernel offers. With ``hold`` > 1 the
-    successor is where each action, held that many steps, leads (a failure on
-    the way counts): the cart-pole's explicit Euler step advances positions
-    with the old velocities, so after one step the force shows only in the
-    velocities."""
-    predict = truth.successors if truth.predict is None else truth.predict
-    actions = jnp.asarray(ACTIONS)
-
-    def one_step(state, action):
-        nxt, failed = predict(state, action[None])
-        return nxt[0], failed[0]
-
-    def held(carry, _):
-        states, failed = carry
-        nxt, now = jax.vmap(one_step)(states, actions)
-        return (nxt, failed | now), None
-
-    def controller(state):
-        nxt, failed = predict(state, actions)
-        (nxt, failed), _ = jax.lax.scan(held, (nxt, failed), None, length=hold - 1)
-        return actions[jnp.argmax(jnp.where(failed, -jnp.inf, kernel.value(nxt)))]
-
-    return controller
-
-
-def lqr_controller(rate, force_scale: float, weights, effort: float):
-    """``state -> action``: the LQR controller of ``rate(state, force)``
-    linearised at the origin, state weights ``weights``, force weight
-    ``effort``, its force saturated at ``force_scale`` (action ±1)."""
-    import scipy.linalg
-
-    zero = jnp.zeros(len(weights))
-    a = np.asarray(jax.jacfwd(rate, 0)(zero, 0.0), np.float64)
-    b = np.asarray(jax.jacfwd(rate, 1)(zero, 0.0), np.float64)[:, None]
-    q, r = np.diag(np.asarray(weights, np.float64)), np.array([[effort]])
-    gain = np.linalg.solve(r, b.T @ scipy.linalg.solve_continuous_are(a, b, q, r))[0]
-    gain = jnp.asarray(gain, jnp.float32)
-    return lambda state: jnp.clip(-(gain @ state) / force_scale, -1.0, 1.0)
-
-
 def rate_interval(hits: int, n: int) -> str:
     """A rate with its 95 % Wilson interval."""
     p, z = hits / n, 1.96
@@ -296,22 +257,34 @@ def convergence(kernel: Kernel, points: int, horizon: float) -> dict:
 
 
 def simulation_checks(
-    truth: KernelTruth, kernel: Kernel, samples: int, report=print, hold: int = 1
+    truth: KernelTruth,
+    kernel: Kernel,
+    samples: int,
+    report=print,
+    hold: int = 1,
+    controller_name: str = "greedy",
+    witness: Kernel | None = None,
 ) -> dict:
     """The simulation checks, each rate with its interval: of ``samples``
-    uniform states the kernel calls viable, how many the greedy controller
-    keeps alive for 10 s (and of those it loses, how many LQR keeps: the
-    controller's fault, not the kernel's); of as many called non-viable, and
-    of as many in the shell, how many fail under it; of the LQR controller's
-    survivors from the first ``WITNESS_DRAWS * samples`` uniform states, how
-    many the kernel calls viable. The greedy controller looks ``hold``
-    steps ahead (``greedy_controller``). ``report(dict)`` sees each figure as
-    it comes."""
-    out = {}
+    uniform states the kernel calls viable, how many the controller
+    (``check_controllers.controller(controller_name)``, the greedy one
+    looking ``hold`` steps ahead) keeps alive for 10 s, and of those it
+    loses, how many LQR keeps: the controller's fault, not the kernel's; of
+    as many called non-viable, and of as many in the shell, how many fail
+    under it; of the LQR controller's survivors from the first
+    ``WITNESS_DRAWS * samples`` uniform states, how many the kernel calls
+    viable. With a ``witness`` kernel, its synthesis controller runs from
+    the same viable and non-viable states, and what any controller keeps
+    alive bounds the kernel's errors: a state kept alive is viable for 10 s,
+    whatever V says. ``report(dict)`` sees each figure as it comes."""
+    out = {"controller": controller_name}
 
     def add(**figures):
         out.update(figures)
         report(figures)
+
+    def kept_rate(alive):
+        return rate_interval(int(alive.sum()), len(alive))
 
     rng = np.random.default_rng(1)
     draws, called = uniform_draws(truth, kernel, rng, samples)
@@ -320,17 +293,28 @@ def simulation_checks(
     add(lqr_alive_called_viable=rate_interval(int((kept & called[witnessed]).sum()),
                                               int(kept.sum())),
         lqr_alive_fraction_of_limits=float(kept.mean()))  # fmt: skip
-    greedy = greedy_controller(truth, kernel, hold)
-    viable = draws[called][:samples]
-    alive = survival(truth, viable, greedy)
-    add(viable_kept_alive=rate_interval(int(alive.sum()), len(alive)))
+    act = check_controllers.controller(controller_name, truth, kernel, hold)
+    viable, nonviable = draws[called][:samples], draws[~called][:samples]
+    alive = np.array(survival(truth, viable, act))
+    add(viable_kept_alive=kept_rate(alive))
+    any_viable = alive.copy()
     if not alive.all():
         rescued = survival(truth, viable[~alive], truth.lqr)
-        add(greedy_lost_lqr_kept=rate_interval(int(rescued.sum()), len(rescued)))
-    alive = survival(truth, draws[~called][:samples], greedy)
-    add(nonviable_failed=rate_interval(int((~alive).sum()), len(alive)))
+        any_viable[~alive] = rescued
+        add(lost_lqr_kept=kept_rate(rescued))
+    alive_nonviable = survival(truth, nonviable, act)
+    add(nonviable_failed=kept_rate(~alive_nonviable))
     shell = kernel_states(truth, kernel, rng, samples, False)
-    add(shell_failed=rate_interval(int((~survival(truth, shell, greedy)).sum()), len(shell)))
+    add(shell_failed=kept_rate(~survival(truth, shell, act)))
+    if witness is not None:
+        witness_act = check_controllers.synthesis_controller(truth, witness)
+        by_witness = survival(truth, viable, witness_act)
+        by_witness_nonviable = survival(truth, nonviable, witness_act)
+        add(witness_kept_viable=kept_rate(by_witness),
+            witness_kept_nonviable=kept_rate(by_witness_nonviable),
+            viable_kept_by_any=kept_rate(any_viable | by_witness),
+            nonviable_kept_by_any=kept_rate(alive_nonviable | by_witness_nonviable
+                                            | survival(truth, nonviable, truth.lqr)))  # fmt: skip
     return out
 
 
@@ -349,7 +333,19 @@ def check_command(truth: KernelTruth, argv=None, *, prog: str, description: str)
         "--check-points", type=int, default=0, help="also solve this resolution, compare (0: no)"
     )
     parser.add_argument("--samples", type=int, default=10_000, help="states per simulation check")
-    parser.add_argument("--hold", type=int, default=1, help="steps each action is held to judge it")
+    parser.add_argument(
+        "--controller", choices=CONTROLLERS, default="greedy", help="the checks' controller"
+    )
+    parser.add_argument(
+        "--hold", type=int, default=1, help="steps the greedy controller looks ahead"
+    )
+    parser.add_argument(
+        "--witness-points", type=int, default=0,
+        help="also run this resolution's synthesis controller from the same states (0: no)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--witness-horizon", type=float, default=None, help="its horizon (default: --horizon)"
+    )
     parser.add_argument("--out", default=None, help="write the figures as JSON here")
     args = parser.parse_args(argv)
     for flag, value, least in (
@@ -357,8 +353,19 @@ def check_command(truth: KernelTruth, argv=None, *, prog: str, description: str)
     ):  # fmt: skip
         if value < least:
             parser.error(f"{flag} {value}: must be at least {least}")
-    if args.check_points and args.check_points < 5:
-        parser.error(f"--check-points {args.check_points}: must be 0 (none) or at least 5")
+    for flag, value in (("--check-points", args.check_points),
+                        ("--witness-points", args.witness_points)):  # fmt: skip
+        if value and value < 5:
+            parser.error(f"{flag} {value}: must be 0 (none) or at least 5")
+    if args.hold != 1 and args.controller != "greedy":
+        parser.error(f"--hold {args.hold}: only the greedy controller holds actions")
+    if args.controller == "synthesis" or args.witness_points:
+        if truth.rate is None:
+            parser.error(f"the {truth.name} truth has no rate: no synthesis controller")
+    witness_horizon = args.horizon if args.witness_horizon is None else args.witness_horizon
+    for flag, value in (("--horizon", args.horizon), ("--witness-horizon", witness_horizon)):
+        if not value >= 1.0:
+            parser.error(f"{flag} {value}: must be at least 1 second")
     kernel = truth.kernel(args.points, args.horizon)
     report = convergence(kernel, args.points, args.horizon)
     if args.check_points:
@@ -367,10 +374,14 @@ def check_command(truth: KernelTruth, argv=None, *, prog: str, description: str)
         report["check_volume"] = float(other.volumes[-1])
         report["symmetric_difference"] = symmetric_difference(kernel, other)
     report["hold"] = args.hold
+    witness = None
+    if args.witness_points:
+        witness = truth.kernel(args.witness_points, witness_horizon)
+        report["witness"] = {"points": args.witness_points, "horizon_s": witness_horizon}
     print(json.dumps(report, indent=2), flush=True)
     report |= simulation_checks(
         truth, kernel, args.samples, report=lambda f: print(json.dumps(f), flush=True),
-        hold=args.hold,
+        hold=args.hold, controller_name=args.controller, witness=witness,
     )  # fmt: skip
     if args.out:
         with open(args.out, "w") as f:
