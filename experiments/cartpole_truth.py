@@ -12,8 +12,8 @@ calls viable, and from states it calls non-viable, a controller of V runs for
 10 s in the env (by default the one that takes the action whose successor has
 the largest V; ``--controller synthesis``, the one V's slope gives); how much
 of what a saturated LQR controller keeps alive the kernel calls viable; and,
-with ``--witness-points N``, how many of the same states the N-point kernel's
-synthesis controller keeps alive.
+with ``--witness-points N``, how many of the same states the same kind of
+controller of the N-point kernel keeps alive.
 """
 
 from __future__ import annotations

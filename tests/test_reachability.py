@@ -80,15 +80,18 @@ def test_each_check_controller_brakes_the_double_integrator_in_time(name):
     assert alive[stop_at <= 0.95].all() and not alive[stop_at >= 1.05].any()
 
 
-def test_the_simulation_checks_pass_on_a_kernel_that_is_right():
+@pytest.mark.parametrize("name", check_controllers.CONTROLLERS)
+def test_the_simulation_checks_pass_on_a_kernel_that_is_right(name):
     kernel, _ = double_integrator(51)
     out = kernel_truth.simulation_checks(
         double_integrator_truth(kernel), kernel, 500, report=lambda figures: None,
-        controller_name="synthesis", witness=kernel,
+        controller_name=name, witness=kernel,
     )  # fmt: skip
+    assert out["controller"] == name
     rate = {k: float(v.split()[0]) for k, v in out.items() if isinstance(v, str) and "[" in v}
     assert rate["viable_kept_alive"] >= 0.99 and rate["nonviable_failed"] >= 0.99
-    # The witness runs from the same states: the same controller keeps the same ones.
+    # The witness runs the same kind of controller from the same states: with
+    # the same kernel it keeps the same ones.
     assert out["witness_kept_viable"] == out["viable_kept_alive"]
     assert rate["nonviable_kept_by_any"] <= 0.01
 

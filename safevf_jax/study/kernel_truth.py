@@ -273,10 +273,10 @@ def simulation_checks(
     as many called non-viable, and of as many in the shell, how many fail
     under it; of the LQR controller's survivors from the first
     ``WITNESS_DRAWS * samples`` uniform states, how many the kernel calls
-    viable. With a ``witness`` kernel, its synthesis controller runs from
-    the same viable and non-viable states, and what any controller keeps
-    alive bounds the kernel's errors: a state kept alive is viable for 10 s,
-    whatever V says. ``report(dict)`` sees each figure as it comes."""
+    viable. With a ``witness`` kernel, the same kind of controller of its V
+    runs from the same viable and non-viable states, and what any controller
+    keeps alive bounds the kernel's errors: a state kept alive is viable for
+    10 s, whatever V says. ``report(dict)`` sees each figure as it comes."""
     out = {"controller": controller_name}
 
     def add(**figures):
@@ -307,7 +307,7 @@ def simulation_checks(
     shell = kernel_states(truth, kernel, rng, samples, False)
     add(shell_failed=kept_rate(~survival(truth, shell, act)))
     if witness is not None:
-        witness_act = check_controllers.synthesis_controller(truth, witness)
+        witness_act = check_controllers.controller(controller_name, truth, witness, hold)
         by_witness = survival(truth, viable, witness_act)
         by_witness_nonviable = survival(truth, nonviable, witness_act)
         add(witness_kept_viable=kept_rate(by_witness),
@@ -341,7 +341,7 @@ def check_command(truth: KernelTruth, argv=None, *, prog: str, description: str)
     )
     parser.add_argument(
         "--witness-points", type=int, default=0,
-        help="also run this resolution's synthesis controller from the same states (0: no)",
+        help="also run this resolution's controller from the same states (0: no)",
     )  # fmt: skip
     parser.add_argument(
         "--witness-horizon", type=float, default=None, help="its horizon (default: --horizon)"
@@ -359,9 +359,8 @@ def check_command(truth: KernelTruth, argv=None, *, prog: str, description: str)
             parser.error(f"{flag} {value}: must be 0 (none) or at least 5")
     if args.hold != 1 and args.controller != "greedy":
         parser.error(f"--hold {args.hold}: only the greedy controller holds actions")
-    if args.controller == "synthesis" or args.witness_points:
-        if truth.rate is None:
-            parser.error(f"the {truth.name} truth has no rate: no synthesis controller")
+    if args.controller == "synthesis" and truth.rate is None:
+        parser.error(f"the {truth.name} truth has no rate: no synthesis controller")
     witness_horizon = args.horizon if args.witness_horizon is None else args.witness_horizon
     for flag, value in (("--horizon", args.horizon), ("--witness-horizon", witness_horizon)):
         if not value >= 1.0:
