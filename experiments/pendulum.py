@@ -130,9 +130,11 @@ def truth() -> KernelTruth:
         nxt, failed = jax.vmap(lambda a: step(start, a))(actions)
         return nxt.obs, failed
 
+    def force(action):
+        return params.force_scale * jnp.clip(action, -1.0, 1.0)
+
     def predict(state, actions):
-        forces = params.force_scale * jnp.clip(actions, -1.0, 1.0)
-        return jax.vmap(lambda f: pendulum.transition(state, f, params))(forces)
+        return jax.vmap(lambda a: pendulum.transition(state, force(a), params))(actions)
 
     return KernelTruth(
         name="pendulum",
@@ -155,7 +157,7 @@ def truth() -> KernelTruth:
         dt=params.dt,
         points=pendulum.TRUTH_POINTS,
         horizon=pendulum.TRUTH_HORIZON,
-        rate=lambda s, a: pendulum.rate(s, params.force_scale * jnp.clip(a, -1.0, 1.0), params),
+        rate=lambda s, a: pendulum.rate(s, force(a), params),
     )
 
 
