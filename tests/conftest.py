@@ -1,22 +1,23 @@
-"""Study runs shared by several test modules, made once per session, and a
-compilation cache for the session.
+"""Study runs shared by several test modules, made once per session, and the
+caches the tests share.
 
 The tests compile the same small programs many times over, in this process
-and in the study processes they start (which inherit the environment), so
-jax's persistent compilation cache, in a folder of this session's own, saves
-most of their compile time.
+and in the study processes they start (which inherit the environment). jax's
+persistent compilation cache, in the repo's ignored ``.cache/`` folder keyed
+by the jax version, keeps those programs between runs: ``make test-slow``
+reuses what ``make test`` compiled, and a rerun compiles only what changed.
 """
 
+import importlib.metadata
 import os
-import shutil
-import tempfile
+from pathlib import Path
 
-_CACHE = tempfile.mkdtemp(prefix="safevf-jax-compile-cache-")
-os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
-# Ground truths the tests solve go to a folder of the session's own, never
-# to the user's cache.
-_TRUTH_CACHE = tempfile.mkdtemp(prefix="safevf-jax-truth-cache-")
-os.environ["SAFEVF_CACHE"] = _TRUTH_CACHE
+_ROOT = Path(__file__).resolve().parents[1]
+_CACHE = _ROOT / ".cache" / f"jax-{importlib.metadata.version('jax')}"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
+# The ground truths the tests solve are kept there too, never in the user's
+# cache: their file names hash everything that defines them.
+os.environ["SAFEVF_CACHE"] = str(_ROOT / ".cache" / "truth")
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
@@ -30,11 +31,6 @@ from experiments import cartpole, hovership  # noqa: E402
 # runs with ``--cpu-devices auto`` keeps it, whichever test comes first; the
 # study processes the tests start get auto's count.
 jax.devices()
-
-
-def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(_CACHE, ignore_errors=True)
-    shutil.rmtree(_TRUTH_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
