@@ -35,6 +35,7 @@ The public API:
   ``validate_truth_settings`` refuses a bad grid or horizon.
 """
 
+from safevf_jax._version import __version__ as __version__
 from safevf_jax.checkpoint import CheckpointError, save_learner
 from safevf_jax.config import TrainConfig
 from safevf_jax.evaluation import viable_set_estimate
