@@ -3,14 +3,32 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SEEDS ?= 50
 
-.PHONY: install test test-slow hovership smoke bench gpu-check lint clean
+.PHONY: install constraints test test-slow hovership smoke bench gpu-check lint clean
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+# The project, editable, with its dev tools, at the versions of constraints.txt.
+$(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev]"
+	touch $(STAMP)
+
+# Rewrites constraints.txt from what .venv has; UPGRADE=1 first upgrades .venv to
+# the newest versions pyproject.toml allows (then run make test before committing).
+UPGRADE ?=
+ifeq ($(UPGRADE),1)
+constraints:
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet --upgrade --upgrade-strategy eager -e ".[dev]"
+else
+constraints: $(STAMP)
+endif
+	{ echo "# The exact versions the test suite passes on (Linux, CPU, Python 3.11): make install"; \
+	  echo "# installs with them. Refresh: make constraints (UPGRADE=1 first upgrades .venv)."; \
+	  $(PY) -m pip freeze --exclude-editable; } > constraints.txt.tmp
+	mv constraints.txt.tmp constraints.txt
 	touch $(STAMP)
 
 test: $(STAMP)
