@@ -3,7 +3,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SEEDS ?= 50
 
-.PHONY: install constraints test test-slow hovership smoke bench gpu-check lint clean
+.PHONY: install constraints wheel-check test test-slow hovership smoke bench gpu-check lint clean
 
 install: $(STAMP)
 
@@ -30,6 +30,11 @@ endif
 	  $(PY) -m pip freeze --exclude-editable; } > constraints.txt.tmp
 	mv constraints.txt.tmp constraints.txt
 	touch $(STAMP)
+
+# Builds the sdist and the wheel, installs the wheel in a fresh venv with
+# constraints.txt and runs `safevf hovership --preset smoke` outside the repo.
+wheel-check:
+	bash .ci/wheel_check.sh
 
 test: $(STAMP)
 	$(PY) -m pytest -q
