@@ -454,6 +454,21 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, reference, tmp_p
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.parametrize("text", [None, "not json", "[]", '{"complete": true}'])
+def test_reading_the_results_of_a_folder_that_is_not_a_run_folder_names_it(tmp_path, text):
+    if text is not None:
+        (tmp_path / "results.json").write_text(text)
+    with pytest.raises(run_dirs.RunDirError, match="is not a run folder") as err:
+        run_dirs.read_results(tmp_path)
+    assert str(tmp_path) in str(err.value) and len(str(err.value).splitlines()) == 1
+
+
+def test_the_results_of_a_run_folder_read_back_as_written(tmp_path):
+    results = {"complete": False, "config": {"env": "hovership"}, "lss": {"failures": [3, None]}}
+    run_dirs.write_json(tmp_path / "results.json", results)
+    assert run_dirs.read_results(tmp_path) == results
+
+
 def test_an_existing_run_folder_name_is_never_reused(tmp_path, monkeypatch):
     monkeypatch.setattr(time, "strftime", lambda fmt: "20260101-000000")
     first = run_dirs.new_run_dir(tmp_path, "hovership")

@@ -11,7 +11,6 @@ with its run folder's name. Every figure has a fixed file name (``FIGURES``).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -27,7 +26,7 @@ from safevf_jax.study import metric_names, metrics_file
 from safevf_jax.study.cli import positive_int
 from safevf_jax.study.config import PHASE_LABELS
 from safevf_jax.study.report import seed_groups
-from safevf_jax.study.run_dir import RESULTS_FILE
+from safevf_jax.study.run_dir import read_results
 
 FIGURES = (
     "reward.png",
@@ -63,12 +62,7 @@ class Run:
 def read_run(path: Path) -> Run:
     """The run folder's results and arrays; ValueError when it is not a run folder."""
     path = Path(path)
-    try:
-        results = json.loads((path / RESULTS_FILE).read_text())
-        results["config"]["sweep"]
-    except (OSError, ValueError, KeyError, TypeError):
-        raise ValueError(f"{str(path)!r} is not a run folder (no valid {RESULTS_FILE})") from None
-    return Run(path.name, results, metrics_file.read(path))
+    return Run(path.name, read_results(path), metrics_file.read(path))
 
 
 def _label(runs, run: Run, *parts) -> str:

@@ -79,7 +79,15 @@ def start(root: Path, config: StudyConfig, results: dict) -> Path:
 
 
 def read_results(path: Path) -> dict:
-    return json.loads((path / RESULTS_FILE).read_text())
+    """The ``results.json`` of run folder ``path``; RunDirError naming ``path``
+    when it has none, or one that is not a run's (a JSON object with a config)."""
+    try:
+        results = json.loads((Path(path) / RESULTS_FILE).read_text())
+    except (OSError, ValueError):
+        results = None
+    if not isinstance(results, dict) or not isinstance(results.get("config"), dict):
+        raise RunDirError(f"{str(path)!r} is not a run folder (no valid {RESULTS_FILE})")
+    return results
 
 
 def read_study(path: Path, spec) -> StudyConfig:
@@ -108,7 +116,7 @@ def read_study(path: Path, spec) -> StudyConfig:
         ) from None
     try:
         complete = read_results(path)["complete"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (RunDirError, KeyError):
         raise RunDirError(
             f"--resume {str(path)!r}: its {RESULTS_FILE} is missing or unreadable"
         ) from None
