@@ -18,6 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from safevf_jax.checkpoint import ChunkCheckpoints
+from safevf_jax.trees import diverged
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +70,7 @@ class DivergenceCount:
             self._add(metrics)
 
     def _add(self, metrics) -> None:
-        now = np.asarray(metrics["nonfinite"]).any(axis=1)
+        now = diverged(metrics)
         self.seeds = now if self.seeds is None else self.seeds | now
 
     def __call__(self, chunk: Chunk) -> None:

@@ -1,9 +1,11 @@
-"""Small pytree helpers shared by the training loop and the evaluations."""
+"""Small pytree helpers shared by the training loop and the evaluations, and
+which seeds of a run diverged."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def where_tree(cond, a, b):
@@ -25,3 +27,9 @@ def all_finite(tree):
         if jnp.issubdtype(x.dtype, jnp.floating)
     ]
     return jnp.stack(leaves).all()
+
+
+def diverged(metrics) -> np.ndarray:
+    """Per seed: whether its parameters, Q values or penalty ever became
+    non-finite, from training's ``nonfinite`` flags [seed, period]."""
+    return np.asarray(metrics["nonfinite"]).any(axis=1)

@@ -23,8 +23,8 @@ from safevf_jax.checkpoint import ChunkCheckpoints
 from safevf_jax.config import TrainConfig
 from safevf_jax.study import run_dir as run_dirs
 from safevf_jax.study.config import StudyConfig
-from safevf_jax.study.phases import diverged_seeds
 from safevf_jax.train import make_train
+from safevf_jax.trees import diverged
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -171,13 +171,19 @@ def test_a_per_seed_learning_rate_diverges_one_seed_and_leaves_the_others_bit_id
     trainer = tiny_trainer()
     calm, calm_metrics, _, _ = run_tiny(trainer, [1e-3, 1e-3, 1e-3])
     wild, wild_metrics, _, _ = run_tiny(trainer, [1e-3, 1e30, 1e-3])
-    np.testing.assert_array_equal(diverged_seeds(calm_metrics), [False, False, False])
-    np.testing.assert_array_equal(diverged_seeds(wild_metrics), [False, True, False])
+    np.testing.assert_array_equal(diverged(calm_metrics), [False, False, False])
+    np.testing.assert_array_equal(diverged(wild_metrics), [False, True, False])
     assert not np.isfinite(np.asarray(wild.learner.critic[0]["w"][1])).all()
     for a, b in zip(jax.tree.leaves(calm.learner), jax.tree.leaves(wild.learner), strict=True):
         np.testing.assert_array_equal(np.asarray(a)[[0, 2]], np.asarray(b)[[0, 2]])
     for k in calm_metrics:
         np.testing.assert_array_equal(calm_metrics[k][[0, 2]], wild_metrics[k][[0, 2]], k)
+
+
+def test_a_seed_diverged_if_any_of_its_periods_went_nonfinite():
+    # Seed 0 stays finite, seed 1 goes non-finite in its last period, seed 2 in its first.
+    nonfinite = np.array([[False, False, False], [False, False, True], [True, False, False]])
+    np.testing.assert_array_equal(diverged({"nonfinite": nonfinite}), [False, True, True])
 
 
 def test_ctrl_c_in_the_runner_saves_a_checkpoint_that_resumes_bit_for_bit(tmp_path):

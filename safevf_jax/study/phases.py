@@ -23,6 +23,7 @@ from safevf_jax.runner import SeedRunner
 from safevf_jax.safety_filter import action_grid
 from safevf_jax.study import metric_names
 from safevf_jax.train import make_train
+from safevf_jax.trees import diverged
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,11 +95,6 @@ def failure_counts(cfg: TrainConfig, metrics) -> dict:
     }
 
 
-def diverged_seeds(metrics) -> np.ndarray:
-    """Per seed: whether its parameters, Q values or penalty ever became non-finite."""
-    return np.asarray(metrics["nonfinite"]).any(axis=1)
-
-
 def train_lss(
     cfg: TrainConfig,
     env,
@@ -164,7 +160,7 @@ def train_lss(
     results |= {
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         **failure_counts(cfg, run.metrics),
-        "diverged": diverged_seeds(run.metrics).tolist(),
+        "diverged": diverged(run.metrics).tolist(),
     }
     curves, arrays = {}, _period_arrays(cfg, run.metrics)
     if truth is not None:
@@ -248,7 +244,7 @@ def train_task(
         "test_failures": test_failed.sum(1).tolist(),
         "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
-        "diverged": diverged_seeds(run.metrics).tolist(),
+        "diverged": diverged(run.metrics).tolist(),
     }
     curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
     arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests

@@ -27,6 +27,7 @@ from safevf_jax.study.config import PHASE_LABELS, PHASES, SUPERVISOR_FIELDS, Stu
 from safevf_jax.study.live_log import LiveLog
 from safevf_jax.study.memory import release_freed_memory
 from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
+from safevf_jax.trees import all_finite
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,7 +149,8 @@ def _open(spec: StudySpec, config: StudyConfig, options: Options):
     if config.run.safety_checkpoint is not None:
         supervisor = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
         header["safety_checkpoint"] = config.run.safety_checkpoint
-        header["supervisor_diverged"] = _nonfinite_seeds(supervisor.critic)
+        finite = jax.vmap(all_finite)(sharding.to_host(supervisor.critic))
+        header["supervisor_diverged"] = (~np.asarray(finite)).tolist()
     path = run_dir.start(options.out, config, _results(header, {}))
     say(f"run folder: {path}")
     return RunFolder(path, header, {}), supervisor
@@ -363,12 +365,6 @@ def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
         return loading.load_checkpoint(path, meta).learner
     except checkpoint.CheckpointError as err:
         raise UsageError(f"{flag}: {err}") from err
-
-
-def _nonfinite_seeds(tree) -> list[bool]:
-    leaves = jax.tree.leaves(sharding.to_host(tree))
-    flat = [x.reshape(x.shape[0], -1) for x in leaves]
-    return (~np.concatenate([np.isfinite(x) for x in flat], axis=1).all(axis=1)).tolist()
 
 
 def _save(path: Path, key: str, run: PhaseRun, config: StudyConfig) -> None:
