@@ -346,7 +346,7 @@ BAD_INPUT = [
     (
         "mismatched LSS and TL-SS networks",
         lambda r, t: ["hovership", "--set", "lss.hidden=(8,8)"],
-        "hidden sizes must match",
+        "hidden must match; lss [8, 8], tlss [256, 256]",
     ),
     (
         "negative swept lr",
@@ -396,7 +396,7 @@ BAD_INPUT = [
             "--safety-checkpoint",
             str(r),
         ],  # fmt: skip
-        "hidden sizes [16, 16]",
+        "hidden must match; lss [16, 16], tlss [32, 32]",
     ),
     (
         "checkpoint of another seed count",

@@ -24,9 +24,9 @@ TARGETS = {
     "task": ("tlss", "sacpa"),
     "all": PHASES,
 }
-# The TrainConfig fields that shape LSS's critics and how Q̂_V reads them: a
-# TL-SS that starts from LSS's critics must have the same.
-SUPERVISOR_FIELDS = ("critic_ensemble", "critic_quantile")
+# The TrainConfig fields that shape LSS's networks and how Q̂_V reads its
+# critics: a TL-SS that starts from them must have the same.
+SUPERVISOR_FIELDS = ("hidden", "critic_ensemble", "critic_quantile")
 # What ``--phase`` accepts, and the phases each runs.
 RUNS = {
     "all": PHASES,
@@ -161,24 +161,30 @@ class StudyConfig:
                 self.phase(name).validate()
             except ValueError as err:
                 raise ValueError(f"{name}: {err}") from None
-        if tuple(self.lss.hidden) != tuple(self.tlss.hidden):
+        mismatch = supervisor_mismatch(self.lss, self.tlss)
+        if mismatch is not None:
             raise ValueError(
-                "TL-SS starts from LSS's networks, so their hidden sizes must match; "
-                f"lss {list(self.lss.hidden)}, tlss {list(self.tlss.hidden)}"
+                f"TL-SS starts from LSS's networks and reads Q̂_V as LSS does, so their {mismatch}"
             )
-        for name in SUPERVISOR_FIELDS:
-            lss, tlss = getattr(self.lss, name), getattr(self.tlss, name)
-            if lss != tlss:
-                raise ValueError(
-                    f"TL-SS starts from LSS's critics and reads Q̂_V as LSS does, so their "
-                    f"{name} must match; lss {lss}, tlss {tlss}"
-                )
         for name in self.sweep:
             try:
                 self.hparams(name)
             except ValueError as err:
                 raise ValueError(f"--sweep {name}: {err}") from None
         return self
+
+
+def supervisor_mismatch(lss: TrainConfig, tlss: TrainConfig) -> str | None:
+    """Why a TL-SS trained with ``tlss`` cannot start from a supervisor trained
+    with ``lss``: the first of ``SUPERVISOR_FIELDS`` they differ in, as "NAME
+    must match; lss A, tlss B"; None when they agree."""
+    for name in SUPERVISOR_FIELDS:
+        theirs, ours = getattr(lss, name), getattr(tlss, name)
+        if name == "hidden":
+            theirs, ours = list(theirs), list(ours)
+        if theirs != ours:
+            return f"{name} must match; lss {theirs}, tlss {ours}"
+    return None
 
 
 def flag(name: str) -> str:

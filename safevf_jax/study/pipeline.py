@@ -23,7 +23,7 @@ from safevf_jax import checkpoint, loading, sharding
 from safevf_jax.config import TrainConfig
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
-from safevf_jax.study.config import PHASE_LABELS, PHASES, SUPERVISOR_FIELDS, StudyConfig
+from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig, supervisor_mismatch
 from safevf_jax.study.live_log import LiveLog
 from safevf_jax.study.memory import release_freed_memory
 from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
@@ -347,20 +347,9 @@ def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
         raise UsageError(
             f"{flag} {str(path)!r} has {meta['seeds']} seeds; --seeds is {config.run.seeds}"
         )
-    hidden = list(meta["config"]["hidden"])
-    if hidden != list(config.tlss.hidden):
-        raise UsageError(
-            f"{flag} {str(path)!r} has hidden sizes {hidden}; this run needs "
-            f"{list(config.tlss.hidden)}"
-        )
-    saved = TrainConfig.from_dict(meta["config"])
-    for name in SUPERVISOR_FIELDS:
-        theirs = getattr(saved, name)
-        if theirs != getattr(config.tlss, name):
-            raise UsageError(
-                f"{flag} {str(path)!r} has {name} {theirs}; this run needs "
-                f"{getattr(config.tlss, name)}"
-            )
+    mismatch = supervisor_mismatch(TrainConfig.from_dict(meta["config"]), config.tlss)
+    if mismatch is not None:
+        raise UsageError(f"{flag} {str(path)!r} cannot be this run's supervisor: {mismatch}")
     try:
         return loading.load_checkpoint(path, meta).learner
     except checkpoint.CheckpointError as err:
