@@ -14,112 +14,11 @@ prints the table, and writes ``break_even.json`` and
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from safevf_jax.study import plots
-from safevf_jax.study.report import fmt_ci
-from safevf_jax.study.run_dir import RESULTS_FILE, write_json
-
-
-class InputError(ValueError):
-    """A run folder that cannot take part: one line, exit status 2."""
-
-
-def _read(path: Path) -> dict:
-    try:
-        return json.loads((path / RESULTS_FILE).read_text())
-    except (OSError, ValueError):
-        raise InputError(f"{str(path)!r} is not a run folder (no valid {RESULTS_FILE})") from None
-
-
-def _task(results: dict, path: Path) -> dict:
-    if "tlss" not in results or "sacpa" not in results:
-        raise InputError(f"{str(path)!r} has no TL-SS and SAC-PA phases to count")
-    return {
-        "run": str(path),
-        "task": results["config"]["task"],
-        "tlss": results["tlss"]["failures"],
-        "sacpa": results["sacpa"]["failures"],
-    }
-
-
-def collect(lss_dir: Path, transfer_dirs) -> dict:
-    """The per-seed real failures of the supervisor's LSS and of every task."""
-    lss = _read(lss_dir)
-    if "lss" not in lss:
-        raise InputError(f"{str(lss_dir)!r} has no LSS phase")
-    tasks = [_task(lss, lss_dir)] if "tlss" in lss else []
-    for path in transfer_dirs:
-        results = _read(path)
-        source = results.get("safety_checkpoint")
-        if source is None or Path(source).resolve() != lss_dir.resolve():
-            raise InputError(
-                f"{str(path)!r} reuses the supervisor {source!r}, not {str(lss_dir)!r}"
-            )
-        tasks.append(_task(results, path))
-    if not tasks:
-        raise InputError("no task to count: give TRANSFER_RUN folders, or an LSS_RUN with tasks")
-    return {"lss": lss["lss"]["failures"], "tasks": tasks}
-
-
-def totals(data: dict) -> dict:
-    """Cumulative failures per seed after k = 0..K tasks, each arm, and the
-    break-even k: measured (the first k whose SAC-PA total reaches the
-    supervisor's), and extrapolated from the mean failures per task."""
-    lss = np.asarray(data["lss"], float)
-    tlss = np.asarray([t["tlss"] for t in data["tasks"]], float)
-    sacpa = np.asarray([t["sacpa"] for t in data["tasks"]], float)
-    zero = np.zeros((1, lss.size))
-    with_supervisor = lss + np.concatenate([zero, np.cumsum(tlss, 0)])
-    from_scratch = np.concatenate([zero, np.cumsum(sacpa, 0)])
-    reached = np.nonzero(from_scratch.mean(1) >= with_supervisor.mean(1))[0]
-    saved_per_task = float(sacpa.mean() - tlss.mean())
-    extrapolated = math.ceil(float(lss.mean()) / saved_per_task) if saved_per_task > 0 else None
-    return {
-        "with_supervisor": with_supervisor.tolist(),
-        "from_scratch": from_scratch.tolist(),
-        "break_even_measured": int(reached[0]) if reached.size else None,
-        "break_even_extrapolated": extrapolated,
-        "saved_per_task": saved_per_task,
-    }
-
-
-def table(data: dict, tot: dict) -> list[str]:
-    rows = [
-        "| tasks k | task | LSS + k TL-SS, real failures per seed | k SAC-PA "
-        "| SAC-PA − TL-SS, this task |",
-        "|---|---|---|---|---|",
-        f"| 0 | (LSS alone) | {fmt_ci(tot['with_supervisor'][0], 1)} | 0 | |",
-    ]
-    settings = [t["task"] for t in data["tasks"]]
-    differ = [n for n in settings[0] if len({json.dumps(s[n]) for s in settings}) > 1]
-    for k, task in enumerate(data["tasks"], start=1):
-        goal = ", ".join(f"{n} {task['task'][n]}" for n in differ or ["goal"])
-        gap = fmt_ci(np.subtract(task["sacpa"], task["tlss"]), 1)
-        rows.append(
-            f"| {k} | {goal} | {fmt_ci(tot['with_supervisor'][k], 1)} "
-            f"| {fmt_ci(tot['from_scratch'][k], 1)} | {gap} |"
-        )
-    measured, extrapolated = tot["break_even_measured"], tot["break_even_extrapolated"]
-    lss = np.mean(data["lss"])
-    rows.append("")
-    if measured is not None:
-        rows.append(f"Break-even, measured: after k = {measured} tasks.")
-    else:
-        rows.append(f"No break-even within the {len(data['tasks'])} measured tasks.")
-    if extrapolated is not None:
-        rows.append(
-            f"At {tot['saved_per_task']:.1f} real failures saved per task (SAC-PA's mean "
-            f"minus TL-SS's), LSS's {lss:.1f} per seed are repaid after k = {extrapolated} tasks."
-        )
-    else:
-        rows.append("TL-SS saves no failures per task here: LSS's are never repaid.")
-    return rows
+from safevf_jax.study import break_even, plots
+from safevf_jax.study.run_dir import write_json
 
 
 def main(argv=None) -> int:
@@ -134,16 +33,16 @@ def main(argv=None) -> int:
     parser.add_argument("--dpi", type=int, default=plots.DPI, help="resolution of the figure")
     args = parser.parse_args(argv)
     try:
-        data = collect(args.lss_run, args.transfer_runs)
-    except InputError as err:
+        data = break_even.collect(args.lss_run, args.transfer_runs)
+    except ValueError as err:  # an InputError or a RunDirError: one line, exit status 2
         print(f"error: {err}", file=sys.stderr)
         return 2
-    tot = totals(data)
+    tot = break_even.totals(data)
     out = args.out or args.lss_run
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "break_even.json", data | tot)
     plots.failures_over_tasks(tot, [t["task"] for t in data["tasks"]], out, args.dpi)
-    print("\n".join(table(data, tot)))
+    print("\n".join(break_even.table(data, tot)))
     print(f"wrote break_even.json and failures_over_tasks.png in {out}")
     return 0
 

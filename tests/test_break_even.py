@@ -9,7 +9,11 @@ import numpy as np
 import pytest
 import tiny
 
-from experiments import break_even, compare, hovership
+from experiments import break_even as break_even_cli
+from experiments import compare as compare_cli
+from experiments import hovership
+from safevf_jax import StudySpec
+from safevf_jax.study import break_even, compare
 
 
 def test_break_even_totals_by_hand():
@@ -36,7 +40,7 @@ def test_break_even_totals_by_hand():
 @pytest.mark.slow
 def test_break_even_of_the_tiny_study_and_its_transfer(hovership_runs, tmp_path, capsys):
     study, transfer = hovership_runs
-    assert break_even.main([str(study), str(transfer), "--out", str(tmp_path)]) == 0
+    assert break_even_cli.main([str(study), str(transfer), "--out", str(tmp_path)]) == 0
     saved = json.loads((tmp_path / "break_even.json").read_text())
     results = json.loads((study / "results.json").read_text())
     assert saved["lss"] == results["lss"]["failures"]
@@ -75,7 +79,7 @@ def test_break_even_refuses_a_transfer_from_another_supervisor(tmp_path, capsys)
         ([str(study), str(other)], "reuses the supervisor"),
         ([str(other), str(study)], "has no LSS phase"),
     ):
-        assert break_even.main([*argv, "--out", str(out)]) == 2
+        assert break_even_cli.main([*argv, "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
@@ -96,7 +100,7 @@ def test_compare_names_each_runs_changes_from_its_preset(tmp_path, capsys):
         fake_run(tmp_path / "b", alone, ("sacpa",)),
         fake_run(tmp_path / "c", hovership.PAPER, ("sacpa",)),
     ]
-    assert compare.main(list(map(str, runs))) == 0
+    assert compare_cli.main(list(map(str, runs))) == 0
     lines = capsys.readouterr().out.splitlines()
     rows = [r for r in lines if r.startswith("| ") and not r.startswith("| variant")]
     labels = [r.split(" | ")[0][2:] for r in rows]
@@ -112,6 +116,43 @@ def test_compare_names_each_runs_changes_from_its_preset(tmp_path, capsys):
     cells = rows[0].split(" | ")
     assert cells[1:3] == ["TL-SS", "2 (1 of 2)"]
     assert cells[5:7] == ["1 of 2", "0.25"]
+
+
+def test_compare_reads_the_presets_of_a_users_own_study(tmp_path):
+    # The user's study starts from the paper's hovership settings but makes
+    # task.alpha=0.5 its preset: a run of it at 0.5 changed nothing, while a
+    # run at the hovership's own alpha changed it back.
+    base = hovership.PAPER.replace(env="myship", preset="mine")
+    mine = base.replace(
+        tlss=dataclasses.replace(base.tlss, alpha=0.5),
+        sacpa=dataclasses.replace(base.sacpa, alpha=0.5),
+    )
+    spec = StudySpec(
+        env_name="myship", description="a user's study", presets={"mine": mine},
+        task_cls=hovership.HovershipTask, make_envs=None, reward_title=lambda config: "",
+    )  # fmt: skip
+    asked = []
+
+    def spec_for(env_name):
+        asked.append(env_name)
+        return spec
+
+    runs = [
+        fake_run(tmp_path / "same", mine, ("lss", "tlss", "sacpa")),
+        fake_run(tmp_path / "back", base, ("tlss", "sacpa")),
+    ]
+    rows = [r for r in compare.rows(runs, spec_for=spec_for) if r.startswith("| ")]
+    labels = [r.split(" | ")[0][2:] for r in rows if not r.startswith("| variant")]
+    assert labels == ["preset", "preset", "preset"] + [f"task.alpha={base.tlss.alpha}"] * 2
+    assert asked == ["myship", "myship"]
+
+
+def test_compare_refuses_a_folder_that_is_not_a_run_folder(tmp_path, capsys):
+    run = fake_run(tmp_path / "run", hovership.PAPER, ("sacpa",))
+    assert compare_cli.main([str(run), str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err
+    assert f"{str(tmp_path / 'nothing')!r} is not a run folder" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_kernel_starts_cover_the_viability_kernel_and_tests_start_at_1_8():

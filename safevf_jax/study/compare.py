@@ -1,0 +1,117 @@
+"""One table row per phase of each run folder, for tuning and ablation tables.
+
+Each row names what its run changed from its preset (as ``--set`` and task
+flags), then the task phases' failures, the seeds at the goal in the final
+test and over the last ``last`` evaluations, the final discounted test
+return, the env steps to 90 % of it and the wall time; LSS rows give Q̂_V's
+errors, its empty-set and misjudgment rates and its own failures. Means over
+seeds, [95 % bootstrap interval]; diverged seeds are left out.
+
+The presets come from each run's ``StudySpec``, looked up by the run's env
+name, so a study of one's own env compares as the built-in ones do.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from safevf_jax.study import run_dir
+from safevf_jax.study.config import PHASE_LABELS, PHASES
+from safevf_jax.study.report import excluded_seeds, fmt_ci
+
+TASK_HEAD = (
+    "| variant | phase | failures (seeds with any) | per env step | per episode | at the goal "
+    "| at the goal, last {last} evaluations | final discounted return "
+    "| env steps to 90 % of the final return | wall time |"
+)
+LSS_HEAD = (
+    "| variant | phase | misclassified | false-safe | false-unsafe | empty set | misjudged "
+    "| failures per seed | final p (median) | wall time |"
+)
+
+
+def changes(results: dict, spec) -> str:
+    """What a run of ``spec``'s study changed from its preset in the phases it
+    trained: ``--set`` and task flags, or "preset"."""
+    config = results["config"]
+    preset = spec.presets[config["preset"]].to_dict()
+    per_phase = {
+        p: {k: v for k, v in config[p].items() if preset[p].get(k) != v} if p in results else {}
+        for p in PHASES
+    }
+    out = []
+    shared = {k: v for k, v in per_phase["tlss"].items() if per_phase["sacpa"].get(k) == v}
+    for phase, diff in (("task", shared), *per_phase.items()):
+        skip = shared if phase in ("tlss", "sacpa") else {}
+        out += [f"{phase}.{k}={v}" for k, v in diff.items() if k not in skip]
+    out += [f"--{k.replace('_', '-')} {v}" for k, v in config["task"].items()
+            if preset["task"].get(k) != v]  # fmt: skip
+    return ", ".join(out) or "preset"
+
+
+def _kept(results: dict, phase: str) -> list[int]:
+    dropped = set(excluded_seeds(results).get(phase, []))
+    return [i for i in range(len(results[phase]["diverged"])) if i not in dropped]
+
+
+def task_row(results: dict, phase: str, label: str, last: int) -> str:
+    r, seeds = results[phase], _kept(results, phase)
+    failures = [r["failures"][i] for i in seeds]
+    with_any = sum(f > 0 for f in failures)
+    goal = np.asarray(results["curves"][phase]["test_reached_goal"], bool)[seeds]
+    at_goal = f"{int(goal[:, -1].sum())} of {len(seeds)}" if results.get("task_has_goal") else ""
+    late = f"{goal[:, -last:].mean():.2f}" if results.get("task_has_goal") else ""
+    cells = [
+        label,
+        PHASE_LABELS[phase],
+        f"{sum(failures):g} ({with_any} of {len(seeds)})",
+        fmt_ci([r["failure_rate"][i] for i in seeds]),
+        fmt_ci([r["failure_rate_per_episode"][i] for i in seeds]),
+        at_goal,
+        late,
+        fmt_ci([r["final_discounted_return"][i] for i in seeds], 1),
+        fmt_ci([r["steps_to_90pct"][i] for i in seeds], 0),
+        f"{results['wall_time_s'][phase]:.0f} s",
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+def lss_row(results: dict, label: str) -> str:
+    r, seeds = results["lss"], _kept(results, "lss")
+
+    def ci(name, digits=4):
+        return fmt_ci([r[name][i] for i in seeds], digits) if name in r else ""
+
+    p = np.median([r["final_penalty"][i] for i in seeds])
+    cells = [
+        label, "LSS", ci("misclassified"), ci("false_safe"), ci("false_unsafe"),
+        ci("empty_set_rate"), ci("misjudgment_rate"), ci("failures", 1), f"{p:.0f}",
+        f"{results['wall_time_s']['lss']:.0f} s",
+    ]  # fmt: skip
+    return "| " + " | ".join(cells) + " |"
+
+
+def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
+    """The markdown rows of every run folder in ``paths``: an LSS table, then a
+    task table. ``spec_for(env_name)`` is the ``StudySpec`` of a run's study.
+
+    Raises ``RunDirError`` for a folder that is not a run folder, and
+    ValueError for a ``last`` below 1."""
+    runs = [run_dir.read_results(path) for path in paths]
+    if last < 1:
+        raise ValueError(f"--last {last}: must be a positive integer")
+    lss, task = [], []
+    for results in runs:
+        label = changes(results, spec_for(results["config"]["env"]))
+        if "lss" in results:
+            lss.append(lss_row(results, label))
+        task += [task_row(results, p, label, last) for p in ("tlss", "sacpa") if p in results]
+    out = []
+    if lss:
+        out += [LSS_HEAD, "|---" * LSS_HEAD.count("| ") + "|", *lss, ""]
+    if task:
+        head = TASK_HEAD.format(last=last)
+        out += [head, "|---" * head.count("| ") + "|", *task]
+    return out
