@@ -16,7 +16,6 @@ from brax.envs.base import State
 from flax import struct
 
 from envs.base import PhysicsEnv
-from safevf_jax import reachability
 
 
 @struct.dataclass
@@ -215,59 +214,3 @@ class CartPole(PhysicsEnv):
             return jnp.zeros((), jnp.float32), jnp.zeros((), bool)
         reward = task_reward(physics_next, self.goal)
         return reward, jnp.zeros((), bool)
-
-
-# The box of the cart-pole's ground-truth grid, half-widths of (x, x_dot,
-# theta, theta_dot): just past the rail and angle limits, so that the failure
-# boundary lies inside it, and past the velocities the kernel reaches (braking
-# at 10 m/s² over the 4.8 m of rail allows about 10 m/s, the pole's 40 rad/s²
-# over its 1.57 rad about 11 rad/s), so that no face cuts it.
-TRUTH_BOX = (2.45, 10.0, 0.82, 11.0)
-
-
-# The ground truth's default grid and scheme, the finest that solves within
-# 15 minutes on 2 cores, and its horizon, past which the kernel shrinks by less
-# than 1 % per second (docs/method-choices.md, "Ground truth"). WENO5, because
-# ENO2's dissipation erodes the kernel: on the same 31-point grid ENO2's is
-# still shrinking at 8 s and 27 % smaller.
-TRUTH_POINTS = 31
-TRUTH_HORIZON = 6.0
-TRUTH_ACCURACY = "very_high"
-
-
-def solve_viability_kernel(
-    params: CartPoleParams | None = None,
-    points: int = TRUTH_POINTS,
-    horizon: float = TRUTH_HORIZON,
-    accuracy: str = TRUTH_ACCURACY,
-) -> reachability.Kernel:
-    """The continuous-time cart-pole's viability kernel by Hamilton-Jacobi
-    reachability, the force bounded as in the env, failure past the rail or
-    angle limit; ``points`` per axis over ``TRUTH_BOX``."""
-    params = CartPoleParams() if params is None else params
-    return reachability.centred_box_kernel(
-        lambda s, f: rate(s, f, params),
-        lambda s: failure_margin(s, params),
-        params.force_scale,
-        TRUTH_BOX,
-        points,
-        horizon,
-        accuracy,
-    )
-
-
-def viability_kernel(
-    params: CartPoleParams | None = None,
-    points: int = TRUTH_POINTS,
-    horizon: float = TRUTH_HORIZON,
-    accuracy: str = TRUTH_ACCURACY,
-) -> reachability.Kernel:
-    """``solve_viability_kernel``'s kernel, solved once per description and
-    kept in the cache (``reachability.cache_dir()``)."""
-    params = CartPoleParams() if params is None else params
-    description = reachability.description(params, TRUTH_BOX, points, horizon, accuracy)
-    return reachability.cached(
-        "cartpole",
-        description,
-        lambda: solve_viability_kernel(params, points, horizon, accuracy),
-    )

@@ -7,16 +7,12 @@ the height ``h`` in [0, 2]; the action is a thrust. Touching the ground
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 from brax.envs.base import State
 from flax import struct
 
 from envs.base import PhysicsEnv
-from safevf_jax import reachability, viability
 
 
 @struct.dataclass
@@ -150,90 +146,3 @@ class Hovership(PhysicsEnv):
     def task(self, physics_next):
         at_goal = jnp.abs(physics_next[0] - self.goal_height) <= self.goal_tolerance
         return jnp.where(at_goal, self.goal_reward, 0.0), at_goal & self.end_at_goal
-
-
-# vibly's hovership grid: (low, high, points) of heights and of thrusts.
-GRID_HEIGHTS = (0.0, 2.0, 201)
-GRID_THRUSTS = (0.0, 0.8, 161)
-
-
-def ground_truth_grids():
-    """vibly's hovership grid: 201 heights in [0, 2], 161 thrusts in [0, 0.8]."""
-    return (
-        np.linspace(*GRID_HEIGHTS[:2], GRID_HEIGHTS[2], dtype=np.float32),
-        np.linspace(*GRID_THRUSTS[:2], GRID_THRUSTS[2], dtype=np.float32),
-    )
-
-
-def grid_step(params: HovershipParams | None = None):
-    """The per-sample step on the grid, ``(s[1], thrust[1]) -> (s_next[1], failed)``."""
-
-    def step(s, a):
-        h_next, failed = transition(s[0], a[0], params)
-        return h_next[None], failed
-
-    return step
-
-
-@jax.jit
-def _viable_set(params: HovershipParams):
-    s_grid, a_grid = ground_truth_grids()
-    return viability.compute_viable_set(grid_step(params), [s_grid], [a_grid])
-
-
-@dataclasses.dataclass(frozen=True)
-class ViableSet:
-    """A brute-force viable set on a grid, as numpy arrays: ``q_v[201, 161]``
-    over ``s_grid[201]`` heights and ``a_grid[161]`` thrusts (not env actions),
-    and the viability kernel ``s_v[201]``."""
-
-    s_grid: np.ndarray
-    a_grid: np.ndarray
-    q_v: np.ndarray
-    s_v: np.ndarray
-
-
-def ground_truth(params: HovershipParams | None = None) -> ViableSet:
-    """The brute-force hovership viable set on vibly's grid, one jitted program."""
-    s_grid, a_grid = ground_truth_grids()
-    q_v, s_v = _viable_set(params or HovershipParams())
-    return ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))
-
-
-def ceiling_rate(state, thrust, params: HovershipParams | None = None):
-    """dh/dt as a function of ``state`` [1] and ``thrust`` [1], held at the
-    ceiling: a ship there cannot rise further."""
-    params = params or HovershipParams()
-    rate = height_rate(state[0], thrust[0], params)
-    return jnp.where(state[0] >= params.ceiling, jnp.minimum(rate, 0.0), rate)[None]
-
-
-def reachability_ground_truth(
-    params: HovershipParams | None = None, points: int = 2001, horizon: float = 30.0
-) -> ViableSet:
-    """Q_V on vibly's grid from a Hamilton-Jacobi viability kernel instead of
-    the brute force: (h, thrust) is viable when its one-step successor does
-    not fail and the kernel's value, interpolated there, is positive. The
-    kernel is the continuous-time avoid problem of the ground, on ``points``
-    heights over [-0.2, ceiling], solved for ``horizon`` seconds."""
-    params = params or HovershipParams()
-    kernel = reachability.viability_kernel(
-        lambda s, u: ceiling_rate(s, u, params),
-        lambda s: s[0],
-        control_lo=[0.0],
-        control_hi=[params.max_thrust],
-        lo=[-0.2],
-        hi=[params.ceiling],
-        shape=(points,),
-        horizon=horizon,
-        accuracy="high",
-    )
-    s_grid, a_grid = ground_truth_grids()
-
-    def successors(h):
-        return jax.vmap(lambda a: transition(h, a, params))(jnp.asarray(a_grid))
-
-    h_next, failed = jax.vmap(successors)(jnp.asarray(s_grid))
-    q_v = ~failed & (kernel.value(h_next[..., None]) > 0)
-    s_v = kernel.value(jnp.asarray(s_grid)[:, None]) > 0
-    return ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))

@@ -27,7 +27,6 @@ from flax import struct
 
 from envs.cartpole import push_onto_nearer_limit, task_reward
 from envs.safe_env import SafeEnv
-from safevf_jax import reachability
 
 # 10 cm inside the slider's end stops at ±1 (inverted_pendulum.xml), which are
 # shorter than the paper's 2.4. At the stops themselves, whether |x| passes 1
@@ -114,6 +113,12 @@ def transition(state, force, params: PendulumParams | None = None):
     return next_state, is_failed(next_state, params.rail, params.theta_limit)
 
 
+def force_from_action(action, params: PendulumParams):
+    """Action in [-1, 1] maps linearly onto the motor's force in
+    [-force_scale, force_scale], as the model's gear and control range do."""
+    return params.force_scale * jnp.clip(action, -1.0, 1.0)
+
+
 def failure_margin(state, params: PendulumParams | None = None):
     """How far ``state`` is from failure, each limit's margin relative to the
     limit: positive inside the rail and angle limits, 0 on them."""
@@ -195,55 +200,6 @@ class SafePendulum(SafeEnv):
         info = {"time_out": zero, "failed": zero, "goal": zero}
         obs = jnp.concatenate([pipeline_state.q, pipeline_state.qd])
         return State(pipeline_state, obs, zero, zero, {}, info)
-
-
-# The box of the ground-truth grid, half-widths of (x, theta, x_dot,
-# theta_dot): just past the rail and angle limits, and past the velocities the
-# kernel reaches, so that no face cuts it.
-TRUTH_BOX = (0.95, 0.82, 8.0, 14.0)
-# The ground truth's default grid, scheme and horizon (docs/method-choices.md,
-# "Ground truth").
-TRUTH_POINTS = 21
-TRUTH_HORIZON = 5.0
-TRUTH_ACCURACY = "very_high"
-
-
-def solve_viability_kernel(
-    params: PendulumParams | None = None,
-    points: int = TRUTH_POINTS,
-    horizon: float = TRUTH_HORIZON,
-    accuracy: str = TRUTH_ACCURACY,
-) -> reachability.Kernel:
-    """The continuous-time pendulum's viability kernel by Hamilton-Jacobi
-    reachability, the motor's force bounded as in the env, failure past the
-    rail or angle limit; ``points`` per axis over ``TRUTH_BOX``."""
-    params = PendulumParams() if params is None else params
-    return reachability.centred_box_kernel(
-        lambda s, f: rate(s, f, params),
-        lambda s: failure_margin(s, params),
-        params.force_scale,
-        TRUTH_BOX,
-        points,
-        horizon,
-        accuracy,
-    )
-
-
-def viability_kernel(
-    params: PendulumParams | None = None,
-    points: int = TRUTH_POINTS,
-    horizon: float = TRUTH_HORIZON,
-    accuracy: str = TRUTH_ACCURACY,
-) -> reachability.Kernel:
-    """``solve_viability_kernel``'s kernel, solved once per description and
-    kept in the cache (``reachability.cache_dir()``)."""
-    params = PendulumParams() if params is None else params
-    description = reachability.description(params, TRUTH_BOX, points, horizon, accuracy)
-    return reachability.cached(
-        "pendulum",
-        description,
-        lambda: solve_viability_kernel(params, points, horizon, accuracy),
-    )
 
 
 def safe_inverted_pendulum(**kwargs) -> SafePendulum:

@@ -24,16 +24,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import hovership
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
 from envs.pendulum import SafePendulum
-from experiments import cartpole_truth
+from experiments import cartpole, hovership
 from experiments.bench_report import report
 from experiments.bench_timing import first_call_s, timed
 from experiments.bench_update import bench_ensemble, bench_update
-from safevf_jax import SeedRunner, TrainConfig, make_train, sharding, viability
+from safevf_jax import SeedRunner, TrainConfig, make_train, sharding
 from safevf_jax.study.cli import positive_int
+from safevf_jax.truth import grid, hj
 
 # vibly's own timings on this machine, measured once and kept as constants because
 # vibly is not a dependency: the transition map takes 5.5-10 s and the fixed point 0.7 s.
@@ -71,14 +71,14 @@ def bench_sgemm(repeats: int):
 
 
 def bench_viability(repeats: int):
-    s_grid, a_grid = hovership.ground_truth_grids()
+    s_grid, a_grid = hovership.grids()
     step = hovership.grid_step(HovershipParams())
-    tmap = jax.jit(lambda s, a: viability.transition_map(step, [s], [a]))
+    tmap = jax.jit(lambda s, a: grid.transition_map(step, [s], [a]))
     s, a = jnp.asarray(s_grid), jnp.asarray(a_grid)
     t_map = timed(lambda: tmap(s, a), repeats)
     s_next, failed = tmap(s, a)
     t_fix = timed(
-        lambda: viability.viability_kernel_fixed_point(s_next, failed, (s,), n_action_dims=1),
+        lambda: grid.viability_kernel_fixed_point(s_next, failed, (s,), n_action_dims=1),
         repeats,
     )
     total = t_map["median"] + t_fix["median"]
@@ -197,9 +197,9 @@ def bench_compile():
     states = init(keys)
     chunk = runner.map(tr.run_chunk, in_axes=(0, None))
     out["run_chunk_50_seeds_s"] = first_call_s(lambda: chunk(states, jnp.arange(5)))
-    s_grid, a_grid = hovership.ground_truth_grids()
+    s_grid, a_grid = hovership.grids()
     t = time.perf_counter()
-    viability.viability_kernel_fixed_point.lower(
+    grid.viability_kernel_fixed_point.lower(
         jnp.zeros((201, 161, 1)),
         jnp.zeros((201, 161), bool),
         (jnp.asarray(s_grid),),
@@ -245,6 +245,21 @@ def bench_memory(seeds=(10, 50, 200)):
     peaks = [out["peak_rss_mib"][str(s)] for s in seeds]
     slope, intercept = np.polyfit(seeds, peaks, 1)
     out["peak_rss_mib_per_seed"], out["peak_rss_mib_at_0_seeds"] = float(slope), float(intercept)
+    return out
+
+
+def truth_solve_times(points=(21, cartpole.TRUTH_POINTS), horizon=cartpole.TRUTH_HORIZON):
+    """Each resolution's cart-pole ground truth solved anew (not from the
+    cache): its wall time, kernel volume and last second's shrinkage."""
+    out = {}
+    for n in points:
+        kernel = hj.solve_box(cartpole.truth_problem(), n, horizon)
+        out[str(n)] = {
+            "solve_s": float(kernel.wall_s),
+            "horizon_s": horizon,
+            "volume": float(kernel.volumes[-1]),
+            "shrink_last_second": kernel.shrink_per_second(),
+        }
     return out
 
 
@@ -300,7 +315,7 @@ def main(argv=None) -> int:
     if "memory" in args.only:
         res["memory"] = bench_memory()
     if "truth" in args.only:
-        res["truth"] = cartpole_truth.solve_times()
+        res["truth"] = truth_solve_times()
     print(report(res))
     args.out.write_text(json.dumps(res, indent=2))
     print(f"wrote {args.out}")

@@ -5,8 +5,8 @@
 
 LSS on the cart-pole with r = 0, then TL-SS and SAC-PA on the task of eq. 5.2:
 move from rest at x = 0 to x = 1.5 with the pole up. Q̂_V is scored against
-a Hamilton-Jacobi ground truth (``experiments.cartpole_truth``), solved once
-and cached.
+a Hamilton-Jacobi ground truth, solved once and cached; ``python -m
+experiments.truth cartpole`` checks it.
 """
 
 from __future__ import annotations
@@ -14,14 +14,15 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from envs.cartpole import TRUTH_HORIZON, TRUTH_POINTS, CartPole
-from experiments import cartpole_truth
+from envs import cartpole
+from envs.cartpole import CartPole, CartPoleParams
 from safevf_jax import (
+    BoxProblem,
     EvalSettings,
+    KernelTruth,
+    PhysicsEnvTruth,
     RunSettings,
     StudyConfig,
     StudyEnvs,
@@ -29,13 +30,28 @@ from safevf_jax import (
     Supervisor,
     TrainConfig,
     run_study,
+    sample_ground_truth,
     setting,
-    slice_kernel,
     validate_truth_settings,
-    viable_slices,
+    viable_set_slices,
 )
 
 ENV_NAME = "cartpole"
+
+# The box of the cart-pole's ground-truth grid, half-widths of (x, x_dot,
+# theta, theta_dot): just past the rail and angle limits, so that the failure
+# boundary lies inside it, and past the velocities the kernel reaches (braking
+# at 10 m/s² over the 4.8 m of rail allows about 10 m/s, the pole's 40 rad/s²
+# over its 1.57 rad about 11 rad/s), so that no face cuts it.
+TRUTH_BOX = (2.45, 10.0, 0.82, 11.0)
+# The ground truth's default grid and scheme, the finest that solves within
+# 15 minutes on 2 cores, and its horizon, past which the kernel shrinks by less
+# than 1 % per second (docs/method-choices.md, "Ground truth"). WENO5, because
+# ENO2's dissipation erodes the kernel: on the same 31-point grid ENO2's is
+# still shrinking at 8 s and 27 % smaller.
+TRUTH_POINTS = 31
+TRUTH_HORIZON = 6.0
+TRUTH_ACCURACY = "very_high"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,6 +131,41 @@ SMOKE = _shrunk(
 )
 
 
+def truth_problem(params: CartPoleParams | None = None) -> BoxProblem:
+    """The continuous-time cart-pole's avoid problem: the force bounded as in
+    the env, failure past the rail or angle limit, over ``TRUTH_BOX``."""
+    params = CartPoleParams() if params is None else params
+    return BoxProblem(
+        name="cartpole", params=params, rate=cartpole.rate, margin=cartpole.failure_margin,
+        force_scale=params.force_scale, box=TRUTH_BOX, accuracy=TRUTH_ACCURACY,
+    )  # fmt: skip
+
+
+def at_rest(x, theta, theta_dot):
+    """The cart at rest at ``x``, its pole at ``theta`` turning at ``theta_dot``."""
+    return np.stack([x, np.zeros_like(x), theta, theta_dot], -1)
+
+
+def truth(params: CartPoleParams | None = None) -> KernelTruth:
+    """The cart-pole with its kernel, its state ``(x, x_dot, theta,
+    theta_dot)`` stepped by ``cartpole.transition``."""
+    params = CartPoleParams() if params is None else params
+    return PhysicsEnvTruth(
+        CartPole(params), "cart-pole", truth_problem(params), cartpole.force_from_action,
+        limits=(params.x_limit, TRUTH_BOX[1], params.theta_limit, TRUTH_BOX[3]), dt=params.dt,
+        points=TRUTH_POINTS, horizon=TRUTH_HORIZON, at_rest=at_rest,
+        lqr_weights=(1.0, 1.0, 10.0, 1.0), lqr_effort=0.1,
+    )  # fmt: skip
+
+
+def ground_truth(config: StudyConfig):
+    """Q_V on the fixed sample of pairs of ``sample_ground_truth``, at the
+    study's grid; None when it asks for none."""
+    if config.task.truth_points == 0:
+        return None
+    return sample_ground_truth(truth(), config.task.truth_points, config.task.truth_horizon)
+
+
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
 # (ẋ = 0) at these cart positions.
 SLICE_X = (0.0, 1.5)
@@ -122,24 +173,19 @@ SLICE_THETA = np.linspace(-1.2, 1.2, 61, dtype=np.float32)
 SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 61, dtype=np.float32)
 
 
-def viable_set_slices(critic, config: StudyConfig) -> dict:
+def lss_slices(critic, config: StudyConfig) -> dict:
     """Every seed's Q̂_V on the (θ, θ̇) slices, and the ground truth's S_V on
     them when the study has one, for metrics.npz."""
     env = CartPole()
     supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
-
-    def observe(x, theta, theta_dot):
-        physics = np.stack([x, np.zeros_like(x), theta, theta_dot], -1)
-        return jax.vmap(env.observe)(jnp.asarray(physics))
-
-    slices = viable_slices(
-        supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, env.params.theta_limit
-    )
+    task_truth = truth(env.params)
+    kernel = None
     if config.task.truth_points:
-        truth = cartpole_truth.truth(env.params)
-        kernel = truth.kernel(config.task.truth_points, config.task.truth_horizon)
-        slices["slice_truth"] = slice_kernel(truth, kernel, SLICE_X, SLICE_THETA, SLICE_THETA_DOT)
-    return slices
+        kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
+    return viable_set_slices(
+        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, env.params.theta_limit,
+        kernel,
+    )  # fmt: skip
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:
@@ -174,8 +220,8 @@ SPEC = StudySpec(
     task_cls=CartPoleTask,
     make_envs=make_envs,
     reward_title=lambda config: f"cart-pole, move to x = {config.task.goal:g} with the pole up",
-    lss_arrays=viable_set_slices,
-    ground_truth=cartpole_truth.ground_truth,
+    lss_arrays=lss_slices,
+    ground_truth=ground_truth,
     reference=REFERENCE,
 )
 

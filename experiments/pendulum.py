@@ -10,7 +10,7 @@ x = 0 to the target x with the pole up. Written against ``safevf_jax``'s
 public API alone, as a study of one's own simulator would be. Q̂_V is scored
 against a Hamilton-Jacobi ground truth of the same model in closed form
 (``envs.pendulum.rate``), solved once and cached; ``python -m
-experiments.pendulum_truth`` checks it.
+experiments.truth pendulum`` checks it.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import numpy as np
 from envs import pendulum
 from envs.pendulum import RAIL, THETA_LIMIT, PendulumParams, SafePendulum
 from safevf_jax import (
+    BoxProblem,
     EvalSettings,
     KernelTruth,
     RunSettings,
@@ -33,17 +34,25 @@ from safevf_jax import (
     StudySpec,
     Supervisor,
     TrainConfig,
-    lqr_controller,
     run_study,
     sample_ground_truth,
     setting,
-    slice_kernel,
     validate_truth_settings,
-    viable_slices,
+    viable_set_slices,
 )
 
 ENV_NAME = "pendulum"
 BACKENDS = ("mjx", "generalized", "positional", "spring")
+
+# The box of the ground-truth grid, half-widths of (x, theta, x_dot,
+# theta_dot): just past the rail and angle limits, and past the velocities the
+# kernel reaches, so that no face cuts it.
+TRUTH_BOX = (0.95, 0.82, 8.0, 14.0)
+# The ground truth's default grid, scheme and horizon (docs/method-choices.md,
+# "Ground truth").
+TRUTH_POINTS = 21
+TRUTH_HORIZON = 5.0
+TRUTH_ACCURACY = "very_high"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,12 +62,12 @@ class PendulumTask:
     )
     backend: str = setting("mjx", f"Brax physics pipeline: {', '.join(BACKENDS)}")
     truth_points: int = setting(
-        pendulum.TRUTH_POINTS,
+        TRUTH_POINTS,
         "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none; with "
         "the mjx backend only, whose model it solves)",
     )
     truth_horizon: float = setting(
-        pendulum.TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
+        TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
     )
 
     def validate(self) -> None:
@@ -112,53 +121,61 @@ SMOKE = PAPER.replace(
 )
 
 
-def truth() -> KernelTruth:
-    """The MJX pendulum with its kernel (``pendulum.viability_kernel``), in
-    Brax's observation order ``(x, theta, x_dot, theta_dot)``: stepped by the
-    env itself; the greedy controller predicts successors with
-    ``pendulum.transition``, the env's step in closed form."""
+def truth_problem() -> BoxProblem:
+    """The closed-form pendulum's avoid problem: the motor's force bounded as
+    in the env, failure past the rail or angle limit, over ``TRUTH_BOX``."""
     params = PendulumParams()
-    env = SafePendulum("mjx")
-    box = pendulum.TRUTH_BOX
+    return BoxProblem(
+        name="pendulum", params=params, rate=pendulum.rate, margin=pendulum.failure_margin,
+        force_scale=params.force_scale, box=TRUTH_BOX, accuracy=TRUTH_ACCURACY,
+    )  # fmt: skip
 
-    def step(state, action):
-        nxt = env.step(state, jnp.reshape(action, (1,)))
+
+def at_rest(x, theta, theta_dot):
+    """The cart at rest at ``x``, its pole at ``theta`` turning at ``theta_dot``."""
+    return np.stack([x, theta, np.zeros_like(x), theta_dot], -1)
+
+
+class PendulumTruth(KernelTruth):
+    """The MJX pendulum with its kernel, in Brax's observation order ``(x,
+    theta, x_dot, theta_dot)``: stepped by the env itself; the greedy
+    controller predicts successors with ``pendulum.transition``, the env's
+    step in closed form."""
+
+    def __init__(self):
+        params = PendulumParams()
+        super().__init__(
+            "pendulum", truth_problem(), pendulum.force_from_action,
+            limits=(params.rail, params.theta_limit, TRUTH_BOX[2], TRUTH_BOX[3]), dt=params.dt,
+            points=TRUTH_POINTS, horizon=TRUTH_HORIZON, at_rest=at_rest,
+            lqr_weights=(1.0, 10.0, 1.0, 1.0), lqr_effort=1e-4,
+        )  # fmt: skip
+        # Built here, not on first use: a model loaded inside a trace is abstract.
+        self.env = SafePendulum("mjx")
+        self.random_start_env = SafePendulum("mjx", random_start=True)
+
+    def step(self, carry, action):
+        nxt = self.env.step(carry, jnp.reshape(action, (1,)))
         return nxt, nxt.info["failed"] > 0
 
-    def successors(state, actions):
-        start = env.reset_to(state)
-        nxt, failed = jax.vmap(lambda a: step(start, a))(actions)
-        return nxt.obs, failed
+    def start(self, key):
+        return self.random_start_env.reset(key)
 
-    def force(action):
-        return params.force_scale * jnp.clip(action, -1.0, 1.0)
+    def reset(self, state):
+        return self.env.reset_to(state)
 
-    def predict(state, actions):
-        return jax.vmap(lambda a: pendulum.transition(state, force(a), params))(actions)
+    def state(self, carry):
+        return carry.obs
 
-    return KernelTruth(
-        name="pendulum",
-        kernel=lambda points, horizon: pendulum.viability_kernel(params, points, horizon),
-        limits=np.array([params.rail, params.theta_limit, box[2], box[3]], np.float32),
-        successors=successors,
-        predict=predict,
-        reset=env.reset_to,
-        step=step,
-        state=lambda state: state.obs,
-        start=SafePendulum("mjx", random_start=True).reset,
-        lqr=lqr_controller(
-            lambda s, f: pendulum.rate(s, f, params),
-            params.force_scale,
-            (1.0, 10.0, 1.0, 1.0),
-            1e-4,
-        ),
-        observe=lambda state: state,
-        at_rest=lambda x, theta, theta_dot: np.stack([x, theta, np.zeros_like(x), theta_dot], -1),
-        dt=params.dt,
-        points=pendulum.TRUTH_POINTS,
-        horizon=pendulum.TRUTH_HORIZON,
-        rate=lambda s, a: pendulum.rate(s, force(a), params),
-    )
+    def predict(self, state, actions):
+        params = self.problem.params
+        forces = pendulum.force_from_action(actions, params)
+        return jax.vmap(lambda force: pendulum.transition(state, force, params))(forces)
+
+
+def truth() -> PendulumTruth:
+    """The pendulum's ground truth, for ``python -m experiments.truth``."""
+    return PendulumTruth()
 
 
 def has_truth(config: StudyConfig) -> bool:
@@ -182,23 +199,18 @@ SLICE_THETA = np.linspace(-1.0, 1.0, 51, dtype=np.float32)
 SLICE_THETA_DOT = np.linspace(-4.0, 4.0, 51, dtype=np.float32)
 
 
-def viable_set_slices(critic, config: StudyConfig) -> dict:
+def lss_slices(critic, config: StudyConfig) -> dict:
     """Every seed's Q̂_V on the (θ, θ̇) slices, and the ground truth's S_V on
     them when the study has one, for metrics.npz."""
     env = SafePendulum(config.task.backend)
     supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
-
-    def observe(x, theta, theta_dot):
-        return np.stack([x, theta, np.zeros_like(x), theta_dot], -1)
-
-    slices = viable_slices(supervisor, observe, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT)
+    task_truth = truth()
+    kernel = None
     if has_truth(config):
-        task_truth = truth()
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
-        slices["slice_truth"] = slice_kernel(
-            task_truth, kernel, SLICE_X, SLICE_THETA, SLICE_THETA_DOT
-        )
-    return slices
+    return viable_set_slices(
+        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT, kernel
+    )
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:
@@ -219,7 +231,7 @@ SPEC = StudySpec(
     task_cls=PendulumTask,
     make_envs=make_envs,
     reward_title=lambda config: f"Brax pendulum, move to x = {config.task.goal:g} with the pole up",
-    lss_arrays=viable_set_slices,
+    lss_arrays=lss_slices,
     ground_truth=ground_truth,
 )
 

@@ -26,13 +26,16 @@ The public API:
   ``setting`` fields) and optionally a ``GroundTruth``; ``run_study(spec,
   argv)`` is its command line: LSS, TL-SS and SAC-PA into a run folder;
   ``viable_slices`` maps Q̂_V on (θ, θ̇) slices for a cart-and-pole env.
-- Ground truth from a Hamilton-Jacobi viability kernel: a ``KernelTruth``
-  names an env's cached kernel, its step and its controllers;
+- Ground truth (``safevf_jax.truth``, imported on first use): a
+  ``BoxProblem`` is an env's avoid problem, whose Hamilton-Jacobi kernel is
+  solved once and cached; a ``KernelTruth`` (``PhysicsEnvTruth`` for a
+  ``PhysicsEnv``) names an env's problem, its step and its controllers;
   ``sample_ground_truth`` is a study's ``GroundTruth`` from it,
-  ``slice_kernel`` the kernel on (θ, θ̇) slices, ``check_command`` the
-  command line that checks the kernel by simulation in the env, and
-  ``lqr_controller`` the checks' witness controller, which knows nothing of V;
-  ``validate_truth_settings`` refuses a bad grid or horizon.
+  ``slice_kernel`` the kernel on (θ, θ̇) slices, ``viable_set_slices`` Q̂_V
+  and the kernel on them, ``check_command`` the command line that checks the
+  kernel by simulation in the env, and ``lqr_controller`` the checks' witness
+  controller, which knows nothing of V; ``validate_truth_settings`` refuses a
+  bad grid or horizon.
 """
 
 from safevf_jax._version import __version__ as __version__
@@ -44,43 +47,48 @@ from safevf_jax.policy import policy
 from safevf_jax.runner import SeedRun, SeedRunner
 from safevf_jax.supervisor import Shielded, Supervisor, load_supervisor
 from safevf_jax.train import Trainer, TrainState, make_train
-from safevf_jax.viability import compute_viable_set
+from safevf_jax.truth.grid import compute_viable_set
 
 # The study machinery pulls in matplotlib and tensorboardX, the kernels
 # hj_reachability: loaded on first use.
-_STUDY_NAMES = {
+_LAZY_NAMES = {
     "EvalSettings": "safevf_jax.study.config",
     "RunSettings": "safevf_jax.study.config",
     "StudyConfig": "safevf_jax.study.config",
     "setting": "safevf_jax.study.config",
-    "GroundTruth": "safevf_jax.study.phases",
     "StudyEnvs": "safevf_jax.study.pipeline",
     "StudySpec": "safevf_jax.study.pipeline",
     "run_study": "safevf_jax.study.pipeline",
     "viable_slices": "safevf_jax.study.slices",
-    "KernelTruth": "safevf_jax.study.kernel_truth",
-    "check_command": "safevf_jax.study.kernel_truth",
-    "sample_ground_truth": "safevf_jax.study.kernel_truth",
-    "slice_kernel": "safevf_jax.study.kernel_truth",
-    "lqr_controller": "safevf_jax.study.check_controllers",
-    "validate_truth_settings": "safevf_jax.study.kernel_truth",
+    "viable_set_slices": "safevf_jax.study.slices",
+    "BoxProblem": "safevf_jax.truth.hj",
+    "KernelTruth": "safevf_jax.truth.protocol",
+    "PhysicsEnvTruth": "safevf_jax.truth.protocol",
+    "GroundTruth": "safevf_jax.truth.sampling",
+    "sample_ground_truth": "safevf_jax.truth.sampling",
+    "slice_kernel": "safevf_jax.truth.sampling",
+    "validate_truth_settings": "safevf_jax.truth.sampling",
+    "lqr_controller": "safevf_jax.truth.controllers",
+    "check_command": "safevf_jax.truth.cli",
 }
 
 
 def __getattr__(name):
-    if name in _STUDY_NAMES:
+    if name in _LAZY_NAMES:
         import importlib
 
-        return getattr(importlib.import_module(_STUDY_NAMES[name]), name)
+        return getattr(importlib.import_module(_LAZY_NAMES[name]), name)
     raise AttributeError(f"module 'safevf_jax' has no attribute {name!r}")
 
 
 __all__ = [
+    "BoxProblem",
     "CheckpointError",
     "EvalSettings",
     "GroundTruth",
     "KernelTruth",
     "LoadedLearner",
+    "PhysicsEnvTruth",
     "RunSettings",
     "SeedRun",
     "SeedRunner",
@@ -106,5 +114,6 @@ __all__ = [
     "slice_kernel",
     "validate_truth_settings",
     "viable_set_estimate",
+    "viable_set_slices",
     "viable_slices",
 ]

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.hovership import Hovership, HovershipParams, action_from_thrust, ground_truth
+from envs.hovership import Hovership, HovershipParams, action_from_thrust
+from experiments.hovership import brute_force
 from safevf_jax import evaluation
 from safevf_jax.config import TrainConfig
 from safevf_jax.train import make_train
@@ -25,7 +26,7 @@ def lss_learner():
 
 
 def test_tiny_lss_separates_safe_from_doomed_heights(lss_learner):
-    truth = ground_truth()
+    truth = brute_force()
     s_grid, a_grid, q_v = truth.s_grid, truth.a_grid, truth.q_v
     obs = jnp.asarray(s_grid)[:, None]
     actions = action_from_thrust(jnp.asarray(a_grid), HovershipParams())[:, None]

@@ -20,7 +20,7 @@ from envs.pendulum import SafePendulum
 from experiments import pendulum as study
 from safevf_jax import load_supervisor
 from safevf_jax.checkpoint import ChunkCheckpoints
-from safevf_jax.study import kernel_truth
+from safevf_jax.truth import checks, hj
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -284,14 +284,13 @@ def test_the_lqr_check_keeps_the_upright_pendulum_and_loses_one_racing_at_the_ra
     # motor's 19 m/s² needs 0.4 m: no controller saves it. The rollouts run
     # in the MJX env.
     states = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.3, 0.0, 0.0], [0.85, 0.0, 4.0, 0.0]])
-    truth = study.truth()
-    alive = kernel_truth.survival(truth, states, truth.lqr, steps=150)
+    alive = checks.survival(study.truth(), states, "lqr", steps=150)
     assert alive.tolist() == [True, True, False]
 
 
 @pytest.mark.slow
 def test_the_pendulum_ground_truths_box_holds_its_kernel():
-    kernel = pendulum.solve_viability_kernel(points=11, horizon=2.0)
+    kernel = hj.solve_box(study.truth_problem(), 11, 2.0)
     viable = kernel.values > 0
     assert viable.mean() > 0.02
     for axis in (2, 3):

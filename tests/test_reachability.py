@@ -8,12 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import cartpole
-from envs.hovership import reachability_ground_truth
+from envs.cartpole import CartPoleParams
+from envs.hovership import HovershipParams, height_rate, transition
 from experiments import cartpole as cartpole_study
-from experiments import cartpole_truth
-from safevf_jax import reachability
-from safevf_jax.study import check_controllers, kernel_truth
+from experiments import hovership as hovership_study
+from experiments import truth as truth_command
+from safevf_jax.truth import checks, controllers, hj, protocol
+from safevf_jax.truth.kernel import Kernel
 
 DATA = Path(__file__).parent / "data"
 
@@ -21,7 +22,7 @@ DATA = Path(__file__).parent / "data"
 def double_integrator(points: int):
     """x'' = u, |u| <= 1, failure at |x| > 1: the kernel is where the braking
     distance v² / 2 fits before the limit ahead, |x + v|v| / 2| <= 1."""
-    kernel = reachability.viability_kernel(
+    kernel = hj.viability_kernel(
         lambda s, u: jnp.stack([s[1], u[0]]),
         lambda s: 1.0 - jnp.abs(s[0]),
         control_lo=[-1.0], control_hi=[1.0], lo=[-1.2, -2.5], hi=[1.2, 2.5],
@@ -47,46 +48,64 @@ def test_the_double_integrators_kernel_is_where_it_can_brake_in_time():
     assert values[0] > 0 > values[1] and values[2] == -1.0
 
 
-def double_integrator_truth(kernel, dt: float = 0.01):
-    """The double integrator as an env of explicit Euler steps, its state
-    its kernel's coordinates."""
+@dataclasses.dataclass(frozen=True)
+class Unit:
+    """The double integrator's one constant, for its cache key."""
 
-    def step(state, action):
-        nxt = jnp.stack([state[0] + state[1] * dt, state[1] + jnp.clip(action, -1.0, 1.0) * dt])
+    force: float = 1.0
+
+
+class DoubleIntegrator(protocol.KernelTruth):
+    """The double integrator as an env of explicit Euler steps, its state
+    its kernel's coordinates, its kernel the one given."""
+
+    def __init__(self, kernel, dt: float = 0.01):
+        problem = hj.BoxProblem(
+            name="double-integrator", params=Unit(), rate=lambda s, f, p: jnp.stack([s[1], f]),
+            margin=lambda s, p: 1.0 - jnp.abs(s[0]), force_scale=1.0, box=(1.2, 2.5),
+            accuracy="high",
+        )  # fmt: skip
+        super().__init__(
+            "double integrator", problem, lambda action, params: jnp.clip(action, -1.0, 1.0),
+            limits=(1.0, 2.5), dt=dt, points=kernel.shape[0], horizon=4.0, at_rest=None,
+            lqr_weights=(1.0, 1.0), lqr_effort=1.0,
+        )  # fmt: skip
+        self.solved = kernel
+
+    def kernel(self, points, horizon):
+        return self.solved
+
+    def step(self, carry, action):
+        x, v = carry
+        nxt = jnp.stack([x + v * self.dt, v + jnp.clip(action, -1.0, 1.0) * self.dt])
         return nxt, jnp.abs(nxt[0]) > 1.0
 
-    return kernel_truth.KernelTruth(
-        name="double integrator", kernel=lambda points, horizon: kernel,
-        limits=np.array([1.0, 2.5], np.float32),
-        successors=lambda state, actions: jax.vmap(lambda a: step(state, a))(actions),
-        reset=lambda state: state, step=step, state=lambda state: state, start=None,
-        lqr=check_controllers.lqr_controller(lambda s, f: jnp.stack([s[1], f]), 1.0, (1, 1), 1.0),
-        observe=None, at_rest=None, dt=dt, points=kernel.shape[0], horizon=4.0,
-        rate=lambda state, action: jnp.stack([state[1], action]),
-    )  # fmt: skip
+
+@pytest.fixture(scope="module")
+def braking():
+    """The 51-point double integrator's kernel, the exact one, and its truth."""
+    kernel, exact = double_integrator(51)
+    return kernel, exact, DoubleIntegrator(kernel)
 
 
-@pytest.mark.parametrize("name", check_controllers.CONTROLLERS)
-def test_each_check_controller_brakes_the_double_integrator_in_time(name):
+@pytest.mark.parametrize("name", controllers.CONTROLLERS)
+def test_each_check_controller_brakes_the_double_integrator_in_time(name, braking):
     # Braking at full force stops at x + v|v|/2: every state that stops short
     # of the limit by 0.05 stays alive, every one that stops past it by 0.05
     # fails, whatever the controller does.
-    kernel, _ = double_integrator(51)
-    truth = double_integrator_truth(kernel)
+    kernel, _, truth = braking
     states = np.random.default_rng(0).uniform([-1, -2.5], [1, 2.5], (2000, 2)).astype(np.float32)
     stop_at = np.abs(states[:, 0] + states[:, 1] * np.abs(states[:, 1]) / 2)
-    control = check_controllers.controller(name, truth, kernel)
-    alive = kernel_truth.survival(truth, states, control, steps=400)
+    alive = checks.survival(truth, states, name, kernel, steps=400)
     assert alive[stop_at <= 0.95].all() and not alive[stop_at >= 1.05].any()
 
 
-@pytest.mark.parametrize("name", check_controllers.CONTROLLERS)
-def test_the_simulation_checks_pass_on_a_kernel_that_is_right(name):
-    kernel, _ = double_integrator(51)
-    out = kernel_truth.simulation_checks(
-        double_integrator_truth(kernel), kernel, 500, report=lambda figures: None,
-        controller_name=name, witness=kernel,
-    )  # fmt: skip
+@pytest.mark.parametrize("name", controllers.CONTROLLERS)
+def test_the_simulation_checks_pass_on_a_kernel_that_is_right(name, braking):
+    kernel, _, truth = braking
+    out = checks.simulation_checks(
+        truth, kernel, 500, report=lambda figures: None, controller_name=name, witness=kernel
+    )
     assert out["controller"] == name
     rate = {k: float(v.split()[0]) for k, v in out.items() if isinstance(v, str) and "[" in v}
     assert rate["viable_kept_alive"] >= 0.99 and rate["nonviable_failed"] >= 0.99
@@ -96,27 +115,83 @@ def test_the_simulation_checks_pass_on_a_kernel_that_is_right(name):
     assert rate["nonviable_kept_by_any"] <= 0.01
 
 
+class CountedTraces(DoubleIntegrator):
+    """Counts how often jax traces its step: a Python side effect runs only
+    while tracing, not when a compiled program runs."""
+
+    traces = 0
+
+    def step(self, carry, action):
+        self.traces += 1
+        return super().step(carry, action)
+
+
+@pytest.mark.parametrize("name", ["greedy", "synthesis", "lqr"])
+def test_a_check_compiles_once_for_every_kernel_of_a_grid(name, braking):
+    # The kernel is an argument of the jitted simulation, not a constant in
+    # it: another kernel on the same grid runs the same program.
+    kernel, _, _ = braking
+    truth = CountedTraces(kernel)
+    states = np.zeros((3, 2), np.float32)
+    first = checks.survival(truth, states, name, kernel, steps=5)
+    traced = truth.traces
+    assert traced > 0
+    other = dataclasses.replace(kernel, values=kernel.values - 1.0)
+    checks.survival(truth, states, name, other, steps=5)
+    again = checks.survival(truth, states, name, kernel, steps=5)
+    assert truth.traces == traced
+    np.testing.assert_array_equal(first, again)
+
+
 def test_the_synthesis_controller_pushes_up_the_slope_of_v():
     # V = ±x_dot, exact under multilinear interpolation: the force raises
     # x_dot, so the controller pushes all the way up V's slope; on a flat V it
-    # does nothing. Without a rate there is no synthesis.
-    truth = cartpole_truth.truth()
-    lo, hi = -np.array(cartpole.TRUTH_BOX), np.array(cartpole.TRUTH_BOX)
+    # does nothing.
+    truth = cartpole_study.truth()
+    lo, hi = -np.array(cartpole_study.TRUTH_BOX), np.array(cartpole_study.TRUTH_BOX)
     x_dot_at_corners = np.broadcast_to(np.array([lo[1], hi[1]])[None, :, None, None], (2,) * 4)
     state = jnp.array([0.5, 1.0, 0.1, -0.5])
     for sign, values in ((1.0, x_dot_at_corners), (-1.0, -x_dot_at_corners),
                          (0.0, np.zeros((2,) * 4))):  # fmt: skip
-        kernel = reachability.Kernel(
+        kernel = Kernel(
             lo=lo, hi=hi, values=values, times=np.zeros(1), volumes=np.zeros(1),
             change=np.zeros(1), wall_s=0.0,
         )  # fmt: skip
-        assert float(check_controllers.synthesis_controller(truth, kernel)(state)) == sign
-    with pytest.raises(ValueError, match="cart-pole: the synthesis controller needs"):
-        check_controllers.synthesis_controller(dataclasses.replace(truth, rate=None), kernel)
+        assert float(controllers.synthesis_action(truth, kernel, state)) == sign
+
+
+def ceiling_rate(state, thrust, params: HovershipParams):
+    """dh/dt as a function of ``state`` [1] and ``thrust`` [1], held at the
+    ceiling: a ship there cannot rise further."""
+    rate = height_rate(state[0], thrust[0], params)
+    return jnp.where(state[0] >= params.ceiling, jnp.minimum(rate, 0.0), rate)[None]
+
+
+def hj_hovership_truth(points: int = 2001, horizon: float = 30.0):
+    """Q_V on vibly's grid from a Hamilton-Jacobi viability kernel instead of
+    the brute force: (h, thrust) is viable when its one-step successor does
+    not fail and the kernel's value, interpolated there, is positive. The
+    kernel is the continuous-time avoid problem of the ground, on ``points``
+    heights over [-0.2, ceiling], solved for ``horizon`` seconds."""
+    params = HovershipParams()
+    kernel = hj.viability_kernel(
+        lambda s, u: ceiling_rate(s, u, params), lambda s: s[0],
+        control_lo=[0.0], control_hi=[params.max_thrust], lo=[-0.2], hi=[params.ceiling],
+        shape=(points,), horizon=horizon, accuracy="high",
+    )  # fmt: skip
+    s_grid, a_grid = hovership_study.grids()
+
+    def successors(h):
+        return jax.vmap(lambda a: transition(h, a, params))(jnp.asarray(a_grid))
+
+    h_next, failed = jax.vmap(successors)(jnp.asarray(s_grid))
+    q_v = ~failed & (kernel.value(h_next[..., None]) > 0)
+    s_v = kernel.value(jnp.asarray(s_grid)[:, None]) > 0
+    return hovership_study.ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))
 
 
 def test_the_hovership_kernel_reproduces_vibly_to_the_boundary_cells():
-    truth = reachability_ground_truth()
+    truth = hj_hovership_truth()
     reference = np.load(DATA / "vibly_hover_map.npz")["Q_V"]
     wrong = truth.q_v != reference
     assert wrong.mean() <= 0.03
@@ -144,18 +219,18 @@ def test_a_kernel_is_solved_once_per_description(tmp_path, monkeypatch):
         solved.append(1)
         return double_integrator(11)[0]
 
-    first = reachability.cached("probe", {"points": 11}, solve)
-    again = reachability.cached("probe", {"points": 11}, solve)
+    first = hj.cached("probe", {"points": 11}, solve)
+    again = hj.cached("probe", {"points": 11}, solve)
     assert len(solved) == 1 and len(list(tmp_path.glob("probe-*.npz"))) == 1
     np.testing.assert_array_equal(first.values, again.values)
     np.testing.assert_array_equal(first.volumes, again.volumes)
-    reachability.cached("probe", {"points": 11, "horizon": 5.0}, solve)
+    hj.cached("probe", {"points": 11, "horizon": 5.0}, solve)
     assert len(solved) == 2 and len(list(tmp_path.glob("probe-*.npz"))) == 2
 
 
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="accuracy='exact'"):
-        reachability.viability_kernel(
+        hj.viability_kernel(
             lambda s, u: u, lambda s: s[0], control_lo=[0.0], control_hi=[1.0],
             lo=[0.0], hi=[1.0], shape=(5,), horizon=2.0, accuracy="exact",
         )  # fmt: skip
@@ -165,35 +240,35 @@ def test_bad_settings_are_refused():
 def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, monkeypatch):
     monkeypatch.setenv("SAFEVF_CACHE", str(tmp_path))
     solves = []
-    solve = cartpole.solve_viability_kernel
+    solve = hj.solve_box
 
     def counted(*args, **kwargs):
         solves.append(args)
         return solve(*args, **kwargs)
 
-    monkeypatch.setattr(cartpole, "solve_viability_kernel", counted)
+    monkeypatch.setattr(hj, "solve_box", counted)
     config = cartpole_study.SMOKE
-    first = cartpole_truth.ground_truth(config)
-    second = cartpole_truth.ground_truth(config)
+    first = cartpole_study.ground_truth(config)
+    second = cartpole_study.ground_truth(config)
     assert len(solves) == 1
     np.testing.assert_array_equal(first.q_v, second.q_v)
     # Q_V has both safe and unsafe pairs, and only the 21 actions of each state.
-    assert 0 < first.q_v.mean() < 1 and first.q_v.shape[1] == len(kernel_truth.ACTIONS)
+    assert 0 < first.q_v.mean() < 1 and first.q_v.shape[1] == len(controllers.ACTIONS)
     longer = dataclasses.replace(config.task, truth_horizon=config.task.truth_horizon + 0.5)
-    cartpole_truth.ground_truth(dataclasses.replace(config, task=longer))
+    cartpole_study.ground_truth(dataclasses.replace(config, task=longer))
     assert len(solves) == 2
-    weaker = dataclasses.replace(cartpole.CartPoleParams(), force_scale=8.0)
-    cartpole.viability_kernel(weaker, config.task.truth_points, config.task.truth_horizon)
+    weaker = dataclasses.replace(CartPoleParams(), force_scale=8.0)
+    cartpole_study.truth(weaker).kernel(config.task.truth_points, config.task.truth_horizon)
     assert len(solves) == 3 and len(list(tmp_path.glob("cartpole-*.npz"))) == 3
     # No ground truth at all when the study asks for none.
     none = dataclasses.replace(config.task, truth_points=0)
-    assert cartpole_truth.ground_truth(dataclasses.replace(config, task=none)) is None
+    assert cartpole_study.ground_truth(dataclasses.replace(config, task=none)) is None
 
 
 def test_the_cartpole_ground_truths_box_holds_its_kernel():
     # V is extrapolated at the box's faces: a velocity face that a viable node
     # touches cuts the kernel there.
-    kernel = cartpole.solve_viability_kernel(points=11, horizon=2.0)
+    kernel = hj.solve_box(cartpole_study.truth_problem(), 11, 2.0)
     viable = kernel.values > 0
     assert viable.mean() > 0.05
     for axis in (1, 3):
@@ -205,8 +280,7 @@ def test_the_lqr_check_keeps_the_upright_cart_and_loses_one_racing_at_the_rail()
     # cart runs under it; at 5 m/s 0.1 m before the rail, braking at the
     # force's 10 m/s² needs 1.25 m: no controller saves it.
     states = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.3, 0.0], [2.3, 5.0, 0.0, 0.0]])
-    truth = cartpole_truth.truth()
-    alive = kernel_truth.survival(truth, states, truth.lqr, steps=300)
+    alive = checks.survival(cartpole_study.truth(), states, "lqr", steps=300)
     assert alive.tolist() == [True, True, False]
 
 
@@ -216,18 +290,18 @@ def test_the_greedy_check_sees_the_force_move_the_cart_only_when_it_holds_it():
     # action's one-step successor has the same V; held three steps, the
     # force's acceleration shows in x, and the controller pushes whichever
     # way V rises.
-    truth = cartpole_truth.truth()
-    lo, hi = -np.array(cartpole.TRUTH_BOX), np.array(cartpole.TRUTH_BOX)
+    truth = cartpole_study.truth()
+    lo, hi = -np.array(cartpole_study.TRUTH_BOX), np.array(cartpole_study.TRUTH_BOX)
     x_at_corners = np.broadcast_to(np.array([lo[0], hi[0]])[:, None, None, None], (2,) * 4)
     at_rest = jnp.zeros(4)
-    one_step = truth.successors(at_rest, jnp.asarray(kernel_truth.ACTIONS))[0][:, 0]
+    one_step = truth.successors(at_rest, jnp.asarray(controllers.ACTIONS))[0][:, 0]
     assert np.ptp(np.asarray(one_step)) == 0.0
     for sign in (1.0, -1.0):
-        kernel = reachability.Kernel(
+        kernel = Kernel(
             lo=lo, hi=hi, values=sign * x_at_corners, times=np.zeros(1), volumes=np.zeros(1),
             change=np.zeros(1), wall_s=0.0,
         )  # fmt: skip
-        chosen = check_controllers.greedy_controller(truth, kernel, hold=3)(at_rest)
+        chosen = controllers.greedy_action(truth, kernel, at_rest, hold=3)
         assert float(chosen) == sign
 
 
@@ -243,5 +317,14 @@ def test_the_greedy_check_sees_the_force_move_the_cart_only_when_it_holds_it():
 )  # fmt: skip
 def test_the_truth_check_refuses_bad_settings_before_solving(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:
-        cartpole_truth.main(argv)
+        truth_command.main(["cartpole", *argv])
     assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [[], ["hovership"], ["--points", "11"]])
+def test_the_truth_command_refuses_an_env_without_a_kernel_in_one_line(argv, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        truth_command.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and err[-1].startswith("python -m experiments.truth: error: ")
+    assert len(err) == 2  # argparse's usage line, then the error

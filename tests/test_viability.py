@@ -3,9 +3,9 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from envs import hovership
 from envs.hovership import HovershipParams
-from safevf_jax import viability
+from experiments import hovership
+from safevf_jax.truth import grid
 
 REFERENCE = Path(__file__).parent / "data" / "vibly_hover_map.npz"
 
@@ -15,7 +15,7 @@ DIFFERING_CELLS = 0
 
 def test_hovership_ground_truth_reproduces_vibly_cell_for_cell():
     ref = np.load(REFERENCE)
-    truth = hovership.ground_truth()
+    truth = hovership.brute_force()
     s_grid, a_grid, q_v, s_v = truth.s_grid, truth.a_grid, truth.q_v, truth.s_v
     np.testing.assert_allclose(s_grid, ref["s_grid"], atol=1e-6)
     np.testing.assert_allclose(a_grid, ref["a_grid"], atol=1e-6)
@@ -27,9 +27,9 @@ def test_hovership_ground_truth_reproduces_vibly_cell_for_cell():
 
 def test_hovership_transition_map_failures_match_vibly():
     ref = np.load(REFERENCE)
-    s_grid, a_grid = hovership.ground_truth_grids()
+    s_grid, a_grid = hovership.grids()
     step = hovership.grid_step(HovershipParams())
-    _, failed = viability.transition_map(step, [s_grid], [a_grid])
+    _, failed = grid.transition_map(step, [s_grid], [a_grid])
     np.testing.assert_array_equal(np.asarray(failed), ref["Q_F"])
 
 
@@ -39,13 +39,13 @@ def test_hand_made_1d_chain():
     State 0 fails whatever it does. From state s the pair (s, stay) is viable
     for s >= 1; (s, down) is viable iff s - 1 >= 1, i.e. s >= 2.
     """
-    grid = jnp.arange(5.0)
+    heights = jnp.arange(5.0)
 
     def step(s, a):
         nxt = s - a
         return nxt, (s[0] < 0.5) | (nxt[0] < 0.5)
 
-    q_v, s_v = viability.compute_viable_set(step, [grid], [jnp.array([0.0, 1.0])])
+    q_v, s_v = grid.compute_viable_set(step, [heights], [jnp.array([0.0, 1.0])])
     expected = np.array([[0, 0], [1, 0], [1, 1], [1, 1], [1, 1]], bool)
     np.testing.assert_array_equal(np.asarray(q_v), expected)
     np.testing.assert_array_equal(np.asarray(s_v), [0, 1, 1, 1, 1])
@@ -64,12 +64,12 @@ def test_two_dimensional_grid_with_conservative_bins():
         nxt = s + jnp.array([0.5, 0.0]) * a[0]
         return nxt, nxt[0] > 3.0
 
-    q_v, s_v = viability.compute_viable_set(step, [g, g], [jnp.array([1.0])])
+    q_v, s_v = grid.compute_viable_set(step, [g, g], [jnp.array([1.0])])
     assert q_v.shape == (4, 4, 1) and s_v.shape == (4, 4)
     assert not bool(q_v.any())
 
     # With a zero-drift action too, every state can stay put: all viable.
-    q_v, s_v = viability.compute_viable_set(step, [g, g], [jnp.array([0.0, 1.0])])
+    q_v, s_v = grid.compute_viable_set(step, [g, g], [jnp.array([0.0, 1.0])])
     assert bool(s_v.all())
     np.testing.assert_array_equal(np.asarray(q_v[..., 0]), True)
     # Drift from x = 2 lands at 2.5: bracketed by columns 2 and 3, both viable.

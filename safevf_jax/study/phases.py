@@ -24,20 +24,7 @@ from safevf_jax.safety_filter import action_grid
 from safevf_jax.study import metric_names
 from safevf_jax.train import make_train
 from safevf_jax.trees import diverged
-
-
-@dataclasses.dataclass(frozen=True)
-class GroundTruth:
-    """A ground-truth Q_V [n_obs, n_actions] at each pair of ``obs`` [n_obs,
-    obs] and ``actions`` [n_actions, act] (env observations and actions). A
-    grid's ``s_grid`` and ``a_grid`` (physical states and controls), when the
-    pairs are one, also give the Q̂_V maps of metrics.npz and viable_set.png."""
-
-    q_v: np.ndarray
-    obs: jax.Array
-    actions: jax.Array
-    s_grid: np.ndarray | None = None
-    a_grid: np.ndarray | None = None
+from safevf_jax.truth.sampling import GroundTruth
 
 
 @dataclasses.dataclass(frozen=True)

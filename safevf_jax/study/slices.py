@@ -1,8 +1,13 @@
-"""Q̂_V on (θ, θ̇) slices of a cart-and-pole state space, for viable_set_slices.png."""
+"""Q̂_V on (θ, θ̇) slices of a cart-and-pole state space, and the ground
+truth's S_V on the same slices, for viable_set_slices.png."""
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from safevf_jax.truth.sampling import slice_kernel
 
 
 def viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit) -> dict:
@@ -33,3 +38,19 @@ def viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit) -
         "slice_theta_dot": theta_dot,
         "theta_limit": np.float32(theta_limit),
     }
+
+
+def viable_set_slices(
+    supervisor, truth, slice_x, theta, theta_dot, theta_limit, kernel=None
+) -> dict:
+    """``viable_slices`` of a ``KernelTruth``'s env, observed at rest by the
+    truth's ``at_rest`` and ``observe``; with ``kernel``, also its S_V on the
+    same slices (``slice_truth``)."""
+
+    def observe(x, th, th_dot):
+        return jax.vmap(truth.observe)(jnp.asarray(truth.at_rest(x, th, th_dot), jnp.float32))
+
+    slices = viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit)
+    if kernel is not None:
+        slices["slice_truth"] = slice_kernel(truth, kernel, slice_x, theta, theta_dot)
+    return slices
