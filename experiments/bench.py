@@ -2,6 +2,10 @@
 
     python -m experiments.bench [--only SECTION ...]   (sections: SECTIONS below)
 
+The default runs every section but ``truth``, which solves the 21- and
+31-point cart-pole kernels anew (over 20 minutes on 2 cores): ``--only
+truth`` runs it.
+
 With ``--cpu-devices N`` (or ``XLA_FLAGS=--xla_force_host_platform_device_count=N``)
 the update benchmark shards the seeds over N host devices.
 
@@ -43,6 +47,8 @@ SECTIONS = (
     "sgemm", "viability", "env", "pendulum", "update", "ensemble", "gemm", "compile", "memory",
     "truth",
 )  # fmt: skip
+# What runs without --only: every section but the kernel solves.
+DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "truth")
 PENDULUM_BACKENDS = ("mjx", "generalized", "positional", "spring")
 # A hidden 256x256 layer's three matmuls in one SAC step, per (seed, twin):
 # (lhs shape, rhs shape, lhs contracting dim, rhs contracting dim).
@@ -269,7 +275,7 @@ def main(argv=None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    p.add_argument("--only", nargs="+", choices=SECTIONS, default=list(DEFAULT_SECTIONS))
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 50, 100])
     p.add_argument("--out", type=Path, default=Path("bench.json"))
