@@ -46,3 +46,17 @@ def test_importing_changes_neither_the_streams_nor_the_matplotlib_backend():
 def test_importing_the_envs_prints_none_of_mujocos_warp_notices():
     proc = run_fresh("import envs")
     assert "Failed to import" not in proc.stdout + proc.stderr
+
+
+def test_importing_the_envs_loads_physics_only():
+    # An env is physics: neither the library (with its orbax checkpoints) nor
+    # the ground truth's PDE solver (hj_reachability) comes with it.
+    code = (
+        "import json, sys, time\nstart = time.perf_counter()\nimport envs\n"
+        "seconds = time.perf_counter() - start\n"
+        "heavy = [m for m in ('orbax', 'hj_reachability', 'safevf_jax') if m in sys.modules]\n"
+        "print(json.dumps({'seconds': seconds, 'heavy': heavy}))"
+    )
+    seen = json.loads(run_fresh(code).stdout.strip().splitlines()[-1])
+    print(f"import envs: {seen['seconds']:.1f} s")
+    assert seen["heavy"] == []

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("safevf_jax", "safevf_jax/study", "envs", "experiments")
+PACKAGES = ("safevf_jax", "safevf_jax/study", "safevf_jax/truth", "envs", "experiments")
 
 
 def imported_names(path: Path):
@@ -84,6 +84,9 @@ def test_imports_are_acyclic_and_the_library_never_imports_the_studies():
             assert not {d for d in deps if d.startswith(("safevf_jax.study", "experiments"))}
         if module.startswith(("safevf_jax", "envs")):
             assert not {d for d in deps if d.startswith("experiments")}, module
+        # An env is physics: it needs nothing of the library that learns on it.
+        if module.startswith("envs"):
+            assert not {d for d in deps if d.startswith("safevf_jax")}, module
 
 
 def test_no_module_is_over_400_lines():
