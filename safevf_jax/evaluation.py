@@ -14,12 +14,10 @@ from safevf_jax import networks, safety_filter
 from safevf_jax.trees import where_tree
 
 
-def viable_set_estimate(
-    critic, obs_grid, action_grid, compute_dtype=jnp.float32, quantile: float = 0.0
-):
-    """Q̂_V = {(s, a): min(Q1, Q2)(s, a) > 0} on a grid: bool [n_s, n_a]
-    (an ensemble's members reduced by ``quantile``, as in ``safety_filter``)."""
-    return safety_filter.safe_masks(critic, obs_grid, action_grid, compute_dtype, quantile)
+def viable_set_estimate(critic, obs_grid, action_grid, q: networks.QHat = networks.MIN_Q):
+    """Q̂_V = {(s, a): q(s, a) > 0} on a grid: bool [n_s, n_a]; ``q`` reduces
+    the members (by default to their minimum, min(Q1, Q2)), as in ``safety_filter``."""
+    return safety_filter.safe_masks(critic, obs_grid, action_grid, q)
 
 
 # The names of ``viable_set_errors``' figures, in order.
@@ -62,12 +60,12 @@ class Episode(NamedTuple):
 
 
 def empty_set_and_misjudgment(
-    key, critic, env, action_grid, n_steps: int, compute_dtype=jnp.float32, quantile: float = 0.0
+    key, critic, env, action_grid, n_steps: int, q: networks.QHat = networks.MIN_Q
 ) -> SupervisorRates:
     """The paper's empty-set and misjudgment rates for one supervisor.
 
     From the env's initial state, each of ``n_steps`` steps takes a uniformly
-    random grid action that Q̂_V calls safe. A step with no safe action is an
+    random grid action that Q̂_V (by ``q``) calls safe. A step with no safe action is an
     empty set; a "safe" action that leads to failure is a misjudgment. Either
     resets the episode. Returns both as fractions of ``n_steps``.
     """
@@ -75,7 +73,7 @@ def empty_set_and_misjudgment(
     def step(carry, key):
         state = carry
         k_pick, k_reset = jax.random.split(key)
-        safe = safety_filter.safe_mask(critic, state.obs, action_grid, compute_dtype, quantile)
+        safe = safety_filter.safe_mask(critic, state.obs, action_grid, q)
         empty = ~safe.any()
         pick = jax.random.categorical(k_pick, jnp.where(safe, 0.0, -jnp.inf))
         nxt = env.step(state, action_grid[jnp.where(empty, 0, pick)])

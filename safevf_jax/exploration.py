@@ -45,15 +45,16 @@ def actor_bonus(q_members, exploration: str, weight, penalty_value, scale):
     return jnp.zeros(q_members.shape[1:], q_members.dtype)
 
 
-def start_dispute(critic, obs, actions, compute_dtype=jnp.float32):
+def start_dispute(critic, obs, actions, q: networks.QHat = networks.MIN_Q):
     """For each state of ``obs`` [m, obs]: the members' split on the safety of
     each action of ``actions`` [n, act] (4f(1 - f), f the share of members with
-    Q > 0), averaged over the actions: [m], 0 where the ensemble agrees
-    everywhere. A few states at a time, as ``safety_filter.safe_masks``."""
+    ``q.members`` > 0, each member voting alone), averaged over the actions:
+    [m], 0 where the ensemble agrees everywhere. A few states at a time, as
+    ``safety_filter.safe_masks``."""
 
     def one(o):
         obs_b = jnp.broadcast_to(o, (actions.shape[0], o.shape[-1]))
-        q = networks.critic_apply(critic, obs_b, actions, compute_dtype)
-        return jnp.mean(_split((q > 0.0).astype(jnp.float32)))
+        members = q.members(critic, obs_b, actions)
+        return jnp.mean(_split((members > 0.0).astype(jnp.float32)))
 
     return jax.lax.map(one, obs, batch_size=safety_filter.STATES_PER_BATCH)

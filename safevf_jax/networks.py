@@ -8,6 +8,9 @@ seeds as one matmul for all seeds and members.
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 
@@ -116,6 +119,33 @@ def reduce_members(q, quantile: float = 0.0):
     return q.min(0) if quantile == 0.0 else jnp.quantile(q, quantile, axis=0)
 
 
-def critic_value(params, obs, action, compute_dtype=jnp.float32, quantile: float = 0.0):
-    """The critics' one Q value, ``reduce_members`` of ``critic_apply``: [...]."""
-    return reduce_members(critic_apply(params, obs, action, compute_dtype), quantile)
+@dataclasses.dataclass(frozen=True)
+class QHat:
+    """The critics' one Q value, the Q that the backup, the actor and Q̂_V read:
+    every member's Q (``critic_apply``) in ``compute_dtype``, reduced by
+    ``quantile`` (``reduce_members``). Frozen and hashable, so that a jitted
+    function may close over it or take it as a static argument."""
+
+    compute_dtype: Any = jnp.float32
+    quantile: float = 0.0
+
+    def members(self, params, obs, action):
+        """Every member's Q value: [E, ...]."""
+        return critic_apply(params, obs, action, self.compute_dtype)
+
+    def reduce(self, q):
+        """The members' Q values [E, ...] as one: [...]."""
+        return reduce_members(q, self.quantile)
+
+    def __call__(self, params, obs, action):
+        """The critics' one Q value: [...]."""
+        return self.reduce(self.members(params, obs, action))
+
+
+# SAC's twin rule in float32: the members' minimum.
+MIN_Q = QHat()
+
+
+def q_hat(cfg) -> QHat:
+    """The Q of a ``TrainConfig``: its ``dtype`` and its ``critic_quantile``."""
+    return QHat(cfg.dtype, cfg.critic_quantile)

@@ -1,11 +1,12 @@
 """SAC with an auto-tuned failure penalty: losses and one gradient step.
 
-The critic regresses onto R + γ(1 - terminal)(min Q_targ(s', ã') - α log π(ã'|s'))
+The critic regresses onto R + γ(1 - terminal)(Q_targ(s', ã') - α log π(ã'|s'))
 with R = r - p·failed; p is the penalty's current value, applied when the row
-is sampled, so every row sees the latest p. With an ensemble of critics, each
-member regresses onto the same target, and "min" is ``cfg.critic_quantile``'s
-reduction of the members (``networks.reduce_members``). The actor maximises
-that Q, less α log π, plus the exploration bonus of ``cfg.exploration``.
+is sampled, so every row sees the latest p. Every member regresses onto the
+same target; Q_targ is the target members' reduction by ``cfg.critic_quantile``
+(``networks.q_hat``: at 0 their minimum, SAC's min(Q1, Q2)). The actor
+maximises that Q of the critics, less α log π, plus the exploration bonus of
+``cfg.exploration``.
 """
 
 from __future__ import annotations
@@ -75,22 +76,22 @@ def gradient_update(loss_fn, params, opt_state, lr, *args):
 
 
 def make_losses(cfg: TrainConfig):
-    dtype, quantile = cfg.dtype, cfg.critic_quantile
+    q_hat = networks.q_hat(cfg)
     with_bonus = cfg.exploration in exploration.BONUSES
 
     def critic_loss(critic, target_critic, actor, batch: Transition, p, alpha, gamma, key):
-        next_action, next_logp = networks.actor_sample(actor, batch.next_obs, key, dtype)
-        q_next = networks.critic_value(target_critic, batch.next_obs, next_action, dtype, quantile)
+        next_action, next_logp = networks.actor_sample(actor, batch.next_obs, key, cfg.dtype)
+        q_next = q_hat(target_critic, batch.next_obs, next_action)
         reward = batch.reward - p * batch.failed
         backup = reward + gamma * (1.0 - batch.terminal) * (q_next - alpha * next_logp)
-        q = networks.critic_apply(critic, batch.obs, batch.action, dtype)
+        q = q_hat.members(critic, batch.obs, batch.action)
         loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(backup)) ** 2, axis=-1))
-        return loss, networks.reduce_members(q, quantile)
+        return loss, q_hat.reduce(q)
 
     def actor_loss(actor, critic, obs, alpha, p, key):
-        action, logp = networks.actor_sample(actor, obs, key, dtype)
-        q_members = networks.critic_apply(critic, obs, action, dtype)
-        objective = networks.reduce_members(q_members, quantile)
+        action, logp = networks.actor_sample(actor, obs, key, cfg.dtype)
+        q_members = q_hat.members(critic, obs, action)
+        objective = q_hat.reduce(q_members)
         if with_bonus:
             objective = objective + exploration.actor_bonus(
                 q_members, cfg.exploration, cfg.exploration_bonus, p, cfg.boundary_scale

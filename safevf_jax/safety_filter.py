@@ -1,9 +1,9 @@
 """The TL-SS safety supervisor: the safe-action filter and the virtual step.
 
-The supervisor is a frozen LSS critic; it calls (s, a) safe when
-min(Q1, Q2)(s, a) > 0, its estimate of the viable set Q̂_V. An ensemble's
-members reduce to one Q by ``quantile`` (``networks.reduce_members``: 0 is
-their minimum, the twin rule).
+The supervisor is a frozen LSS critic; it calls (s, a) safe when its one Q
+value there is above 0, its estimate of the viable set Q̂_V. That Q is ``q``
+(a ``networks.QHat``): its members reduced by a quantile, 0 for their minimum
+(the twin rule, min(Q1, Q2)).
 """
 
 from __future__ import annotations
@@ -61,15 +61,15 @@ def policy_grid_logits(mu, log_std, n: int):
     return sum(jnp.meshgrid(*log_mass, indexing="ij")).reshape(-1)
 
 
-def supervisor_q(supervisor, obs, actions, compute_dtype=jnp.float32, quantile: float = 0.0):
-    """min(Q1, Q2)(obs, a) for each row of ``actions`` [n, act]: [n]."""
+def supervisor_q(supervisor, obs, actions, q: networks.QHat = networks.MIN_Q):
+    """The supervisor's ``q`` at (obs, a) for each row of ``actions`` [n, act]: [n]."""
     obs_b = jnp.broadcast_to(obs, (actions.shape[0], obs.shape[-1]))
-    return networks.critic_value(supervisor, obs_b, actions, compute_dtype, quantile)
+    return q(supervisor, obs_b, actions)
 
 
-def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32, quantile: float = 0.0):
+def safe_mask(supervisor, obs, actions, q: networks.QHat = networks.MIN_Q):
     """Q̂_V membership of (obs, a) for each row of ``actions`` [n, act]: bool [n]."""
-    return supervisor_q(supervisor, obs, actions, compute_dtype, quantile) > 0.0
+    return supervisor_q(supervisor, obs, actions, q) > 0.0
 
 
 # States whose action grids are scored together by ``safe_masks``: its memory
@@ -78,12 +78,10 @@ def safe_mask(supervisor, obs, actions, compute_dtype=jnp.float32, quantile: flo
 STATES_PER_BATCH = 2
 
 
-def safe_masks(supervisor, obs, actions, compute_dtype=jnp.float32, quantile: float = 0.0):
+def safe_masks(supervisor, obs, actions, q: networks.QHat = networks.MIN_Q):
     """``safe_mask`` for each row of ``obs`` [m, obs]: bool [m, n], a few states at a time."""
     return jax.lax.map(
-        lambda o: safe_mask(supervisor, o, actions, compute_dtype, quantile),
-        obs,
-        batch_size=STATES_PER_BATCH,
+        lambda o: safe_mask(supervisor, o, actions, q), obs, batch_size=STATES_PER_BATCH
     )
 
 
@@ -97,9 +95,8 @@ def filter_action(
     proposals,
     grid,
     grid_logits,
-    compute_dtype=jnp.float32,
+    q: networks.QHat = networks.MIN_Q,
     when_empty: str = "proposal",
-    quantile: float = 0.0,
 ):
     """Picks a safe action as close to the policy as the supervisor allows.
 
@@ -109,7 +106,7 @@ def filter_action(
     False when neither a proposal nor any grid action is safe: the empty set.
     The action then is, by ``when_empty``, the policy's first proposal
     ("proposal": Alg. 2, line 6, which a virtual step records without
-    executing it) or the grid action of highest min(Q1, Q2) ("safest").
+    executing it) or the grid action of highest ``q`` ("safest").
 
     The grid is scored only at steps where some seed has no safe proposal:
     the grid is most of the filter's matmuls and is rarely needed.
@@ -119,10 +116,10 @@ def filter_action(
     """
     if when_empty not in WHEN_EMPTY:
         raise ValueError(f"when_empty={when_empty!r}: allowed {', '.join(WHEN_EMPTY)}")
-    prop_safe = safe_mask(supervisor, obs, proposals, compute_dtype, quantile)
+    prop_safe = safe_mask(supervisor, obs, proposals, q)
     grid_q = jax.lax.cond(
         any_over_batch(~prop_safe.any()),
-        lambda: supervisor_q(supervisor, obs, grid, compute_dtype, quantile),
+        lambda: supervisor_q(supervisor, obs, grid, q),
         lambda: jnp.full(grid.shape[0], -jnp.inf, jnp.float32),
     )
     grid_safe = grid_q > 0.0

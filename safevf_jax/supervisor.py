@@ -39,8 +39,9 @@ class Shielded(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class Supervisor:
-    """Every seed's frozen critic and the Q̂_V = {(s, a): min(Q1, Q2) > 0} it defines
-    (an ensemble's members reduced by ``cfg.critic_quantile``).
+    """Every seed's frozen critic and the Q̂_V = {(s, a): Q(s, a) > 0} it defines,
+    Q its members reduced by ``cfg.critic_quantile`` (``networks.q_hat``; 0 is
+    their minimum, min(Q1, Q2)).
 
     ``viable`` and ``shield`` search ``action_grid``: ``cfg.action_grid_size``
     points per action dimension over [-1, 1].
@@ -106,33 +107,29 @@ class Supervisor:
 
     @functools.cached_property
     def _safe_mask(self):
-        dtype = self.cfg.dtype
-
-        quantile = self.cfg.critic_quantile
+        q = networks.q_hat(self.cfg)
 
         def one(critic, obs, actions):
-            return networks.critic_value(critic, obs, actions, dtype, quantile) > 0.0
+            return q(critic, obs, actions) > 0.0
 
         return SeedRunner(self.n_seeds).map(one)
 
     @functools.cached_property
     def _viable(self):
-        grid, dtype, quantile = self.action_grid, self.cfg.dtype, self.cfg.critic_quantile
+        grid, q = self.action_grid, networks.q_hat(self.cfg)
 
         def one(critic, obs):
-            return safety_filter.safe_masks(critic, obs, grid, dtype, quantile).any(axis=-1)
+            return safety_filter.safe_masks(critic, obs, grid, q).any(axis=-1)
 
         return SeedRunner(self.n_seeds).map(one)
 
     @functools.cached_property
     def _shield(self):
-        grid, dtype, quantile = self.action_grid, self.cfg.dtype, self.cfg.critic_quantile
+        grid, q = self.action_grid, networks.q_hat(self.cfg)
 
         def one(critic, keys, obs, proposals, logits):
             return jax.vmap(
-                lambda k, o, p, lg: safety_filter.filter_action(
-                    k, critic, o, p, grid, lg, dtype, quantile=quantile
-                )
+                lambda k, o, p, lg: safety_filter.filter_action(k, critic, o, p, grid, lg, q)
             )(keys, obs, proposals, logits)
 
         return SeedRunner(self.n_seeds).map(one)

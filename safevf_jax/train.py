@@ -97,7 +97,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     n_rounds = -(-gradient_steps // cfg.pi_update_every)
     grid = safety_filter.action_grid(cfg.action_grid_size, act_size)
     update = sac.make_update(cfg)
-    dtype, quantile = cfg.dtype, cfg.critic_quantile
+    dtype, q = cfg.dtype, networks.q_hat(cfg)
     start_env = env if start_env is None else start_env
     uncertain_starts = cfg.exploration == "uncertain_starts"
     pooled = cfg.viable_start or uncertain_starts
@@ -109,9 +109,9 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         calls per candidate."""
         candidates = jax.vmap(start_env.reset)(jax.random.split(key, cfg.viable_start_tries))
         if uncertain_starts:
-            weight = exploration.start_dispute(state_critic, candidates.obs, grid, dtype)
+            weight = exploration.start_dispute(state_critic, candidates.obs, grid, q)
         else:
-            safe = safety_filter.safe_masks(supervisor, candidates.obs, grid, dtype, quantile)
+            safe = safety_filter.safe_masks(supervisor, candidates.obs, grid, q)
             weight = safe.any(axis=-1).astype(jnp.float32)
         return StartPool(candidates, weight)
 
@@ -191,7 +191,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
 
         def one(key, o, props, lg):
             return safety_filter.filter_action(
-                key, state.supervisor, o, props, grid, lg, dtype, when_empty, quantile
+                key, state.supervisor, o, props, grid, lg, q, when_empty
             )
 
         return jax.vmap(one)(keys, obs, proposals, logits)

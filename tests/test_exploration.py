@@ -31,10 +31,12 @@ def test_an_ensemble_has_its_members_and_its_quantile_rule_reads_q_hat_v():
         safety_filter.safe_mask(members, obs, actions), [False, False, False, False]
     )
     np.testing.assert_array_equal(
-        safety_filter.safe_mask(members, obs, actions, quantile=0.2), [False, True, True, True]
+        safety_filter.safe_mask(members, obs, actions, networks.QHat(quantile=0.2)),
+        [False, True, True, True],
     )
     np.testing.assert_array_equal(
-        safety_filter.safe_mask(members, obs, actions, quantile=0.5), [True, True, True, True]
+        safety_filter.safe_mask(members, obs, actions, networks.QHat(quantile=0.5)),
+        [True, True, True, True],
     )
 
 

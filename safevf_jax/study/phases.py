@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from safevf_jax import evaluation, sharding
+from safevf_jax import evaluation, networks, sharding
 from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.runner import SeedRunner
 from safevf_jax.safety_filter import action_grid
@@ -102,15 +102,13 @@ def train_lss(
     each of ``extra_eval_envs`` (results ``empty_set_rate_NAME``, ...). With
     ``truth``, Q̂_V is scored against it after every chunk."""
     runner = SeedRunner(len(keys.train))
-    dtype = cfg.dtype
+    q = networks.q_hat(cfg)
     on_chunk = None
     if truth is not None:
         q_v = jnp.asarray(truth.q_v)
 
         def estimate(critic):
-            return evaluation.viable_set_estimate(
-                critic, truth.obs, truth.actions, dtype, cfg.critic_quantile
-            )
+            return evaluation.viable_set_estimate(critic, truth.obs, truth.actions, q)
 
         errors_of = runner.map(lambda critic: evaluation.viable_set_errors(estimate(critic), q_v))
 
@@ -136,9 +134,7 @@ def train_lss(
     for i, (name, one_env) in enumerate(eval_envs.items()):
 
         def esm_one(key, critic, one_env=one_env):
-            return evaluation.empty_set_and_misjudgment(
-                key, critic, one_env, grid, eval_steps, dtype, cfg.critic_quantile
-            )
+            return evaluation.empty_set_and_misjudgment(key, critic, one_env, grid, eval_steps, q)
 
         rates = sharding.to_host(runner.map(esm_one)(streams[:, i], run.states.learner.critic))
         suffix = f"_{name}" if name else ""
