@@ -50,7 +50,8 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
             for j in range(cfg.pi_update_every):
                 k, kb, ku = jax.random.split(k, 3)
                 batch = buffer.sample(buf, kb, cfg.batch_size)
-                learner, _ = update(learner, batch, hp, ku, j == cfg.pi_update_every - 1)
+                last = j == cfg.pi_update_every - 1
+                learner, _ = update(learner, batch=batch, hp=hp, key=ku, update_actor=last)
             return learner, None
 
         steps = jax.random.split(key, n_steps // cfg.pi_update_every)

@@ -68,65 +68,72 @@ def _penalty_lr(cfg: TrainConfig, hp: HParams):
     return hp.penalty_lr if cfg.penalty_tune else 0.0
 
 
-def gradient_update(loss_fn, params, opt_state, lr, *args):
-    """One Adam step on ``loss_fn(params, *args) -> (loss, aux)``."""
-    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+def gradient_update(loss_fn, params, opt_state, lr, **inputs):
+    """One Adam step on ``loss_fn(params, **inputs) -> (loss, aux)``."""
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, **inputs)
     updates, opt_state = _ADAM.update(grads, _with_lr(opt_state, lr), params)
     return optax.apply_updates(params, updates), opt_state, loss, aux
 
 
 def make_losses(cfg: TrainConfig):
+    """``(critic_loss, actor_loss, alpha_loss)``, each ``(params, **inputs) ->
+    (loss, aux)``; the critics' Q is ``networks.q_hat(cfg)``."""
     q_hat = networks.q_hat(cfg)
     with_bonus = cfg.exploration in exploration.BONUSES
 
-    def critic_loss(critic, target_critic, actor, batch: Transition, p, alpha, gamma, key):
+    def critic_loss(
+        critic, *, target_critic, actor, batch: Transition, penalty_value, alpha, gamma, key
+    ):
+        """Every member's squared error to the backup, summed over the members;
+        aux: the critics' Q at the batch's pairs."""
         next_action, next_logp = networks.actor_sample(actor, batch.next_obs, key, cfg.dtype)
         q_next = q_hat(target_critic, batch.next_obs, next_action)
-        reward = batch.reward - p * batch.failed
+        reward = batch.reward - penalty_value * batch.failed
         backup = reward + gamma * (1.0 - batch.terminal) * (q_next - alpha * next_logp)
         q = q_hat.members(critic, batch.obs, batch.action)
         loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(backup)) ** 2, axis=-1))
         return loss, q_hat.reduce(q)
 
-    def actor_loss(actor, critic, obs, alpha, p, key):
+    def actor_loss(actor, *, critic, obs, alpha, penalty_value, key):
+        """α log π less the critics' Q (and the exploration bonus); aux: log π."""
         action, logp = networks.actor_sample(actor, obs, key, cfg.dtype)
         q_members = q_hat.members(critic, obs, action)
         objective = q_hat.reduce(q_members)
         if with_bonus:
             objective = objective + exploration.actor_bonus(
-                q_members, cfg.exploration, cfg.exploration_bonus, p, cfg.boundary_scale
+                q_members, cfg.exploration, cfg.exploration_bonus, penalty_value, cfg.boundary_scale
             )
         return jnp.mean(alpha * logp - objective), logp
 
-    def alpha_loss(log_alpha, logp, target_entropy):
+    def alpha_loss(log_alpha, *, logp, target_entropy):
         return jnp.mean(-log_alpha * jax.lax.stop_gradient(logp + target_entropy)), None
 
     return critic_loss, actor_loss, alpha_loss
 
 
 def make_update(cfg: TrainConfig):
-    """``update(learner, batch, hp, key, update_actor) -> (learner, metrics)``;
+    """``update(learner, *, batch, hp, key, update_actor) -> (learner, metrics)``;
     ``update_actor`` is static, so the delayed actor needs no cond."""
     critic_loss, actor_loss, alpha_loss = make_losses(cfg)
 
-    def update(learner: Learner, batch: Transition, hp: HParams, key, update_actor: bool):
+    def update(learner: Learner, *, batch: Transition, hp: HParams, key, update_actor: bool):
         k_critic, k_actor = jax.random.split(key)
         alpha = jnp.exp(learner.log_alpha)
-        critic, critic_opt, q_loss, q_min = gradient_update(
+        critic, critic_opt, q_loss, q_batch = gradient_update(
             critic_loss,
             learner.critic,
             learner.critic_opt,
             hp.lr,
-            learner.target_critic,
-            learner.actor,
-            batch,
-            learner.penalty.value,
-            alpha,
-            hp.gamma,
-            k_critic,
+            target_critic=learner.target_critic,
+            actor=learner.actor,
+            batch=batch,
+            penalty_value=learner.penalty.value,
+            alpha=alpha,
+            gamma=hp.gamma,
+            key=k_critic,
         )
         violations = penalty.violation(
-            batch.failed, q_min, learner.penalty.value, cfg.penalty_criterion
+            batch.failed, q_batch, learner.penalty.value, cfg.penalty_criterion
         )
         new_penalty = penalty.update(
             learner.penalty, violations, cfg.penalty_optimizer, _penalty_lr(cfg, hp), hp.penalty_max
@@ -143,11 +150,11 @@ def make_update(cfg: TrainConfig):
                 learner.actor,
                 learner.actor_opt,
                 hp.lr,
-                critic,
-                batch.obs,
-                alpha,
-                learner.penalty.value,
-                k_actor,
+                critic=critic,
+                obs=batch.obs,
+                alpha=alpha,
+                penalty_value=learner.penalty.value,
+                key=k_actor,
             )
             learner = learner.replace(actor=actor, actor_opt=actor_opt)
             if cfg.auto_alpha:
@@ -156,8 +163,8 @@ def make_update(cfg: TrainConfig):
                     learner.log_alpha,
                     learner.alpha_opt,
                     hp.lr,
-                    logp,
-                    hp.target_entropy,
+                    logp=logp,
+                    target_entropy=hp.target_entropy,
                 )
                 learner = learner.replace(log_alpha=log_alpha, alpha_opt=alpha_opt)
         return learner, {"q_loss": q_loss, "violation": jnp.mean(violations)}

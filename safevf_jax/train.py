@@ -238,7 +238,8 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         for j in range(cfg.pi_update_every):
             key, k_batch, k_update = jax.random.split(key, 3)
             batch = buffer.sample(buf, k_batch, cfg.batch_size)
-            learner, out = update(learner, batch, hp, k_update, j == cfg.pi_update_every - 1)
+            last = j == cfg.pi_update_every - 1
+            learner, out = update(learner, batch=batch, hp=hp, key=k_update, update_actor=last)
         return (learner, key, buf, hp), out
 
     def updates(state: TrainState, hp: HParams):

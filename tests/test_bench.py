@@ -16,7 +16,11 @@ def xla_flops(cfg: TrainConfig, update_actor: bool) -> float:
     update = sac.make_update(cfg)
     learner = sac.learner_init(jax.random.PRNGKey(0), 1, 1, cfg, hp)
     batch = buffer.sample(buffer.init(1000, 1, 1), jax.random.PRNGKey(1), cfg.batch_size)
-    step = jax.jit(lambda learner, batch, key: update(learner, batch, hp, key, update_actor))
+    step = jax.jit(
+        lambda learner, batch, key: update(
+            learner, batch=batch, hp=hp, key=key, update_actor=update_actor
+        )
+    )
     cost = step.lower(learner, batch, jax.random.PRNGKey(2)).compile().cost_analysis()
     return (cost[0] if isinstance(cost, list) else cost)["flops"]
 

@@ -51,7 +51,15 @@ def train_actor(critic, cfg: TrainConfig, penalty_value=10.0, steps=400):
     def step(carry, key):
         actor, opt = carry
         actor, opt, _, _ = sac.gradient_update(
-            actor_loss, actor, opt, 1e-2, critic, obs, 0.01, penalty_value, key
+            actor_loss,
+            actor,
+            opt,
+            1e-2,
+            critic=critic,
+            obs=obs,
+            alpha=0.01,
+            penalty_value=penalty_value,
+            key=key,
         )
         return (actor, opt), None
 
