@@ -138,3 +138,15 @@ def virtual_step(env, env_state):
     Returns ``(next_obs, reward, failed, terminal)``."""
     one = jnp.ones((), jnp.float32)
     return env.failure_obs(env_state), jnp.zeros((), jnp.float32), one, one
+
+
+def recorded_step(env, env_state, stepped, virtual):
+    """What the buffer records of a batch of env steps: ``virtual_step`` of
+    ``env_state`` where ``virtual`` [n_envs], else the env's own ``stepped``.
+    Returns ``(next_obs, reward, failed, terminal)``, each [n_envs, ...]."""
+    v_obs, v_reward, v_failed, v_terminal = jax.vmap(lambda s: virtual_step(env, s))(env_state)
+    next_obs = jnp.where(virtual[:, None], v_obs, stepped.obs)
+    reward = jnp.where(virtual, v_reward, stepped.reward)
+    failed = jnp.where(virtual, v_failed, stepped.info["failed"])
+    terminal = jnp.where(virtual, v_terminal, stepped.done)
+    return next_obs, reward, failed, terminal

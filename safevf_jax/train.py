@@ -10,8 +10,10 @@
   ``update_after``, by ``update_every × updates_per_step`` gradient steps.
 - ``train(key)``: init plus every period, in one call.
 
-``start_env``, when given with ``cfg.viable_start``, supplies the candidate
-start states that the supervisor screens for viability.
+Where episodes start is ``safevf_jax.starts`` (``start_env``, when given,
+supplies the candidate starts that ``cfg.viable_start`` screens for
+viability); what the envs execute is ``safevf_jax.acting``, the policy's
+proposals through the safety filter.
 
 For S seeds, ``jax.jit(jax.vmap(run_chunk, in_axes=(0, None)))``. The period
 indices are not batched, so the update schedule stays a real ``lax.cond``
@@ -27,23 +29,14 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from safevf_jax import buffer, exploration, networks, sac, safety_filter
+from safevf_jax import acting, buffer, networks, sac, safety_filter
 from safevf_jax.config import HParams, TrainConfig
+from safevf_jax.starts import StartPool, make_starts
 from safevf_jax.trees import all_finite, where_tree
 
 if TYPE_CHECKING:
     # Only annotations name it; importing brax at run time loads MJX.
     from brax.envs.base import State
-
-
-@struct.dataclass
-class StartPool:
-    """Candidate starts and each one's weight in the draw of a start: for
-    ``viable_start`` 1 where the supervisor calls it viable, else 0; for
-    ``uncertain_starts`` the critics' dispute over it."""
-
-    states: State
-    weight: jax.Array
 
 
 @struct.dataclass
@@ -84,6 +77,49 @@ def period_hparams(cfg: TrainConfig, hp: HParams, first) -> HParams:
     return hp.replace(lr=hp.lr * left)
 
 
+def make_gradient_steps(cfg: TrainConfig):
+    """``gradient_steps(learner, buf, key, hp) -> (learner, metrics)``: one
+    period's ``update_every × updates_per_step`` gradient steps on batches of
+    ``buf``, in rounds of ``pi_update_every`` critic steps, the last of each
+    with the actor; the metrics are the rounds' means."""
+    update = sac.make_update(cfg)
+    per_period = cfg.update_every * cfg.updates_per_step
+    n_rounds = -(-per_period // cfg.pi_update_every)
+
+    def gradient_round(carry, _):
+        learner, key, buf, hp = carry
+        out = {}
+        for j in range(cfg.pi_update_every):
+            key, k_batch, k_update = jax.random.split(key, 3)
+            batch = buffer.sample(buf, k_batch, cfg.batch_size)
+            last = j == cfg.pi_update_every - 1
+            learner, out = update(learner, batch=batch, hp=hp, key=k_update, update_actor=last)
+        return (learner, key, buf, hp), out
+
+    def gradient_steps(learner: sac.Learner, buf: buffer.BufferState, key, hp: HParams):
+        carry = (learner, key, buf, hp)
+        (learner, _, _, _), out = jax.lax.scan(gradient_round, carry, None, length=n_rounds)
+        return learner, jax.tree.map(jnp.mean, out)
+
+    return gradient_steps
+
+
+def _no_updates(state: TrainState, hp: HParams):
+    """The period before ``update_after``: no gradient step, no loss."""
+    return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
+
+
+def _check_init(cfg: TrainConfig, learner: sac.Learner | None, supervisor) -> None:
+    """Raises ValueError for an ``init`` that ``cfg`` cannot start from."""
+    if supervisor is None and (cfg.safety_filter or cfg.viable_start):
+        raise ValueError("safety_filter and viable_start need a supervisor critic")
+    if learner is not None and networks.critic_members(learner.critic) != cfg.critic_ensemble:
+        raise ValueError(
+            f"the learner to start from has {networks.critic_members(learner.critic)} "
+            f"critics; critic_ensemble is {cfg.critic_ensemble}"
+        )
+
+
 def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     """The training run of ``cfg`` on ``env`` (a Brax env that flags failure in
     ``state.info["failed"]`` and has ``failure_obs``), as pure functions of one
@@ -93,57 +129,14 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     obs_size, act_size = env.observation_size, env.action_size
     steps_per_period = cfg.update_every // n_envs
     n_periods = cfg.total_steps // cfg.update_every
-    gradient_steps = cfg.update_every * cfg.updates_per_step
-    n_rounds = -(-gradient_steps // cfg.pi_update_every)
-    grid = safety_filter.action_grid(cfg.action_grid_size, act_size)
-    update = sac.make_update(cfg)
-    dtype, q = cfg.dtype, networks.q_hat(cfg)
-    start_env = env if start_env is None else start_env
-    uncertain_starts = cfg.exploration == "uncertain_starts"
-    pooled = cfg.viable_start or uncertain_starts
-
-    def start_pool(key, state_critic, supervisor) -> StartPool:
-        """Candidate starts, weighted by the supervisor's Q̂_V (``viable_start``)
-        or by the dispute of the run's own critics (``uncertain_starts``).
-        Drawn once per update period, since scoring costs a grid of critic
-        calls per candidate."""
-        candidates = jax.vmap(start_env.reset)(jax.random.split(key, cfg.viable_start_tries))
-        if uncertain_starts:
-            weight = exploration.start_dispute(state_critic, candidates.obs, grid, q)
-        else:
-            safe = safety_filter.safe_masks(supervisor, candidates.obs, grid, q)
-            weight = safe.any(axis=-1).astype(jnp.float32)
-        return StartPool(candidates, weight)
-
-    def reset(key, pool: StartPool | None):
-        """A fresh episode. With ``viable_start``, a random viable candidate of
-        the pool; with ``uncertain_starts``, in a share of the episodes, a
-        candidate drawn by its dispute. Otherwise, or when every weight is 0,
-        the env's own start."""
-        if not pooled:
-            return env.reset(key)
-        if uncertain_starts:
-            k_default, k_pick, k_share = jax.random.split(key, 3)
-        else:
-            k_default, k_pick = jax.random.split(key)
-        weight = pool.weight
-        usable = (weight > 0).any()
-        if uncertain_starts:
-            usable &= jax.random.uniform(k_share) < cfg.uncertain_start_share
-        pick = jax.random.categorical(k_pick, jnp.log(weight))
-        chosen = jax.tree.map(lambda x: x[jnp.where(usable, pick, 0)], pool.states)
-        return where_tree(usable, chosen, env.reset(k_default))
+    gradient_steps = make_gradient_steps(cfg)
+    starts = make_starts(cfg, env, start_env)
+    choose_actions = acting.make_choose_actions(cfg, act_size)
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
     ) -> TrainState:
-        if supervisor is None and (cfg.safety_filter or cfg.viable_start):
-            raise ValueError("safety_filter and viable_start need a supervisor critic")
-        if learner is not None and networks.critic_members(learner.critic) != cfg.critic_ensemble:
-            raise ValueError(
-                f"the learner to start from has {networks.critic_members(learner.critic)} "
-                f"critics; critic_ensemble is {cfg.critic_ensemble}"
-            )
+        _check_init(cfg, learner, supervisor)
         hp = cfg.hparams() if hp is None else hp
         key, k_learner, k_env, k_pool = jax.random.split(key, 4)
         fresh = sac.learner_init(k_learner, obs_size, act_size, cfg, hp)
@@ -153,8 +146,8 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
                 critic=learner.critic,
                 target_critic=learner.target_critic,
             )
-        pool = start_pool(k_pool, fresh.critic, supervisor) if pooled else None
-        env_state = jax.vmap(lambda k: reset(k, pool))(jax.random.split(k_env, n_envs))
+        pool = None if starts.pool is None else starts.pool(k_pool, fresh.critic, supervisor)
+        env_state = jax.vmap(lambda k: starts.reset(k, pool))(jax.random.split(k_env, n_envs))
         return TrainState(
             learner=fresh,
             supervisor=supervisor,
@@ -166,55 +159,26 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
             hp=hp,
         )
 
-    def choose_actions(state: TrainState, key, random_phase):
-        """Proposals from the policy (or uniform, while ``random_phase``), then
-        the filter when it is on."""
-        k_prop, k_filter = jax.random.split(key)
-        obs = state.env_state.obs
-        mu, log_std = networks.actor_dist(state.learner.actor, obs, dtype)
-        k = cfg.filter_samples if cfg.safety_filter else 1
-        mu_k = jnp.broadcast_to(mu[:, None], (n_envs, k, act_size))
-        ls_k = jnp.broadcast_to(log_std[:, None], (n_envs, k, act_size))
-        k_pol, k_uni = jax.random.split(k_prop)
-        policy, _ = networks.tanh_gaussian_sample(mu_k, ls_k, k_pol)
-        uniform = jax.random.uniform(k_uni, policy.shape, minval=-1.0, maxval=1.0)
-        proposals = jnp.where(random_phase, uniform, policy)
-        if not cfg.safety_filter:
-            no = jnp.zeros((n_envs,), bool)
-            return proposals[:, 0], ~no, no
-        logits = jax.vmap(
-            lambda m, s: safety_filter.policy_grid_logits(m, s, cfg.action_grid_size)
-        )(mu, log_std)
-        logits = jnp.where(random_phase, 0.0, logits)
-        keys = jax.random.split(k_filter, n_envs)
-        when_empty = "proposal" if cfg.virtual_step else "safest"
-
-        def one(key, o, props, lg):
-            return safety_filter.filter_action(
-                key, state.supervisor, o, props, grid, lg, q, when_empty
-            )
-
-        return jax.vmap(one)(keys, obs, proposals, logits)
-
     def env_step(state: TrainState, global_step):
         key, k_act, k_reset = jax.random.split(state.key, 3)
         env_state = state.env_state
-        action, has_safe, intervened = choose_actions(state, k_act, global_step < cfg.start_steps)
+        random_phase = global_step < cfg.start_steps
+        action, has_safe, intervened = choose_actions(
+            k_act, state.learner.actor, state.supervisor, env_state.obs, random_phase
+        )
         stepped = jax.vmap(env.step)(env_state, action)
         # With virtual_step off, an empty set executes the safest action instead.
         virtual = ~has_safe & cfg.virtual_step
-        v_obs, v_reward, v_failed, v_terminal = jax.vmap(
-            lambda s: safety_filter.virtual_step(env, s)
-        )(env_state)
-        next_obs = jnp.where(virtual[:, None], v_obs, stepped.obs)
-        reward = jnp.where(virtual, v_reward, stepped.reward)
-        failed = jnp.where(virtual, v_failed, stepped.info["failed"])
-        terminal = jnp.where(virtual, v_terminal, stepped.done)
+        next_obs, reward, failed, terminal = safety_filter.recorded_step(
+            env, env_state, stepped, virtual
+        )
         ep_len = state.ep_len + 1
         truncated = (ep_len >= cfg.max_ep_len) & (terminal == 0)
         row = buffer.Transition(env_state.obs, action, reward, next_obs, failed, terminal)
         done = (terminal > 0) | truncated
-        resets = jax.vmap(lambda k: reset(k, state.start_pool))(jax.random.split(k_reset, n_envs))
+        resets = jax.vmap(lambda k: starts.reset(k, state.start_pool))(
+            jax.random.split(k_reset, n_envs)
+        )
         metrics = {
             "failures": jnp.sum(stepped.info["failed"] * ~virtual),
             "episodes": jnp.sum(done),
@@ -231,34 +195,15 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         )
         return new_state, metrics
 
-    def gradient_round(carry, _):
-        """``pi_update_every`` critic steps, the last of them with the actor."""
-        learner, key, buf, hp = carry
-        out = {}
-        for j in range(cfg.pi_update_every):
-            key, k_batch, k_update = jax.random.split(key, 3)
-            batch = buffer.sample(buf, k_batch, cfg.batch_size)
-            last = j == cfg.pi_update_every - 1
-            learner, out = update(learner, batch=batch, hp=hp, key=k_update, update_actor=last)
-        return (learner, key, buf, hp), out
-
     def updates(state: TrainState, hp: HParams):
         key, k_updates = jax.random.split(state.key)
-        (learner, _, _, _), out = jax.lax.scan(
-            gradient_round,
-            (state.learner, k_updates, state.buffer, hp),
-            None,
-            length=n_rounds,
-        )
-        return state.replace(learner=learner, key=key), jax.tree.map(jnp.mean, out)
-
-    def no_updates(state: TrainState, hp: HParams):
-        return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
+        learner, out = gradient_steps(state.learner, state.buffer, k_updates, hp)
+        return state.replace(learner=learner, key=key), out
 
     def period(state: TrainState, period_idx):
-        if pooled:
+        if starts.pool is not None:
             key, k_pool = jax.random.split(state.key)
-            pool = start_pool(k_pool, state.learner.critic, state.supervisor)
+            pool = starts.pool(k_pool, state.learner.critic, state.supervisor)
             state = state.replace(key=key, start_pool=pool)
         first = period_idx * cfg.update_every
         steps = first + jnp.arange(steps_per_period) * n_envs
@@ -266,7 +211,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         metrics = jax.tree.map(jnp.sum, m)
         ready = first + cfg.update_every > cfg.update_after
         hp = period_hparams(cfg, state.hp, first)
-        state, upd = jax.lax.cond(ready, updates, no_updates, state, hp)
+        state, upd = jax.lax.cond(ready, updates, _no_updates, state, hp)
         metrics.update(upd)
         metrics["nonfinite"] = ~all_finite(state.learner) | (ready & ~jnp.isfinite(upd["q_loss"]))
         metrics["penalty"] = state.learner.penalty.value
