@@ -9,12 +9,15 @@ moves it by about ±lr whatever that fraction is.
 "only if the current p is not sufficient"):
 - ``"failure"``: every sampled failure, the paper's L(p).
 - ``"false_safe"``: a sampled failure the critic still calls safe,
-  min(Q1, Q2)(s, a) > 0. Eq. 4.9's p* is the entropy bonus a doomed pair
+  Q(s, a) > 0. Eq. 4.9's p* is the entropy bonus a doomed pair
   collects before it fails; while p is below it, such pairs look safe.
-- ``"bonus"``: a sampled pair whose value exceeds p, min(Q1, Q2)(s, a) > p,
+- ``"bonus"``: a sampled pair whose value exceeds p, Q(s, a) > p,
   failure or not. With r = 0 a viable pair's value is the entropy bonus itself,
   so p rises until it is above every value the critic holds, which puts it
   above eq. 4.9's p*: a doomed pair collects less bonus before it fails.
+
+Q is the critics' one value, the members reduced by ``critic_quantile``
+(``networks.q_hat``; at 0 their minimum, min(Q1, Q2)).
 """
 
 from __future__ import annotations
@@ -47,14 +50,15 @@ def init(p0, kind: str, lr) -> PenaltyState:
     return PenaltyState(value=value, opt_state=optimizer(kind, lr).init(value))
 
 
-def violation(failed, q_min, p, criterion: str):
-    """Per-row constraint violation, the δ_F(s') that L(p) multiplies."""
+def violation(failed, q, p, criterion: str):
+    """Per-row constraint violation, the δ_F(s') that L(p) multiplies; ``q`` is
+    the critics' one Q at each row's pair."""
     if criterion == "failure":
         return failed
     if criterion == "false_safe":
-        return failed * (q_min > 0.0)
+        return failed * (q > 0.0)
     if criterion == "bonus":
-        return (q_min > p).astype(failed.dtype)
+        return (q > p).astype(failed.dtype)
     raise ValueError(f"unknown penalty criterion {criterion!r}; allowed: {', '.join(CRITERIA)}")
 
 
