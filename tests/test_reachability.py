@@ -35,8 +35,15 @@ def double_integrator(points: int):
     return kernel, (np.abs(x) <= 1) & (np.abs(stop_at) <= 1)
 
 
-def test_the_double_integrators_kernel_is_where_it_can_brake_in_time():
+@pytest.fixture(scope="module")
+def braking():
+    """The 51-point double integrator's kernel, the exact one, and its truth."""
     kernel, exact = double_integrator(51)
+    return kernel, exact, DoubleIntegrator(kernel)
+
+
+def test_the_double_integrators_kernel_is_where_it_can_brake_in_time(braking):
+    kernel, exact, _ = braking
     viable = kernel.values > 0
     assert (viable == exact).mean() >= 0.99
     # The exact kernel's area: the integral over |x| <= 1 of √(2(1 - x)) + √(2(1 + x)), 16/3.
@@ -79,13 +86,6 @@ class DoubleIntegrator(protocol.KernelTruth):
         x, v = carry
         nxt = jnp.stack([x + v * self.dt, v + jnp.clip(action, -1.0, 1.0) * self.dt])
         return nxt, jnp.abs(nxt[0]) > 1.0
-
-
-@pytest.fixture(scope="module")
-def braking():
-    """The 51-point double integrator's kernel, the exact one, and its truth."""
-    kernel, exact = double_integrator(51)
-    return kernel, exact, DoubleIntegrator(kernel)
 
 
 @pytest.mark.parametrize("name", controllers.CONTROLLERS)
@@ -191,7 +191,9 @@ def hj_hovership_truth(points: int = 2001, horizon: float = 30.0):
 
 
 def test_the_hovership_kernel_reproduces_vibly_to_the_boundary_cells():
-    truth = hj_hovership_truth()
+    # A fifth of the documented grid and half its horizon: the same answer to
+    # within the boundary cells, at a fraction of the solve.
+    truth = hj_hovership_truth(points=401, horizon=15.0)
     reference = np.load(DATA / "vibly_hover_map.npz")["Q_V"]
     wrong = truth.q_v != reference
     assert wrong.mean() <= 0.03
@@ -211,13 +213,13 @@ def test_the_hovership_kernel_reproduces_vibly_to_the_boundary_cells():
     assert truth.s_grid[truth.s_v].min() == pytest.approx(0.844, abs=0.02)
 
 
-def test_a_kernel_is_solved_once_per_description(tmp_path, monkeypatch):
+def test_a_kernel_is_solved_once_per_description(tmp_path, monkeypatch, braking):
     monkeypatch.setenv("SAFEVF_CACHE", str(tmp_path))
     solved = []
 
     def solve():
         solved.append(1)
-        return double_integrator(11)[0]
+        return braking[0]
 
     first = hj.cached("probe", {"points": 11}, solve)
     again = hj.cached("probe", {"points": 11}, solve)
@@ -267,8 +269,10 @@ def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, m
 
 def test_the_cartpole_ground_truths_box_holds_its_kernel():
     # V is extrapolated at the box's faces: a velocity face that a viable node
-    # touches cuts the kernel there.
-    kernel = hj.solve_box(cartpole_study.truth_problem(), 11, 2.0)
+    # touches cuts the kernel there. The smoke study's kernel, which the tiny
+    # cart-pole study of the suite solves too: one solve, cached, for both.
+    smoke = cartpole_study.SMOKE.task
+    kernel = cartpole_study.truth().kernel(smoke.truth_points, smoke.truth_horizon)
     viable = kernel.values > 0
     assert viable.mean() > 0.05
     for axis in (1, 3):
