@@ -8,8 +8,10 @@ by the jax version, keeps those programs between runs: ``make test-slow``
 reuses what ``make test`` compiled, and a rerun compiles only what changed.
 """
 
+import fcntl
 import importlib.metadata
 import os
+import shutil
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parents[1]
@@ -33,27 +35,49 @@ from experiments import cartpole, hovership  # noqa: E402
 jax.devices()
 
 
-@pytest.fixture(scope="session")
-def hovership_runs(tmp_path_factory):
-    """The tiny hovership study, and a transfer run for goal 1.5 from its
-    supervisor without TensorBoard: their run folders."""
-    out = tmp_path_factory.mktemp("hovership-runs")
+def shared_run(tmp_path_factory, name: str, make) -> Path:
+    """The folder ``name`` that ``make(folder)`` fills, made once per test run:
+    under pytest-xdist every worker would otherwise train the same study, so
+    the first to ask makes it under a lock and the others wait and read it."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    out, done = root / name, root / f"{name}.done"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            make(out)
+            done.touch()
+    return out
+
+
+def _hovership_runs(out: Path) -> None:
     assert hovership.main(tiny.HOVERSHIP + ["--out", str(out / "study")]) == 0
     (study,) = (out / "study").iterdir()
     argv = tiny.HOVERSHIP + ["--out", str(out / "transfer"), "--phase", "transfer"]
     argv += ["--goal", "1.5", "--safety-checkpoint", str(study), "--no-tensorboard"]
     assert hovership.main(argv) == 0
-    (transfer,) = (out / "transfer").iterdir()
+
+
+@pytest.fixture(scope="session")
+def hovership_runs(tmp_path_factory):
+    """The tiny hovership study, and a transfer run for goal 1.5 from its
+    supervisor without TensorBoard: their run folders."""
+    out = shared_run(tmp_path_factory, "hovership-runs", _hovership_runs)
+    ((study,), (transfer,)) = ((out / "study").iterdir(), (out / "transfer").iterdir())
     return study, transfer
+
+
+def _cartpole_run(out: Path) -> None:
+    gammas = ",".join(map(str, tiny.CARTPOLE_GAMMAS))
+    argv = tiny.CARTPOLE + ["--sweep", f"task.gamma={gammas}", "--out", str(out)]
+    assert cartpole.main(argv) == 0
 
 
 @pytest.fixture(scope="session")
 def cartpole_run(tmp_path_factory):
     """The tiny cart-pole study with one task γ per seed: its run folder."""
-    out = tmp_path_factory.mktemp("cartpole-runs")
-    gammas = ",".join(map(str, tiny.CARTPOLE_GAMMAS))
-    assert (
-        cartpole.main(tiny.CARTPOLE + ["--sweep", f"task.gamma={gammas}", "--out", str(out)]) == 0
-    )
-    (run_dir,) = out.iterdir()
+    (run_dir,) = shared_run(tmp_path_factory, "cartpole-runs", _cartpole_run).iterdir()
     return run_dir
