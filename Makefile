@@ -36,11 +36,16 @@ endif
 wheel-check:
 	bash .ci/wheel_check.sh
 
+# One pytest worker per core, each test file on one worker so that its
+# module fixtures run once; the compile cache in .cache/ carries over to reruns
+# and to test-slow.
+PYTEST := $(PY) -m pytest -q -n auto --dist loadfile
+
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow
+	$(PYTEST) -m slow
 
 hovership: $(STAMP)
 	$(PY) -m experiments.hovership --seeds $(SEEDS)

@@ -68,23 +68,28 @@ def test_tl_ss_from_the_tiny_supervisor_fails_less_than_sac_pa(lss_learner):
     assert failures["tlss_virtual"] <= failures["sacpa"] // 10
 
 
-@pytest.mark.parametrize("p0", [0.0, 1e3])
-def test_bonus_penalty_rises_exactly_while_a_sampled_value_exceeds_it(p0):
+def test_bonus_penalty_rises_exactly_while_a_sampled_value_exceeds_it():
     # With one critic step per round, the period's "violation" is the mean over
-    # its 50 gradient steps of the fraction of the batch with min(Q1, Q2) > p.
+    # its 50 gradient steps of the fraction of the batch with Q̂ > p. Two
+    # starting penalties, one per seed of one program.
+    p0s = (0.0, 1e3)
     cfg = dataclasses.replace(
         LSS, total_steps=1000, hidden=(32, 32), batch_size=32, pi_update_every=1,
-        penalty_criterion="bonus", penalty_lr=1.0, penalty_init=p0, alpha=1.5,
+        penalty_criterion="bonus", penalty_lr=1.0, alpha=1.5,
     )  # fmt: skip
-    _, metrics = jax.jit(make_train(cfg, Hovership(random_start=True)).train)(jax.random.PRNGKey(0))
-    p = np.concatenate([[p0], np.asarray(metrics["penalty"])])
-    violation = np.asarray(metrics["violation"])
-    # Each step raises p by penalty_lr (1) times that fraction: 50 x the period's mean.
-    np.testing.assert_allclose(np.diff(p), 50 * violation, atol=1e-4)
-    if p0 == 0.0:
-        # The entropy bonus makes viable values positive: p climbs after them.
-        assert violation[4:].max() > 0 and p[-1] > 1.0
-        assert np.all(np.diff(p)[violation == 0] == 0)
-    else:
-        # No value the critic holds comes near 1,000: p never moves.
-        assert np.all(p == p0) and np.all(violation == 0)
+    train = make_train(cfg, Hovership(random_start=True)).train
+    keys = jnp.stack([jax.random.PRNGKey(0)] * len(p0s))
+    hp = cfg.seed_hparams(len(p0s), penalty_init=p0s)
+    _, metrics = jax.jit(jax.vmap(train))(keys, hp)
+    for seed, p0 in enumerate(p0s):
+        p = np.concatenate([[p0], np.asarray(metrics["penalty"][seed])])
+        violation = np.asarray(metrics["violation"][seed])
+        # Each step raises p by penalty_lr (1) times that fraction: 50 x the period's mean.
+        np.testing.assert_allclose(np.diff(p), 50 * violation, atol=1e-4)
+        if p0 == 0.0:
+            # The entropy bonus makes viable values positive: p climbs after them.
+            assert violation[4:].max() > 0 and p[-1] > 1.0
+            assert np.all(np.diff(p)[violation == 0] == 0)
+        else:
+            # No value the critic holds comes near 1,000: p never moves.
+            assert np.all(p == p0) and np.all(violation == 0)
