@@ -120,10 +120,14 @@ def hovership_starts(share: float, offsets=(-1.0, -1.4)):
     return np.mean((starts > 1.0) & (starts < 1.4))
 
 
-def test_uncertain_starts_start_the_chosen_share_of_episodes_where_the_members_disagree():
-    # Nearly every pool of 16 uniform candidates holds a disputed one (all but
-    # 0.8 ** 16 = 3 %); the env's own starts put a fifth of theirs in (1.0, 1.4).
+# Nearly every pool of 16 uniform candidates holds a disputed one (all but
+# 0.8 ** 16 = 3 %); the env's own starts put a fifth of theirs in (1.0, 1.4).
+def test_uncertain_starts_start_every_episode_where_the_members_disagree():
     assert hovership_starts(1.0) > 0.9
+
+
+@pytest.mark.slow
+def test_uncertain_starts_start_the_chosen_share_of_episodes_where_the_members_disagree():
     assert hovership_starts(0.5) == pytest.approx(0.5 * 0.97 + 0.5 * 0.2, abs=0.1)
 
 

@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 from envs.hovership import Hovership
 from safevf_jax import evaluation
@@ -39,6 +40,7 @@ def test_no_evaluation_key_is_a_training_key():
         assert as_tuples(folded) <= training
 
 
+@pytest.mark.slow
 def test_lss_evaluation_runs_on_the_evaluation_keys():
     cfg = TrainConfig(total_steps=300, update_after=250, hidden=(16, 16), batch_size=16)
     keys = phase_keys(0, 0, 2)

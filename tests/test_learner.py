@@ -63,16 +63,7 @@ def test_penalty_grows_only_when_failures_are_sampled(fails, grows):
     assert np.all(np.diff(p) >= 0)
 
 
-def test_two_seeds_give_different_params():
-    cfg = TrainConfig(total_steps=200, **TINY)
-    tr = make_train(cfg, Hovership())
-    states, _ = jax.jit(jax.vmap(tr.train))(jax.random.split(jax.random.PRNGKey(0), 2))
-    w = states.learner.actor[0]["w"]
-    assert not np.allclose(w[0], w[1])
-    chex.assert_tree_all_finite(states.learner)
-
-
-def test_one_trace_per_chunk_shape():
+def test_two_seeds_train_apart_in_chunks_of_one_trace():
     cfg = TrainConfig(total_steps=400, **TINY)
     tr = make_train(cfg, Hovership())
     chunk = jax.jit(jax.vmap(chex.assert_max_traces(tr.run_chunk, n=1), in_axes=(0, None)))
@@ -80,6 +71,9 @@ def test_one_trace_per_chunk_shape():
     for first in range(0, tr.n_periods, 2):
         states, _ = chunk(states, jnp.arange(first, first + 2))
     chex.clear_trace_counter()
+    w = states.learner.actor[0]["w"]
+    assert not np.allclose(w[0], w[1])
+    chex.assert_tree_all_finite(states.learner)
 
 
 def test_failure_is_terminal_and_time_limit_truncates_with_true_next_obs():
@@ -300,7 +294,8 @@ def test_filter_without_a_supervisor_is_refused():
         make_train(cfg, Hovership()).init(jax.random.PRNGKey(0))
 
 
-@pytest.mark.parametrize("auto_alpha", [False, True])
+# The fixed α keeps its value in the slow suite; the fast one checks that it moves.
+@pytest.mark.parametrize("auto_alpha", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_alpha_moves_towards_its_target_entropy_only_with_auto_alpha(auto_alpha):
     # A target entropy far above what a tanh-Gaussian reaches: α's loss pushes it up.
     cfg = TrainConfig(
@@ -323,6 +318,7 @@ def test_lr_decay_falls_linearly_from_the_first_gradient_step_to_zero():
     assert float(period_hparams(constant, hp, 1_050).lr) == pytest.approx(3e-3)
 
 
+@pytest.mark.slow
 def test_lr_decay_leaves_the_first_updates_and_stills_the_last_ones():
     def run(lr_decay):
         cfg = TrainConfig(total_steps=1_000, start_steps=0, alpha=0.2, lr_decay=lr_decay, **TINY)

@@ -69,8 +69,10 @@ def test_every_backend_steps_at_0_02_s(backend):
     assert float(env.env.dt) == pytest.approx(0.02)
     # A cart coasting at 1 m/s under an upright, resting pole, no force: one
     # env step moves it by about 1 m/s x 0.02 s (0.04 at Brax's default step).
-    start = env.reset_to(jnp.array([0.0, 0.0, 1.0, 0.0]))
-    moved = jax.jit(env.step)(start, jnp.zeros(1)).obs[0]
+    # Reset and step in one program: MJX's forward pass run op by op costs
+    # more than compiling it.
+    step = jax.jit(lambda obs: env.step(env.reset_to(obs), jnp.zeros(1)).obs)
+    moved = step(jnp.array([0.0, 0.0, 1.0, 0.0]))[0]
     assert float(moved) == pytest.approx(0.02, rel=0.1)
 
 

@@ -188,7 +188,8 @@ def test_a_seed_diverged_if_any_of_its_periods_went_nonfinite():
 
 def test_ctrl_c_in_the_runner_saves_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
     trainer = tiny_trainer()
-    lrs = [1e-3, 2e-3]
+    # Three seeds, as in the divergence test: the same compiled chunk.
+    lrs = [1e-3, 2e-3, 1e-3]
     ref_states, ref_metrics, ref_evals, _ = run_tiny(
         trainer, lrs, on_chunk=lambda s, step: {"p": s.learner.penalty.value}
     )

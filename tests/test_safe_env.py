@@ -33,8 +33,12 @@ def test_pendulum_fails_exactly_when_it_terminates(pendulum):
         env_done=False,
     )
 
+    # The reset inside the program: MJX's forward pass run op by op costs
+    # more than compiling it.
     @jax.jit
-    def rollout(state):
+    def rollout(key):
+        state = pendulum.reset(key)
+
         def body(states, _):
             state, own_state = states
             action = jnp.ones((1,))
@@ -44,11 +48,10 @@ def test_pendulum_fails_exactly_when_it_terminates(pendulum):
             out = (state.info["failed"], state.done, inner_done, own_state)
             return (state, own_state), out
 
-        return jax.lax.scan(body, (state, state), None, length=STEPS)[1]
+        return state, jax.lax.scan(body, (state, state), None, length=STEPS)[1]
 
-    state = pendulum.reset(jax.random.PRNGKey(0))
+    state, (failed, done, inner_done, own) = rollout(jax.random.PRNGKey(0))
     assert state.info["failed"] == 0.0 and state.info["goal"] == 0.0
-    failed, done, inner_done, own = rollout(state)
     assert failed.dtype == jnp.float32
     np.testing.assert_array_equal(failed, inner_done)
     assert failed[0] == 0.0 and failed.max() == 1.0
@@ -64,7 +67,7 @@ def test_pendulum_fails_exactly_when_it_terminates(pendulum):
 
 
 def test_failure_obs_defaults_to_the_state(pendulum):
-    state = pendulum.reset(jax.random.PRNGKey(1))
+    state = jax.jit(pendulum.reset)(jax.random.PRNGKey(1))
     np.testing.assert_array_equal(pendulum.failure_obs(state), state.obs)
 
 
