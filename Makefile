@@ -8,10 +8,14 @@ SEEDS ?= 50
 install: $(STAMP)
 
 # The project, editable, with its dev tools, at the versions of constraints.txt.
+# uv installs the same pins in a fifth of pip's time; pip takes over wherever
+# uv cannot be had.
 $(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev]"
+	{ $(PY) -m pip install --quiet uv && \
+	  $(PY) -m uv pip install --quiet --python $(PY) -c constraints.txt -e ".[dev]"; } || \
+	{ $(PY) -m pip install --quiet --upgrade pip && \
+	  $(PY) -m pip install --quiet -c constraints.txt -e ".[dev]"; }
 	touch $(STAMP)
 
 # Rewrites constraints.txt from what .venv has; UPGRADE=1 first upgrades .venv to
@@ -27,7 +31,7 @@ constraints: $(STAMP)
 endif
 	{ echo "# The exact versions the test suite passes on (Linux, CPU, Python 3.11): make install"; \
 	  echo "# installs with them. Refresh: make constraints (UPGRADE=1 first upgrades .venv)."; \
-	  $(PY) -m pip freeze --exclude-editable; } > constraints.txt.tmp
+	  $(PY) -m pip freeze --exclude-editable --exclude uv; } > constraints.txt.tmp
 	mv constraints.txt.tmp constraints.txt
 	touch $(STAMP)
 
