@@ -216,10 +216,11 @@ def bench_compile():
 
 
 # A short LSS at the study's sizes: one update period and two Q̂_V scorings,
-# which is all the peak memory depends on (the replay buffer is a few MiB).
+# which is all the peak memory depends on (the replay buffer is a few MiB);
+# the empty-set evaluations, a scan, add time but no memory.
 MEMORY_RUN = [
     "--phase", "lss", "--set", "lss.total_steps=1000", "--set", "lss.update_after=950",
-    "--eval-every", "500", "--no-progress", "--no-tensorboard",
+    "--eval-every", "500", "--eval-steps", "50", "--no-progress", "--no-tensorboard",
 ]  # fmt: skip
 # The child's own peak: VmHWM starts afresh at exec, where ru_maxrss keeps
 # the parent's size at the fork (a false floor once earlier sections grew it).
@@ -277,7 +278,7 @@ def main(argv=None) -> int:
     )
     p.add_argument("--only", nargs="+", choices=SECTIONS, default=list(DEFAULT_SECTIONS))
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 50, 100])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 50])
     p.add_argument("--out", type=Path, default=Path("bench.json"))
     p.add_argument(
         "--trace",
@@ -301,27 +302,25 @@ def main(argv=None) -> int:
         "device_kind": jax.devices()[0].device_kind,
         "devices": [str(d) for d in jax.devices()],
     }
-    if "sgemm" in args.only:
-        res["sgemm"] = bench_sgemm(args.repeats)
-    if "viability" in args.only:
-        res["viability"] = bench_viability(max(args.repeats, 20))
-    if "env" in args.only:
-        res["env"] = bench_env(args.repeats)
-    if "pendulum" in args.only:
-        res["pendulum"] = bench_pendulum(args.repeats)
-    if "update" in args.only:
-        with jax.profiler.trace(str(args.trace)) if args.trace else contextlib.nullcontext():
-            res["update"] = bench_update(args.repeats, tuple(args.seeds))
-    if "ensemble" in args.only:
-        res["ensemble"] = bench_ensemble(args.repeats)
-    if "gemm" in args.only:
-        res["gemm"] = bench_gemm(args.repeats)
-    if "compile" in args.only:
-        res["compile"] = bench_compile()
-    if "memory" in args.only:
-        res["memory"] = bench_memory()
-    if "truth" in args.only:
-        res["truth"] = truth_solve_times()
+    sections = {
+        "sgemm": lambda: bench_sgemm(args.repeats),
+        "viability": lambda: bench_viability(max(args.repeats, 20)),
+        "env": lambda: bench_env(args.repeats),
+        "pendulum": lambda: bench_pendulum(args.repeats),
+        "update": lambda: bench_update(args.repeats, tuple(args.seeds)),
+        "ensemble": lambda: bench_ensemble(args.repeats),
+        "gemm": lambda: bench_gemm(args.repeats),
+        "compile": bench_compile,
+        "memory": bench_memory,
+        "truth": truth_solve_times,
+    }
+    for name in (s for s in SECTIONS if s in args.only):
+        t = time.perf_counter()
+        traced = name == "update" and args.trace
+        with jax.profiler.trace(str(args.trace)) if traced else contextlib.nullcontext():
+            res[name] = sections[name]()
+        # Progress on stderr, so that the table on stdout stays whole.
+        print(f"bench: {name} took {time.perf_counter() - t:.0f} s", file=sys.stderr, flush=True)
     print(report(res))
     args.out.write_text(json.dumps(res, indent=2))
     print(f"wrote {args.out}")

@@ -64,7 +64,7 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
 
 
 def bench_update(
-    repeats: int, seeds=(1, 10, 50, 100), n_steps: int = 50, dtypes=("float32", "bfloat16")
+    repeats: int, seeds=(1, 10, 50), n_steps: int = 50, dtypes=("float32", "bfloat16")
 ):
     out = {}
     for dtype in dtypes:
@@ -89,7 +89,7 @@ def bench_ensemble(
     members=(2, 5, 10),
     explorations=("none", "disagreement"),
     n_seeds: int = 10,
-    n_steps: int = 50,
+    n_steps: int = 20,
 ):
     """Seed-updates/s of LSS's gradient step with E critics per seed, and each
     E's cost against the twin pair's, measured in this one run."""
