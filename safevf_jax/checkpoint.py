@@ -16,7 +16,7 @@ from pathlib import Path
 import jax
 import orbax.checkpoint as ocp
 
-from safevf_jax import sharding
+from safevf_jax import provenance, sharding
 from safevf_jax.config import TrainConfig
 
 CONFIG_FILE = "config.json"
@@ -52,6 +52,7 @@ def save_learner(
             "action_size": int(last_layer.shape[-1]) // 2,
             "config": cfg.to_dict(),
             "sha256": _digests(path / STATE_DIR),
+            "provenance": provenance.record(),
             **(extra or {}),
         }
         (path / CONFIG_FILE).write_text(json.dumps(meta, indent=2))

@@ -19,7 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from safevf_jax import checkpoint, loading, sharding
+from safevf_jax import checkpoint, loading, provenance, sharding
 from safevf_jax.config import TrainConfig
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
@@ -138,12 +138,16 @@ def _open(spec: StudySpec, config: StudyConfig, options: Options):
     if options.resume is not None:
         path = options.resume.absolute()
         say(f"resuming run folder: {path}")
-        return _resumed(path), None
+        folder = _resumed(path)
+        # The start's provenance stays; the latest resume's goes beside it.
+        folder.header["resumed_provenance"] = provenance.record()
+        return folder, None
     header = {
         "config": config.to_dict(),
         "task_title": spec.reward_title(config),
         "task_has_goal": spec.task_has_goal,
         "reference": spec.reference,
+        "provenance": provenance.record(),
     }
     supervisor = None
     if config.run.safety_checkpoint is not None:
