@@ -95,6 +95,9 @@ PAPER = StudyConfig(
     task=HovershipTask(),
     eval=EvalSettings(eval_every=500, eval_steps=1_000, test_len=100),
     run=RunSettings(seeds=50),
+    # lss_check's 8 seeds (base seed 0), the task phases' 8 (100), the 50 of base seed 1
+    # (docs/method-choices.md, "Choices").
+    tuned_on=(0, 1, 100),
 )
 
 

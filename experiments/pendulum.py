@@ -102,6 +102,8 @@ PAPER = StudyConfig(
     task=PendulumTask(),
     eval=EvalSettings(eval_every=1_000, eval_steps=1_000, test_len=500),
     run=RunSettings(seeds=10),
+    # Every row of docs/method-choices.md's "Brax pendulum: settings".
+    tuned_on=(0,),
 )  # fmt: skip
 
 

@@ -2,14 +2,17 @@
 statistics, and the plots command that redraws and compares runs."""
 
 import csv
+import dataclasses
 import struct
 
 import numpy as np
 import pytest
 from tensorboardX.proto import event_pb2
 
+from experiments import hovership
 from safevf_jax import load_learner
 from safevf_jax.study import live_log, plots, report
+from safevf_jax.study.config import StudyConfig
 from safevf_jax.study.metric_names import PERIOD as PERIOD_METRICS
 
 HOVERSHIP_FIGURES = {
@@ -141,13 +144,13 @@ def test_the_table_gives_bootstrap_intervals_and_whole_counts():
         "test_failures": [0, 0, 1],
         "diverged": [False, False, False],
     }
-    results = {"config": {"sweep": {}, "run": {"seeds": 3}}, "sacpa": sacpa}
+    results = {"config": {"sweep": {}, "run": {"seeds": 3, "base_seed": 0}}, "sacpa": sacpa}
     table = report.table(results).splitlines()
     assert report.main_table(results)[0].startswith("| Algorithm | Real failures per seed |")
     # A resample of 0, 0, x holds k ~ Binomial(3, 1/3) copies of x: its mean
     # is 0, x/3, 2x/3 or x with probability 8/27, 12/27, 6/27, 1/27. Both ends
-    # have more than 2.5 % (1/27 = 3.7 %), so the interval is [0, x] around
-    # the mean x/3: 1.0 [0.0, 3.0], 0.0200 [0.0000, 0.0600], 0.1667 [0, 0.5].
+    # hold more than BCa's shifted tail levels, so the interval is [0, x]
+    # around the mean x/3: 1.0 [0.0, 3.0], 0.0200 [0.0000, 0.0600], 0.1667 [0, 0.5].
     failures = "1.0 [0.0, 3.0] | 0.0200 [0.0000, 0.0600] | 0.1667 [0.0000, 0.5000]"
     assert f"| SAC-PA | {failures} | | |" in table
     assert "| seeds with 0 real failures | 2 of 3 |" in table
@@ -157,7 +160,7 @@ def test_the_table_gives_bootstrap_intervals_and_whole_counts():
     # 100s or all 200s with probability 1/4 each.
     steps = "| env steps to 90 % of the final return (seeds that learned) | 150 [100, 200] |"
     assert steps in table
-    assert any("95 % bootstrap interval" in line for line in table)
+    assert any("95 % BCa bootstrap interval" in line for line in table)
 
 
 def test_mean_ci_brackets_the_mean_and_is_repeatable():
@@ -168,3 +171,32 @@ def test_mean_ci_brackets_the_mean_and_is_repeatable():
     assert low < mean < high and 0.4 < high - low < 0.7
     assert report.mean_ci(values) == (mean, low, high)
     assert report.mean_ci([None, float("nan")]) is None
+
+
+def test_mean_ci_covers_a_skewed_mean_about_as_often_as_it_says_at_ten_seeds():
+    # 500 samples of 10 seeds from an exponential of mean 1, a skewed metric
+    # like a failure count: the BCa interval holds the true mean in most of
+    # them, short of 95 % as any bootstrap is at 10 seeds (docs/results.md,
+    # "Intervals"), and its upper arm is the longer, as the skew asks.
+    rng = np.random.default_rng(11)
+    samples = rng.exponential(1.0, (500, 10))
+    intervals = np.array([report.mean_ci(x, resamples=2_000) for x in samples])
+    covered = (intervals[:, 1] <= 1.0) & (1.0 <= intervals[:, 2])
+    assert 0.86 <= covered.mean() <= 0.94
+    upper, lower = intervals[:, 2] - intervals[:, 0], intervals[:, 0] - intervals[:, 1]
+    assert np.mean(upper > lower) > 0.9
+    # One failing seed of ten: the interval reaches 0 and stays below the one failure.
+    mean, low, high = report.mean_ci([0.0] * 9 + [1.0])
+    assert mean == 0.1 and low == 0.0 and mean < high < 1.0
+
+
+def test_every_table_says_whether_its_base_seed_was_a_tuning_seed():
+    tuned = hovership.PAPER.to_dict()
+    assert tuned["tuned_on"] == [0, 1, 100]
+    held_out = hovership.PAPER.replace(run=dataclasses.replace(hovership.PAPER.run, base_seed=2))
+    assert "Base seed 2 (held out)" in report.tuning_line(held_out.to_dict())
+    assert "(a tuning seed, so no held-out evidence)" in report.tuning_line(tuned)
+    # A study.json written before the field existed reads back with no tuning seeds.
+    old = {k: v for k, v in tuned.items() if k != "tuned_on"}
+    restored = StudyConfig.from_dict(old, hovership.HovershipTask)
+    assert restored.tuned_on == () and "records no tuning seeds" in report.tuning_line(old)

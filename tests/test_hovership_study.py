@@ -26,6 +26,12 @@ def test_study_writes_every_output(hovership_runs):
     for phase in ("lss", "tlss", "sacpa"):
         assert (run_dir / "checkpoints" / phase / "config.json").is_file()
     results = json.loads((run_dir / "results.json").read_text())
+    # The run's software and hardware, as the checkpoints' configs have them.
+    recorded = results["provenance"]
+    assert recorded["commit"] and recorded["versions"]["jax"] and recorded["device_count"] >= 1
+    meta = json.loads((run_dir / "checkpoints" / "lss" / "config.json").read_text())
+    assert meta["provenance"]["commit"] == recorded["commit"]
+    assert "Base seed 0 (a tuning seed" in (run_dir / "table.md").read_text()
     for key in (
         "misclassified",
         "rmse",

@@ -5,7 +5,7 @@ flags), then the task phases' failures, the seeds at the goal in the final
 test and over the last ``last`` evaluations, the final discounted test
 return, the env steps to 90 % of it and the wall time; LSS rows give Q̂_V's
 errors, its empty-set and misjudgment rates and its own failures. Means over
-seeds, [95 % bootstrap interval]; diverged seeds are left out.
+seeds, [95 % BCa bootstrap interval]; diverged seeds are left out.
 
 The presets come from each run's ``StudySpec``, looked up by the run's env
 name, so a study of one's own env compares as the built-in ones do.

@@ -97,6 +97,9 @@ class StudyConfig:
     eval: EvalSettings = EvalSettings()
     run: RunSettings = RunSettings()
     sweep: dict = dataclasses.field(default_factory=dict)
+    # The base seeds the preset's settings were chosen on: a run on one of
+    # them is no held-out evidence, and its table says so.
+    tuned_on: tuple[int, ...] = ()
 
     def phase(self, name: str) -> TrainConfig:
         return getattr(self, name)
@@ -122,6 +125,7 @@ class StudyConfig:
         out |= {name: self.phase(name).to_dict() for name in PHASES}
         out |= {k: dataclasses.asdict(getattr(self, k)) for k in ("task", "eval", "run")}
         out["sweep"] = {p: {k: list(v) for k, v in s.items()} for p, s in self.sweep.items()}
+        out["tuned_on"] = list(self.tuned_on)
         return out
 
     @classmethod
@@ -135,6 +139,7 @@ class StudyConfig:
             eval=EvalSettings(**d["eval"]),
             run=RunSettings(**d["run"]),
             sweep={p: {k: tuple(v) for k, v in s.items()} for p, s in d["sweep"].items()},
+            tuned_on=tuple(int(b) for b in d.get("tuned_on", ())),
         )
 
     def validate(self) -> StudyConfig:

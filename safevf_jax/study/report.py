@@ -1,13 +1,16 @@
 """The study's report: Tables 5.3 / 5.4 and the per-seed figures behind them.
 
-Every figure is a mean over seeds with a 95 % bootstrap interval; counts of
+Every figure is a mean over seeds with a 95 % BCa bootstrap interval; counts of
 seeds are whole numbers; every rate names its unit. Seeds that diverged are
 left out. Under ``--sweep``, each sweep value gets its own rows.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
+from scipy import stats
 
 from safevf_jax.study.config import PHASE_LABELS
 
@@ -20,16 +23,30 @@ def finite(values) -> np.ndarray:
 
 
 def mean_ci(values, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float, float] | None:
-    """The mean over seeds and its 95 % percentile-bootstrap interval, leaving
-    out seeds without a value (None, NaN); None when no seed has one. The
-    resampling is seeded, so a table is the same each time it is made."""
+    """The mean over seeds and its 95 % BCa bootstrap interval, leaving out
+    seeds without a value (None, NaN); None when no seed has one. BCa corrects
+    the percentile interval's bias and skew, which under-cover at 10 seeds;
+    where it is undefined (every value equal, or too few distinct ones) the
+    percentile interval stands in. The resampling is seeded, so a table is the
+    same each time it is made."""
     v = finite(values)
     if not v.size:
         return None
-    rng = np.random.default_rng(0)
-    means = v[rng.integers(0, v.size, (resamples, v.size))].mean(axis=1)
-    low, high = np.percentile(means, (2.5, 97.5))
-    return float(v.mean()), float(low), float(high)
+    mean = float(v.mean())
+    if np.all(v == v[0]):
+        return mean, mean, mean
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", stats.DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        low, high = stats.bootstrap(
+            (v,), np.mean, n_resamples=resamples, method="BCa", vectorized=True,
+            random_state=np.random.default_rng(0),
+        ).confidence_interval  # fmt: skip
+    if not (np.isfinite(low) and np.isfinite(high)):
+        rng = np.random.default_rng(0)
+        means = v[rng.integers(0, v.size, (resamples, v.size))].mean(axis=1)
+        low, high = np.percentile(means, (2.5, 97.5))
+    return mean, float(low), float(high)
 
 
 def mean_std(values) -> str:
@@ -181,6 +198,8 @@ def task_table(results: dict) -> list[str]:
          lambda p, s: fmt_ci(_values(results, p, "final_discounted_return", s), 2)),
         ("env steps to 90 % of the final return (seeds that learned)",
          lambda p, s: fmt_ci(_values(results, p, "steps_to_90pct", s), 0)),
+        ("the same, every seed (one that never learned counts the budget)",
+         lambda p, s: _cell(results, p, "steps_to_90pct_censored", s, 0)),
         ("test episodes that failed per seed",
          lambda p, s: fmt_ci(_values(results, p, "test_failures", s), 2)),
     ]  # fmt: skip
@@ -276,13 +295,24 @@ def device_line(devices: list[str]) -> str:
             "a rerun on as many reproduces these figures bit for bit.")  # fmt: skip
 
 
+def tuning_line(config: dict) -> str:
+    """Whether the run's seeds are held out from the preset's tuning."""
+    tuned, base = config.get("tuned_on", []), config["run"]["base_seed"]
+    if not tuned:
+        return f"Base seed {base}; the preset records no tuning seeds."
+    names = ", ".join(map(str, tuned))
+    verdict = "a tuning seed, so no held-out evidence" if base in tuned else "held out"
+    return f"Base seed {base} ({verdict}); the preset's settings were tuned on base seeds {names}."
+
+
 def table(results: dict) -> str:
     """``table.md``: the main table, the paper's units, the task phases'
     per-seed figures and notes."""
     rows = main_table(results)
-    rows += ["", "Each figure: the mean over seeds [95 % bootstrap interval over seeds]."]
+    rows += ["", "Each figure: the mean over seeds [95 % BCa bootstrap interval over seeds]."]
     if "devices" in results:
         rows.append(device_line(results["devices"]))
+    rows.append(tuning_line(results["config"]))
     if "lss" in results:
         rows += ["", *LSS_NOTE]
     if all(p in results for p in ("lss", "tlss", "sacpa")):
