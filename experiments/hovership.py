@@ -174,15 +174,18 @@ def kernel_range() -> tuple[float, float]:
 def make_envs(config: StudyConfig) -> StudyEnvs:
     task = dict(goal_height=config.task.goal, goal_reward=50.0, end_at_goal=True)
     test = Hovership(**task)
+    # TL-SS's candidate starts, which its supervisor screens, come from the
+    # same range as SAC-PA's starts when both start in the kernel.
     if config.task.task_start == "kernel":
         train = Hovership(random_start=True, start_range=kernel_range(), **task)
+        start = train
     else:
-        train = test
+        train, start = test, Hovership(random_start=True, **task)
     return StudyEnvs(
         safety=Hovership(random_start=not config.task.lss_fixed_start),
         lss_eval=Hovership(),
         task=train,
-        start=Hovership(random_start=True, **task),
+        start=start,
         test=test,
     )
 

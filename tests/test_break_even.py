@@ -5,14 +5,16 @@ import dataclasses
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import tiny
+from probe_envs import linear_supervisor
 
 from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
 from experiments import hovership
-from safevf_jax import StudySpec
+from safevf_jax import StudySpec, make_train
 from safevf_jax.study import break_even, compare
 
 
@@ -166,6 +168,28 @@ def test_kernel_starts_cover_the_viability_kernel_and_tests_start_at_1_8():
     assert float(envs.test.reset(keys[0]).obs[0]) == pytest.approx(1.8)
     fixed = hovership.make_envs(hovership.PAPER)
     assert float(fixed.task.reset(keys[1]).obs[0]) == pytest.approx(1.8)
+    # TL-SS's candidate starts: the kernel too, where the default draws from [0, 2].
+    candidates = np.asarray(jax.vmap(envs.start.reset)(keys).obs[:, 0])
+    assert candidates.min() >= 0.85 and candidates.max() <= 2.0
+    assert np.asarray(jax.vmap(fixed.start.reset)(keys).obs[:, 0]).min() < 0.1
+
+
+def test_tl_ss_episodes_start_in_the_kernel_under_kernel_starts():
+    # TL-SS as the study trains it, one step per episode so that every
+    # buffer row is a start, under a supervisor that calls every pair safe:
+    # each start is a candidate of the study's start env.
+    config = hovership.PAPER.replace(task=hovership.HovershipTask(task_start="kernel"))
+    envs = hovership.make_envs(config)
+    cfg = dataclasses.replace(
+        config.tlss, total_steps=200, max_ep_len=1, update_after=10_000, hidden=(8,),
+        batch_size=8,
+    )  # fmt: skip
+    trainer = make_train(cfg, envs.task, start_env=envs.start)
+    state = trainer.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=5.0))
+    state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
+    starts = np.asarray(state.buffer.data.obs[:200, 0])
+    # vibly's kernel: heights 0.85 to 2; the default's candidates reach below 0.1.
+    assert starts.min() >= 0.85 and starts.max() <= 2.0 and starts.std() > 0.2
 
 
 def test_an_unknown_task_start_is_one_line_and_exit_2(tmp_path, capsys):
