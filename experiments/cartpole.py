@@ -117,6 +117,11 @@ QUICK = _shrunk(
     tlss=dict(total_steps=10_000, hidden=(64, 64), lr=1e-3),
     sacpa=dict(total_steps=10_000, start_steps=2_000, hidden=(64, 64), lr=1e-3),
     task=CartPoleTask(truth_points=21),
+    # A test every 1,000 steps, so that the return curve and the steps to 90 % of
+    # the final return rest on ten tests, not two.
+    eval=EvalSettings(eval_every=1_000, eval_steps=1_000, test_len=1_000),
+    # The ensemble's quantile rule (docs/method-choices.md, "Active learning").
+    tuned_on=(1,),
 )
 # Every phase and every output in about a minute on 2 cores: a check, not a result.
 SMOKE = _shrunk(

@@ -124,6 +124,9 @@ def test_a_task_phase_counts_failures_episodes_and_tests_where_every_step_fails(
     rate = [0.0, 0.0] if nothing_safe else [1.0, 1.0]
     assert r["failure_rate"] == r["failure_rate_per_episode"] == rate
     assert r["test_failures"] == [3, 3] and r["final_return"] == [0.0, 0.0]
+    # No seed learned: none has a step to 90 %, and censored each counts the budget.
+    assert r["steps_to_90pct"] == [None, None]
+    assert r["steps_to_90pct_censored"] == [300.0, 300.0]
     assert r["final_reached_goal"] == [False, False]
 
 

@@ -226,6 +226,10 @@ def train_task(
         "final_reached_goal": test_goal[:, -1].tolist(),
         "test_failures": test_failed.sum(1).tolist(),
         "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
+        # Every seed counts: one that never learned is censored at the budget.
+        "steps_to_90pct_censored": np.where(np.isnan(steps_to_90), cfg.total_steps, steps_to_90)
+        .astype(float)
+        .tolist(),
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         "diverged": diverged(run.metrics).tolist(),
     }
