@@ -63,7 +63,7 @@ def record() -> dict:
     return {
         "commit": commit,
         "dirty": dirty,
-        "command": shlex.join(sys.argv),
+        "command": shlex.join(sys.orig_argv),
         "versions": {name: _version(name) for name in PACKAGES},
         "python": platform.python_version(),
         "cpu": cpu_model(),
