@@ -97,7 +97,7 @@ def bench_viability(repeats: int):
     }
 
 
-def bench_env(repeats: int, batches=(1, 1_000, 100_000, 1_000_000), steps: int = 100):
+def bench_env(repeats: int, batches=(1, 1_000, 100_000), steps: int = 100):
     out = {}
     for name, env in (("hovership", Hovership()), ("cartpole", CartPole())):
         out[name] = {}
@@ -137,8 +137,8 @@ def bench_pendulum(repeats: int, batches=(10, 1_000), steps: int = 200):
                 return jax.lax.scan(body, states, jax.random.split(key, steps))[1]
 
             key = jax.random.PRNGKey(0)
-            obs = np.asarray(roll(key))
-            t = timed(lambda roll=roll, key=key: roll(key), repeats)
+            t, obs = timed(lambda roll=roll, key=key: roll(key), repeats, keep=True)
+            obs = np.asarray(obs)
             finite = bool(np.isfinite(obs).all())
             out[backend][str(n)] = {
                 "seconds": t,
@@ -242,13 +242,24 @@ def bench_memory(seeds=(10, 50, 200)):
         states = SeedRunner(s).abstract(tr.init, jnp.zeros((s, 2), jnp.uint32))
         nbytes = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(states))
         out[str(s)] = {"state_mib": nbytes / 2**20, "state_mib_per_seed": nbytes / 2**20 / s}
-        with tempfile.TemporaryDirectory() as tmp:
-            proc = subprocess.run(
-                [sys.executable, "-c", _PEAK_CHILD, "--seeds", str(s), *MEMORY_RUN, "--out", tmp],
-                capture_output=True, text=True, check=True,
-            )  # fmt: skip
-        peak_kib = int(proc.stdout.split("peak_kib")[-1].split()[0])
-        out["peak_rss_mib"][str(s)] = peak_kib / 1024
+    # The children run at once: each one's peak is its own, and their wall
+    # time is not what this section measures.
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = {s: ["--seeds", str(s), *MEMORY_RUN, "--out", f"{tmp}/{s}"] for s in seeds}
+        children = {
+            s: subprocess.Popen(
+                [sys.executable, "-c", _PEAK_CHILD, *args],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for s, args in argv.items()
+        }
+        for s, child in children.items():
+            stdout, stderr = child.communicate()
+            if child.returncode != 0:
+                raise RuntimeError(f"the {s}-seed memory run failed:\n{stderr}")
+            out["peak_rss_mib"][str(s)] = int(stdout.split("peak_kib")[-1].split()[0]) / 1024
     peaks = [out["peak_rss_mib"][str(s)] for s in seeds]
     slope, intercept = np.polyfit(seeds, peaks, 1)
     out["peak_rss_mib_per_seed"], out["peak_rss_mib_at_0_seeds"] = float(slope), float(intercept)

@@ -8,15 +8,17 @@ import time
 import jax
 
 
-def timed(fn, repeats: int):
-    """Median, min and max seconds of ``fn()`` over ``repeats``, after one warm-up."""
-    jax.block_until_ready(fn())
+def timed(fn, repeats: int, keep: bool = False):
+    """Median, min and max seconds of ``fn()`` over ``repeats``, after one
+    warm-up; with ``keep``, also the warm-up's output."""
+    out = jax.block_until_ready(fn())
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - t)
-    return {"median": statistics.median(times), "min": min(times), "max": max(times)}
+    stats = {"median": statistics.median(times), "min": min(times), "max": max(times)}
+    return (stats, out) if keep else stats
 
 
 def first_call_s(fn) -> float:

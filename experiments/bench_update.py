@@ -64,7 +64,7 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
 
 
 def bench_update(
-    repeats: int, seeds=(1, 10, 50), n_steps: int = 50, dtypes=("float32", "bfloat16")
+    repeats: int, seeds=(1, 10, 50), n_steps: int = 30, dtypes=("float32", "bfloat16")
 ):
     out = {}
     for dtype in dtypes:
