@@ -120,7 +120,9 @@ def bench_env(repeats: int, batches=(1, 1_000, 100_000), steps: int = 100):
 def bench_pendulum(repeats: int, batches=(10, 1_000), steps: int = 200):
     """Brax's inverted pendulum on each physics backend under uniformly random
     actions (the LSS's): steps/s, whether every state stayed finite, and how
-    far past the rail's end stop (x = 1) the cart got."""
+    far past the rail's end stop (x = 1) the cart got; at most three timed
+    calls per program, as eight compiles already fill most of the section."""
+    repeats = min(repeats, 3)
     out = {}
     for backend in PENDULUM_BACKENDS:
         env = SafePendulum(backend)
@@ -231,7 +233,7 @@ _PEAK_CHILD = (
 )
 
 
-def bench_memory(seeds=(10, 50, 200)):
+def bench_memory(seeds=(10, 50)):
     """Peak resident memory of an LSS run at each seed count, each in a fresh
     process, with its least-squares slope per seed; and the train state's own
     size per seed, from its shapes."""
