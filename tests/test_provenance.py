@@ -7,7 +7,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from safevf_jax import TrainConfig, provenance, save_learner, sac
+from safevf_jax import TrainConfig, provenance, sac, save_learner
 
 ROOT = Path(__file__).resolve().parents[1]
 
