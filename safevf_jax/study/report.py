@@ -25,10 +25,11 @@ def finite(values) -> np.ndarray:
 def mean_ci(values, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float, float] | None:
     """The mean over seeds and its 95 % BCa bootstrap interval, leaving out
     seeds without a value (None, NaN); None when no seed has one. BCa corrects
-    the percentile interval's bias and skew, which under-cover at 10 seeds;
-    where it is undefined (every value equal, or too few distinct ones) the
-    percentile interval stands in. The resampling is seeded, so a table is the
-    same each time it is made."""
+    the percentile interval for the bootstrap distribution's bias and skew, yet
+    at 10 seeds it too holds the mean less often than 95 % (docs/results.md,
+    "Intervals"); where it is undefined (every value equal, or too few
+    distinct ones) the percentile interval stands in. The resampling is
+    seeded, so a table is the same each time it is made."""
     v = finite(values)
     if not v.size:
         return None
