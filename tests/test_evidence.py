@@ -46,10 +46,12 @@ def cited() -> list[tuple[str, str, list[str]]]:
     ]
 
 
+CITED = cited()
+
+
 def test_the_docs_cite_committed_runs_that_exist():
-    found = cited()
-    assert found
-    assert all((ROOT / folder).is_dir() for _, folder, _ in found)
+    assert CITED
+    assert all((ROOT / folder).is_dir() for _, folder, _ in CITED)
 
 
 def test_the_parser_finds_a_folder_only_for_the_table_after_it():
@@ -71,7 +73,7 @@ def test_a_committed_run_folder_holds_its_evidence_and_no_checkpoints(folder):
 
 
 @pytest.mark.parametrize(
-    "doc, folder, rows", cited(), ids=[f"{d}:{f}:{r[0][:30]}" for d, f, r in cited()]
+    "doc, folder, rows", CITED, ids=[f"{d}:{f}:{r[0][:30]}" for d, f, r in CITED]
 )
 def test_every_cited_row_is_a_row_of_its_runs_table(doc, folder, rows):
     table = (ROOT / folder / "table.md").read_text().splitlines()
