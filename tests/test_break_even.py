@@ -39,6 +39,50 @@ def test_break_even_totals_by_hand():
     assert break_even.totals(cheap)["break_even_measured"] == 1
 
 
+def test_break_even_bootstrap_resamples_the_seeds_together():
+    # Seed 0's supervisor costs 10, seed 1's 30; SAC-PA fails 20 per task in
+    # both. A resample of seed 0 twice breaks even at k = 1, of seed 1 twice
+    # (30 against 20) only at the extrapolated ceil(30 / 20) = 2, and the
+    # mixed ones (mean 20) at 1: k = 1 in 3 of 4 resamples.
+    data = {"lss": [10, 30], "tasks": [{"tlss": [0, 0], "sacpa": [20, 20], "task": {}}]}
+    tot = break_even.totals(data)
+    assert tot["break_even_measured"] == 1
+    boot = tot["bootstrap"]
+    assert boot["k"][1] == pytest.approx(0.75, abs=0.02)
+    assert boot["k"][2] == pytest.approx(0.25, abs=0.02)
+    assert boot["k_interval"] == [1, 2]
+    assert "95 % interval k = 1–2." in "\n".join(break_even.words(data, tot))
+    # Every seed alike: every resample is the same study.
+    alike = {"lss": [30, 30], "tasks": [{"tlss": [0, 0], "sacpa": [20, 20], "task": {}}]}
+    boot = break_even.totals(alike)["bootstrap"]
+    assert boot["k"] == {2: 1.0} and boot["extrapolated_interval"] == [2, 2]
+
+
+def test_break_even_takes_sacpa_runs_of_other_settings_per_task(tmp_path, capsys):
+    study = fake_run(tmp_path / "study", hovership.PAPER, ("lss", "tlss", "sacpa"))
+    # Committed elsewhere under its own name, the supervisor is still found.
+    moved = tmp_path / "elsewhere" / "study"
+    transfer = fake_run(
+        tmp_path / "transfer", hovership.PAPER, ("tlss", "sacpa"), safety_checkpoint=str(moved),
+    )  # fmt: skip
+    no_warmup = hovership.PAPER.replace(
+        sacpa=dataclasses.replace(hovership.PAPER.sacpa, start_steps=0)
+    )
+    stand_ins = [fake_run(tmp_path / f"sacpa{i}", no_warmup, ("sacpa",)) for i in range(2)]
+    data = break_even.collect(study, [transfer], stand_ins)
+    assert [t["sacpa_run"] for t in data["tasks"]] == list(map(str, stand_ins))
+    other_goal = hovership.PAPER.replace(task=dataclasses.replace(hovership.PAPER.task, goal=1.5))
+    wrong = fake_run(tmp_path / "wrong", other_goal, ("sacpa",))
+    out = tmp_path / "out"
+    for sacpa, message in (([stand_ins[0]], "1 --sacpa runs for 2 tasks"),
+                           ([stand_ins[0], wrong], "is not on the task and seeds")):  # fmt: skip
+        argv = [str(study), str(transfer), "--sacpa", *map(str, sacpa), "--out", str(out)]
+        assert break_even_cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_break_even_of_the_tiny_study_and_its_transfer(hovership_runs, tmp_path, capsys):
     study, transfer = hovership_runs
@@ -198,3 +242,27 @@ def test_an_unknown_task_start_is_one_line_and_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--task-start 'anywhere'" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "runs").exists()
+
+
+def test_compare_against_a_base_gives_per_seed_differences(tmp_path, capsys):
+    base = fake_run(tmp_path / "base", hovership.PAPER, ("lss", "tlss", "sacpa"))
+    ensemble = hovership.PAPER.replace(
+        lss=dataclasses.replace(hovership.PAPER.lss, critic_ensemble=5)
+    )
+    arm = fake_run(tmp_path / "arm", ensemble, ("lss", "tlss"))
+    results = json.loads((arm / "results.json").read_text())
+    results["lss"] = results["lss"] | {"failures": [5, 1]}
+    results["tlss"] = results["tlss"] | {"final_discounted_return": [41.0, 3.0]}
+    (arm / "results.json").write_text(json.dumps(results))
+    assert compare_cli.main(["--against", str(base), str(arm)]) == 0
+    rows = [r.split(" | ") for r in capsys.readouterr().out.splitlines() if "critic_ensemble" in r]
+    lss, tlss = rows
+    # LSS failures 5 − 2 and 1 − 0; TL-SS returns 41 − 40 and 3 − 0, higher in both seeds.
+    assert lss[1] == "LSS" and lss[5].startswith("2.0 ")
+    assert tlss[1] == "TL-SS" and tlss[2].startswith("0.0 ") and tlss[4].startswith("2.0 ")
+    assert tlss[5] == "2 of 2 |"
+    other = hovership.PAPER.replace(run=dataclasses.replace(hovership.PAPER.run, base_seed=3))
+    elsewhere = fake_run(tmp_path / "elsewhere", other, ("lss",))
+    assert compare_cli.main(["--against", str(base), str(elsewhere)]) == 2
+    err = capsys.readouterr().err
+    assert "paired differences need the same seeds" in err and len(err.strip().splitlines()) == 1

@@ -251,21 +251,28 @@ def failures_over_tasks(totals: dict, tasks: list[dict], out: Path, dpi: int = D
         k = np.arange(measured + 1)
         mean = values.mean(1)
         lo, hi = np.percentile(values, (25, 75), axis=1)
-        (line,) = ax.plot(k, mean, marker="o", label=f"{label} (mean, 25-75 % band)")
+        (line,) = ax.plot(k, mean, marker="o", label=f"{label}, measured (mean, 25-75 % band)")
         ax.fill_between(k, lo, hi, alpha=0.2, color=line.get_color())
         per_task = (mean[-1] - mean[0]) / measured
         ahead = np.arange(measured, reach + 1)
-        ax.plot(ahead, mean[-1] + per_task * (ahead - measured), ls="--", color=line.get_color())
-    if totals["break_even_extrapolated"] is not None:
-        ax.axvline(totals["break_even_extrapolated"], color="gray", ls=":", label="break-even")
+        ax.plot(
+            ahead, mean[-1] + per_task * (ahead - measured), ls="--", color=line.get_color(),
+            label=f"{label}, extrapolated at its mean per task",
+        )  # fmt: skip
+    if totals["break_even_measured"] is not None:
+        ax.axvline(totals["break_even_measured"], color="black", ls="-.",
+                   label="break-even, measured")  # fmt: skip
+    elif totals["break_even_extrapolated"] is not None:
+        ax.axvline(totals["break_even_extrapolated"], color="gray", ls=":",
+                   label="break-even, extrapolated")  # fmt: skip
     goals = ", ".join(str(t.get("goal", "?")) for t in tasks)
     ax.set(
         xlabel="tasks learned k",
         ylabel="real failures per seed, in all",
-        title=f"one supervisor, k tasks (goals {goals}; dashed: extrapolated)",
+        title=f"one supervisor, k tasks (measured: goals {goals})",
     )
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     with matplotlib.rc_context({"savefig.dpi": dpi}):
         _save(fig, out / "failures_over_tasks.png")
 
