@@ -1,13 +1,16 @@
 """One table row per phase of each run folder, for tuning and ablation tables.
 
     python -m experiments.compare RUN_DIR [RUN_DIR ...] [--last 5]
+    python -m experiments.compare --against BASE_RUN RUN_DIR [RUN_DIR ...]
 
 Each row names what its run changed from its preset (as ``--set`` and task
 flags), then the task phases' failures, the seeds at the goal in the final
 test and over the last ``--last`` evaluations, the final discounted test
 return, the env steps to 90 % of it and the wall time; LSS rows give Q̂_V's errors, its empty-set and
 misjudgment rates and its own failures. Means over seeds, [95 % bootstrap
-interval]; diverged seeds are left out. The runs must be of the built-in
+interval]; diverged seeds are left out. With ``--against``, the rows are each
+run's per-seed differences from BASE_RUN, run on the same seeds, and in how
+many seeds the run did better. The runs must be of the built-in
 studies; ``safevf_jax.study.compare.rows`` takes any study's ``StudySpec``.
 """
 
@@ -30,9 +33,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
     parser.add_argument("--last", type=int, default=5, help="evaluations in the late goal rate")
+    parser.add_argument(
+        "--against", type=Path, default=None, metavar="BASE_RUN",
+        help="give per-seed differences from this run, on the same seeds",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     try:
-        rows = compare.rows(args.runs, builtin_spec, args.last)
+        if args.against is not None:
+            rows = compare.paired_rows(args.against, args.runs, builtin_spec)
+        else:
+            rows = compare.rows(args.runs, builtin_spec, args.last)
     except ValueError as err:  # a RunDirError too: a folder that is not a run folder
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -7,6 +7,10 @@ return, the env steps to 90 % of it and the wall time; LSS rows give Q̂_V's
 errors, its empty-set and misjudgment rates and its own failures. Means over
 seeds, [95 % BCa bootstrap interval]; diverged seeds are left out.
 
+``paired_rows`` gives each run's per-seed differences from a base run on the
+same seeds instead: seed i of both shares its keys, so the interval of the
+differences is the one to read when two arms' own intervals overlap.
+
 The presets come from each run's ``StudySpec``, looked up by the run's env
 name, so a study of one's own env compares as the built-in ones do.
 """
@@ -115,3 +119,75 @@ def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
         head = TASK_HEAD.format(last=last)
         out += [head, "|---" * head.count("| ") + "|", *task]
     return out
+
+
+# The per-seed metrics a paired table differences, with their digits.
+PAIRED = {
+    "lss": (("misclassified", 4), ("false_safe", 4), ("false_unsafe", 4), ("failures", 1),
+            ("empty_set_rate", 4)),
+    "tlss": (("failures", 1), ("failure_rate_per_episode", 4), ("final_discounted_return", 1)),
+    "sacpa": (("failures", 1), ("failure_rate_per_episode", 4), ("final_discounted_return", 1)),
+}  # fmt: skip
+PAIRED_HEAD = {
+    "lss": "| variant − base | phase | misclassified | false-safe | false-unsafe "
+    "| failures per seed | empty set | seeds with fewer misclassified |",
+    "tlss": "| variant − base | phase | real failures per seed | failures per episode "
+    "| final discounted return | seeds with a higher return |",
+}
+PAIRED_HEAD["sacpa"] = PAIRED_HEAD["tlss"]
+
+
+def paired_row(base: dict, results: dict, phase: str, label: str) -> str:
+    seeds = sorted(set(_kept(base, phase)) & set(_kept(results, phase)))
+    cells = [label, PHASE_LABELS[phase]]
+    for name, digits in PAIRED[phase]:
+        if name in base[phase] and name in results[phase]:
+            diff = np.subtract([results[phase][name][i] for i in seeds],
+                               [base[phase][name][i] for i in seeds])  # fmt: skip
+            cells.append(fmt_ci(diff, digits))
+        else:
+            cells.append("")
+    if phase == "lss":
+        key, better = "misclassified", np.less
+    else:
+        key, better = "final_discounted_return", np.greater
+    if key in base[phase] and key in results[phase]:
+        wins = better([results[phase][key][i] for i in seeds], [base[phase][key][i] for i in seeds])
+        cells.append(f"{int(wins.sum())} of {len(seeds)}")
+    else:
+        cells.append("")
+    return "| " + " | ".join(cells) + " |"
+
+
+def paired_rows(base_path, paths, spec_for: Callable[[str], object]) -> list[str]:
+    """For every phase each run in ``paths`` shares with the run ``base_path``:
+    the per-seed differences run − base, means [95 % BCa bootstrap interval],
+    and in how many seeds the run did better.
+
+    Raises ``RunDirError`` for a folder that is not a run folder, and
+    ValueError for a run on other seeds than the base's or with no phase in
+    common with it."""
+    base = run_dir.read_results(base_path)
+    seeds = base["config"]["run"]["base_seed"], base["config"]["run"]["seeds"]
+    by_phase = {p: [] for p in PAIRED}
+    for path in paths:
+        results = run_dir.read_results(path)
+        run = results["config"]["run"]
+        if (run["base_seed"], run["seeds"]) != seeds:
+            raise ValueError(
+                f"{str(path)!r} ran --seeds {run['seeds']} --base-seed {run['base_seed']}, "
+                f"the base {str(base_path)!r} --seeds {seeds[1]} --base-seed {seeds[0]}: "
+                "paired differences need the same seeds"
+            )
+        common = [p for p in PAIRED if p in results and p in base]
+        if not common:
+            raise ValueError(f"{str(path)!r} has no phase in common with {str(base_path)!r}")
+        label = changes(results, spec_for(results["config"]["env"]))
+        for phase in common:
+            by_phase[phase].append(paired_row(base, results, phase, label))
+    out = []
+    for phase, found in by_phase.items():
+        if found:
+            head = PAIRED_HEAD[phase]
+            out += [head, "|---" * head.count("| ") + "|", *found, ""]
+    return out[:-1]
