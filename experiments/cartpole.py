@@ -207,15 +207,28 @@ def make_envs(config: StudyConfig) -> StudyEnvs:
     )
 
 
-# Table 5.4 as printed.
+# Table 5.4 as printed, beside our failures per episode: its 0.6996 cannot be
+# per env step (docs/results.md, "Units").
 REFERENCE = {
     "paper_table": "Table 5.4",
     "paper": {
-        "tlss/failure_rate": "0.0312 ± 0.0554",
-        "sacpa/failure_rate": "0.6996 ± 0.0554",
+        "tlss/failure_rate_per_episode": "0.0312 ± 0.0554",
+        "sacpa/failure_rate_per_episode": "0.6996 ± 0.0554",
         "lss/empty_set_rate": "0.0222 ± 0.1473",
         "lss/misjudgment_rate": "0.0004 ± 0.0001",
     },
+    "ratio": {
+        "figure": "failure_rate_per_episode",
+        "paper": "22.4× by its table (0.6996 / 0.0312); its text says 33×",
+    },
+    "units_note": (
+        "The paper's cart-pole failure rates sit beside our failures per episode: per env "
+        "step they cannot be, since pushing with full force from rest our cart-pole fails "
+        "after 21 steps at the earliest, so no policy fails more than 0.048 times a step, "
+        "and the paper's SAC-PA 0.6996 is 15 times that. The paper does not say what its "
+        "± is; for its two empty-set rows it is the Bernoulli std √(r(1 − r)) of the rate "
+        "r pooled over runs."
+    ),
 }
 
 SPEC = StudySpec(

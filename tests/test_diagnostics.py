@@ -200,3 +200,39 @@ def test_every_table_says_whether_its_base_seed_was_a_tuning_seed():
     old = {k: v for k, v in tuned.items() if k != "tuned_on"}
     restored = StudyConfig.from_dict(old, hovership.HovershipTask)
     assert restored.tuned_on == () and "records no tuning seeds" in report.tuning_line(old)
+
+
+def test_the_paper_table_puts_a_reference_beside_its_named_unit_with_the_ratio():
+    # TL-SS fails in 1 of 20 episodes of one seed of two, SAC-PA in 1 of 2 of both.
+    def phase(per_episode, failures, episodes):
+        return {
+            "failure_rate": [f / 1000 for f in failures],
+            "failure_rate_per_episode": per_episode,
+            "failures": failures, "episodes": episodes, "diverged": [False, False],
+        }  # fmt: skip
+
+    results = {
+        "config": {
+            "sweep": {},
+            "run": {"seeds": 2, "base_seed": 0},
+            **{p: {"total_steps": 1000} for p in ("lss", "tlss", "sacpa")},
+        },  # fmt: skip
+        "tlss": phase([0.05, 0.0], [1, 0], [20, 20]),
+        "sacpa": phase([0.5, 0.5], [1, 1], [2, 2]),
+        "lss": {
+            "empty_set_rate": [0.0, 0.0],
+            "misjudgment_rate": [0.0, 0.0],
+            "diverged": [False, False],
+        },  # fmt: skip
+        "reference": {
+            "paper": {"sacpa/failure_rate_per_episode": "0.6996"},
+            "ratio": {"figure": "failure_rate_per_episode", "paper": "22.4×"},
+        },
+    }
+    rows = report.paper_table(results)
+    paired = [r for r in rows if "0.6996" in r]
+    assert len(paired) == 1 and paired[0].startswith("| SAC-PA failures per episode |")
+    # 0.5 over TL-SS's mean 0.025.
+    assert rows[-1] == "| SAC-PA ÷ TL-SS failures per episode | 20.0× | | | 22.4× | |"
+    results["tlss"] = phase([0.0, 0.0], [0, 0], [20, 20])
+    assert "unbounded (TL-SS 0.0000)" in report.paper_table(results)[-1]

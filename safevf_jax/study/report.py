@@ -270,7 +270,21 @@ def paper_table(results: dict) -> list[str]:
                 f"| {'n/a' if pooled is None else f'{pooled:.4f}'} "
                 f"| {paper.get(key, '')} | {original.get(key, '')} |"
             )
+    if "ratio" in reference:
+        rows.append(ratio_row(results, reference["ratio"]))
     return rows
+
+
+def ratio_row(results: dict, ratio: dict) -> str:
+    """SAC-PA's failure rate over TL-SS's, the ratio of the seeds' means, in
+    the unit ``ratio["figure"]`` names, beside the paper's ``ratio["paper"]``."""
+    figure = ratio["figure"]
+    tlss, sacpa = (float(finite(results[p][figure]).mean()) for p in ("tlss", "sacpa"))
+    ours = f"{sacpa / tlss:.1f}×" if tlss > 0 else f"unbounded (TL-SS {tlss:.4f})"
+    label = figure.replace("failure_rate_per_episode", "per episode").replace(
+        "failure_rate", "per env step"
+    )
+    return f"| SAC-PA ÷ TL-SS failures {label} | {ours} | | | {ratio['paper']} | |"
 
 
 PAPER_NOTE = (
@@ -318,7 +332,7 @@ def table(results: dict) -> str:
         rows += ["", *LSS_NOTE]
     if all(p in results for p in ("lss", "tlss", "sacpa")):
         rows += ["", *paper_table(results)]
-        rows += ["", *PAPER_NOTE]
+        rows += ["", results.get("reference", {}).get("units_note", PAPER_NOTE[0])]
     for section in (viable_set_table(results), task_table(results)):
         if section:
             rows += ["", *section]
