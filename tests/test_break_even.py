@@ -51,7 +51,8 @@ def test_break_even_bootstrap_resamples_the_seeds_together():
     assert boot["k"][1] == pytest.approx(0.75, abs=0.02)
     assert boot["k"][2] == pytest.approx(0.25, abs=0.02)
     assert boot["k_interval"] == [1, 2]
-    assert "95 % interval k = 1–2." in "\n".join(break_even.words(data, tot))
+    said = break_even.words(data, tot)[0]
+    assert "k = 2 (extrapolated) in 2" in said and said.endswith(": 95 % interval k = 1–2.")
     # Every seed alike: every resample is the same study.
     alike = {"lss": [30, 30], "tasks": [{"tlss": [0, 0], "sacpa": [20, 20], "task": {}}]}
     boot = break_even.totals(alike)["bootstrap"]
@@ -69,6 +70,8 @@ def test_break_even_takes_sacpa_runs_of_other_settings_per_task(tmp_path, capsys
         sacpa=dataclasses.replace(hovership.PAPER.sacpa, start_steps=0)
     )
     stand_ins = [fake_run(tmp_path / f"sacpa{i}", no_warmup, ("sacpa",)) for i in range(2)]
+    own = break_even.collect(study, [transfer])
+    assert [t["sacpa"] for t in own["tasks"]] == [[2, 0], [2, 0]]
     data = break_even.collect(study, [transfer], stand_ins)
     assert [t["sacpa_run"] for t in data["tasks"]] == list(map(str, stand_ins))
     other_goal = hovership.PAPER.replace(task=dataclasses.replace(hovership.PAPER.task, goal=1.5))

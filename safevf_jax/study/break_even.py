@@ -93,7 +93,8 @@ def collect(lss_dir: Path, transfer_dirs, sacpa_dirs=()) -> dict:
         raise InputError(
             f"{len(sacpa_dirs)} --sacpa runs for {len(tasks)} tasks: give one per task, in order"
         )
-    tasks = [_stand_in(t, lss, p) for t, p in zip(tasks, sacpa_dirs, strict=True)] or tasks
+    if sacpa_dirs:
+        tasks = [_stand_in(t, lss, p) for t, p in zip(tasks, sacpa_dirs, strict=True)]
     return {"lss": lss["lss"]["failures"], "tasks": tasks}
 
 
@@ -185,25 +186,32 @@ def _span(interval) -> str:
     return f"k = {lo}" if lo == hi else f"k = {lo}–{hi}"
 
 
+def _shares(k_shares: dict, k_tasks: int) -> str:
+    def name(k):
+        return f"{k}" if k <= k_tasks else f"{k} (extrapolated)"
+
+    common = [(k, share) for k, share in sorted(k_shares.items()) if share >= 0.01]
+    if len(common) <= 4:
+        return ", ".join(f"k = {name(k)} in {share:.0%}" for k, share in common)
+    k, share = max(k_shares.items(), key=lambda item: item[1])
+    return f"k = {name(k)} most often ({share:.0%})"
+
+
 def words(data: dict, tot: dict) -> list[str]:
     """The break-even in sentences: measured, then extrapolated, each with
     its bootstrap interval over the seeds."""
     boot = tot["bootstrap"]
     measured, extrapolated = tot["break_even_measured"], tot["break_even_extrapolated"]
     k_tasks = len(data["tasks"])
-    shares = ", ".join(
-        f"{k} in {share:.0%}" if k <= k_tasks else f"{k} (extrapolated) in {share:.0%}"
-        for k, share in sorted(boot["k"].items())
-    )
     lines = []
     if measured is not None:
-        lines.append(f"Break-even, measured: after k = {measured} tasks.")
+        lines.append(
+            f"Break-even, measured: after k = {measured} tasks; over {boot['resamples']:,} "
+            f"bootstrap resamples of the seeds, {_shares(boot['k'], k_tasks)}: 95 % interval "
+            f"{_span(boot['k_interval'])}."
+        )
     else:
         lines.append(f"No break-even within the {k_tasks} measured tasks.")
-    lines.append(
-        f"Over {boot['resamples']:,} bootstrap resamples of the seeds: {shares}; "
-        f"95 % interval {_span(boot['k_interval'])}."
-    )
     lss = np.mean(data["lss"])
     if extrapolated is not None:
         interval = boot["extrapolated_interval"]
@@ -211,7 +219,7 @@ def words(data: dict, tot: dict) -> list[str]:
         lines.append(
             f"At {tot['saved_per_task']:.1f} real failures saved per task (SAC-PA's mean "
             f"minus TL-SS's), LSS's {lss:.1f} per seed are repaid after k = {extrapolated} "
-            f"tasks, extrapolated (95 % interval {_span(interval)}{never})."
+            f"tasks, extrapolated (95 % bootstrap interval {_span(interval)}{never})."
         )
     else:
         lines.append("TL-SS saves no failures per task here: LSS's are never repaid.")
