@@ -6,7 +6,8 @@
 Each row names what its run changed from its preset (as ``--set`` and task
 flags), then the task phases' failures, the seeds at the goal in the final
 test and over the last ``--last`` evaluations, the final discounted test
-return, the env steps to 90 % of it and the wall time; LSS rows give Q̂_V's errors, its empty-set and
+return, the env steps to 90 % of it (the budget where never) and the wall time;
+LSS rows give Q̂_V's errors, its empty-set and
 misjudgment rates and its own failures. Means over seeds, [95 % bootstrap
 interval]; diverged seeds are left out. With ``--against``, the rows are each
 run's per-seed differences from BASE_RUN, run on the same seeds, and in how

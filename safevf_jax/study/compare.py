@@ -3,7 +3,8 @@
 Each row names what its run changed from its preset (as ``--set`` and task
 flags), then the task phases' failures, the seeds at the goal in the final
 test and over the last ``last`` evaluations, the final discounted test
-return, the env steps to 90 % of it and the wall time; LSS rows give Q̂_V's
+return, the env steps to 90 % of it (every seed: one that never gets there
+counts the budget) and the wall time; LSS rows give Q̂_V's
 errors, its empty-set and misjudgment rates and its own failures. Means over
 seeds, [95 % BCa bootstrap interval]; diverged seeds are left out.
 
@@ -28,7 +29,7 @@ from safevf_jax.study.report import excluded_seeds, fmt_ci
 TASK_HEAD = (
     "| variant | phase | failures (seeds with any) | per env step | per episode | at the goal "
     "| at the goal, last {last} evaluations | final discounted return "
-    "| env steps to 90 % of the final return | wall time |"
+    "| env steps to 90 % of the final return (the budget where never) | wall time |"
 )
 LSS_HEAD = (
     "| variant | phase | misclassified | false-safe | false-unsafe | empty set | misjudged "
@@ -76,7 +77,9 @@ def task_row(results: dict, phase: str, label: str, last: int) -> str:
         at_goal,
         late,
         fmt_ci([r["final_discounted_return"][i] for i in seeds], 1),
-        fmt_ci([r["steps_to_90pct"][i] for i in seeds], 0),
+        fmt_ci([r["steps_to_90pct_censored"][i] for i in seeds], 0)
+        if "steps_to_90pct_censored" in r
+        else "",
         f"{results['wall_time_s'][phase]:.0f} s",
     ]
     return "| " + " | ".join(cells) + " |"
