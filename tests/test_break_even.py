@@ -250,9 +250,11 @@ def test_an_unknown_task_start_is_one_line_and_exit_2(tmp_path, capsys):
 def test_compare_against_a_base_gives_per_seed_differences(tmp_path, capsys):
     base = fake_run(tmp_path / "base", hovership.PAPER, ("lss", "tlss", "sacpa"))
     ensemble = hovership.PAPER.replace(
-        lss=dataclasses.replace(hovership.PAPER.lss, critic_ensemble=5)
+        lss=dataclasses.replace(hovership.PAPER.lss, critic_ensemble=5),
+        tlss=dataclasses.replace(hovership.PAPER.tlss, critic_ensemble=5),
     )
-    arm = fake_run(tmp_path / "arm", ensemble, ("lss", "tlss"))
+    # SAC-PA at the base's settings differs by 0 and gets no row.
+    arm = fake_run(tmp_path / "arm", ensemble, ("lss", "tlss", "sacpa"))
     results = json.loads((arm / "results.json").read_text())
     results["lss"] = results["lss"] | {"failures": [5, 1]}
     results["tlss"] = results["tlss"] | {"final_discounted_return": [41.0, 3.0]}

@@ -163,9 +163,9 @@ def paired_row(base: dict, results: dict, phase: str, label: str) -> str:
 
 
 def paired_rows(base_path, paths, spec_for: Callable[[str], object]) -> list[str]:
-    """For every phase each run in ``paths`` shares with the run ``base_path``:
-    the per-seed differences run − base, means [95 % BCa bootstrap interval],
-    and in how many seeds the run did better.
+    """For every phase each run in ``paths`` shares with the run ``base_path``
+    and trained at other settings: the per-seed differences run − base, means
+    [95 % BCa bootstrap interval], and in how many seeds the run did better.
 
     Raises ``RunDirError`` for a folder that is not a run folder, and
     ValueError for a run on other seeds than the base's or with no phase in
@@ -185,6 +185,8 @@ def paired_rows(base_path, paths, spec_for: Callable[[str], object]) -> list[str
         common = [p for p in PAIRED if p in results and p in base]
         if not common:
             raise ValueError(f"{str(path)!r} has no phase in common with {str(base_path)!r}")
+        # A phase at the base's own settings (SAC-PA beside a changed LSS) differs by 0.
+        common = [p for p in common if results["config"][p] != base["config"][p]]
         label = changes(results, spec_for(results["config"]["env"]))
         for phase in common:
             by_phase[phase].append(paired_row(base, results, phase, label))
