@@ -1,62 +1,119 @@
-"""The evidence the docs cite: every result table of the README and of
-docs/results.md that names a committed run folder (``docs/runs/<name>/``)
-holds only rows of that run's ``table.md``, and that ``table.md`` is what the
-report makes of the folder's ``results.json``."""
+"""The evidence the docs cite. Every result table of the README and of
+docs/results.md names where its rows come from: a committed run folder
+(``docs/runs/<name>/``), whose ``table.md`` must hold each row, or a command of
+the study tools over committed folders, which the test runs and whose output
+must hold each row. Each folder's ``table.md`` is what the report makes of its
+``results.json``."""
 
+import contextlib
+import io
 import json
 import re
+import shlex
 from pathlib import Path
 
 import pytest
 
+from experiments import break_even as break_even_cli
+from experiments import compare as compare_cli
 from safevf_jax.study import report
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "docs" / "runs"
 DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
 RUN_FOLDER = re.compile(r"Run folder: `(docs/runs/[^`/]+)`")
+ROWS_FROM = re.compile(r"Rows from `python -m experiments\.(compare|break_even) ([^`]+)`")
+TOOLS = {"compare": compare_cli.main, "break_even": break_even_cli.main}
 # What a committed run folder holds, and the most its metrics may weigh.
 RUN_FILES = ("results.json", "table.md", "study.json")
 MAX_METRICS_BYTES = 1_000_000
 
 
 def tables(text: str) -> list[tuple[str | None, list[str]]]:
-    """Each markdown table of ``text`` with the run folder named since the
-    table before it (None if none): (folder, its rows)."""
-    found, rows, folder = [], [], None
+    """Each markdown table of ``text`` with the source named in the text since
+    the table before it (None if none): a run folder, or ``"tool args"``. A
+    table that follows another with no text between shares its source."""
+    found, rows, prose = [], [], []
     for line in text.splitlines() + [""]:
         if line.startswith("|"):
             rows.append(line.strip())
             continue
         if rows:
-            found.append((folder, rows))
-            rows, folder = [], None
-        match = RUN_FOLDER.search(line)
-        if match:
-            folder = match.group(1)
+            said = " ".join(prose).strip()
+            shared = found[-1][0] if found and not said else None
+            found.append((source(said) or shared, rows))
+            rows, prose = [], []
+        prose.append(line.strip())
     return found
+
+
+def source(prose: str) -> str | None:
+    """The last source ``prose`` names."""
+    named = [(m.start(), m.group(1)) for m in RUN_FOLDER.finditer(prose)]
+    named += [(m.start(), f"{m.group(1)} {m.group(2)}") for m in ROWS_FROM.finditer(prose)]
+    return max(named)[1] if named else None
+
+
+def result_tables(doc: Path) -> list[tuple[str | None, list[str]]]:
+    """The tables of ``doc`` that report results: all of docs/results.md's,
+    the README's under "## Results"."""
+    text = doc.read_text()
+    if doc.name == "README.md":
+        text = text.split("\n## Results\n", 1)[1].split("\n## ", 1)[0]
+    return tables(text)
 
 
 def cited() -> list[tuple[str, str, list[str]]]:
     return [
-        (doc.name, folder, rows)
+        (doc.name, found, rows)
         for doc in DOCS
-        for folder, rows in tables(doc.read_text())
-        if folder is not None
+        for found, rows in result_tables(doc)
+        if found is not None
     ]
+
+
+def output_of(found: str, tmp_path: Path) -> list[str]:
+    """The lines a cited source holds: a folder's ``table.md``, or what the
+    cited tool prints (break-even's files go to ``tmp_path``)."""
+    if found.startswith("docs/runs/"):
+        return (ROOT / found / "table.md").read_text().splitlines()
+    tool, *argv = shlex.split(found)
+    argv = [str(ROOT / a) if a.startswith("docs/runs/") else a for a in argv]
+    if tool == "break_even":
+        argv += ["--out", str(tmp_path)]
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert TOOLS[tool](argv) == 0, found
+    return printed.getvalue().splitlines()
 
 
 CITED = cited()
 
 
-def test_the_docs_cite_committed_runs_that_exist():
-    assert CITED
-    assert all((ROOT / folder).is_dir() for _, folder, _ in CITED)
+def folders(found: str) -> list[str]:
+    return [a for a in shlex.split(found) if a.startswith("docs/runs/")]
 
 
-def test_the_parser_finds_a_folder_only_for_the_table_after_it():
-    text = "Run folder: `docs/runs/a`.\n\n| x |\n|---|\n\nno folder\n\n| y |\n"
-    assert tables(text) == [("docs/runs/a", ["| x |", "|---|"]), (None, ["| y |"])]
+def test_every_result_table_names_committed_runs_that_exist():
+    unnamed = [
+        (doc.name, rows[0]) for doc in DOCS for found, rows in result_tables(doc) if found is None
+    ]
+    assert unnamed == []
+    named = [folders(found) for _, found, _ in CITED]
+    assert all(named) and all((ROOT / f).is_dir() for group in named for f in group)
+
+
+def test_the_parser_finds_a_source_only_for_the_table_after_it():
+    text = (
+        "Run folder: `docs/runs/a`.\n\n| x |\n|---|\n\n| w |\n\nno folder\n\n| y |\n\n"
+        "Rows from `python -m experiments.compare\ndocs/runs/b --last 3`:\n\n| z |\n"
+    )
+    assert tables(text) == [
+        ("docs/runs/a", ["| x |", "|---|"]),
+        ("docs/runs/a", ["| w |"]),
+        (None, ["| y |"]),
+        ("compare docs/runs/b --last 3", ["| z |"]),
+    ]
 
 
 @pytest.mark.parametrize("folder", sorted(p.name for p in RUNS.iterdir() if p.is_dir()))
@@ -73,9 +130,9 @@ def test_a_committed_run_folder_holds_its_evidence_and_no_checkpoints(folder):
 
 
 @pytest.mark.parametrize(
-    "doc, folder, rows", CITED, ids=[f"{d}:{f}:{r[0][:30]}" for d, f, r in CITED]
+    "doc, found, rows", CITED, ids=[f"{d}:{f[:40]}:{r[0][:30]}" for d, f, r in CITED]
 )
-def test_every_cited_row_is_a_row_of_its_runs_table(doc, folder, rows):
-    table = (ROOT / folder / "table.md").read_text().splitlines()
-    missing = [row for row in rows if row not in table]
-    assert missing == [], f"{doc} cites {folder}, whose table.md lacks these rows"
+def test_every_cited_row_is_a_row_of_its_source(doc, found, rows, tmp_path):
+    lines = [line.strip() for line in output_of(found, tmp_path)]
+    missing = [row for row in rows if row not in lines]
+    assert missing == [], f"{doc} cites {found}, whose output lacks these rows"
