@@ -50,16 +50,13 @@ def _same_supervisor(source: str | None, lss_dir: Path) -> bool:
     )
 
 
-def _seeds(results: dict) -> tuple[int, int]:
-    run = results["config"]["run"]
-    return run["base_seed"], run["seeds"]
-
-
 def _stand_in(task: dict, lss: dict, path: Path) -> dict:
     results = run_dir.read_results(path)
     if "sacpa" not in results:
         raise InputError(f"{str(path)!r} has no SAC-PA phase to count")
-    if results["config"]["task"] != task["task"] or _seeds(results) != _seeds(lss):
+    if results["config"]["task"] != task["task"] or run_dir.seeds_of(results) != run_dir.seeds_of(
+        lss
+    ):
         raise InputError(
             f"{str(path)!r} is not on the task and seeds of {task['run']!r}: "
             "a --sacpa run must match its task's goal, task flags, --seeds and --base-seed"

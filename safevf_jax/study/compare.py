@@ -171,14 +171,14 @@ def paired_rows(base_path, paths, spec_for: Callable[[str], object]) -> list[str
     ValueError for a run on other seeds than the base's or with no phase in
     common with it."""
     base = run_dir.read_results(base_path)
-    seeds = base["config"]["run"]["base_seed"], base["config"]["run"]["seeds"]
+    seeds = run_dir.seeds_of(base)
     by_phase = {p: [] for p in PAIRED}
     for path in paths:
         results = run_dir.read_results(path)
-        run = results["config"]["run"]
-        if (run["base_seed"], run["seeds"]) != seeds:
+        if run_dir.seeds_of(results) != seeds:
+            base_seed, n = run_dir.seeds_of(results)
             raise ValueError(
-                f"{str(path)!r} ran --seeds {run['seeds']} --base-seed {run['base_seed']}, "
+                f"{str(path)!r} ran --seeds {n} --base-seed {base_seed}, "
                 f"the base {str(base_path)!r} --seeds {seeds[1]} --base-seed {seeds[0]}: "
                 "paired differences need the same seeds"
             )

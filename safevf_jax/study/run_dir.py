@@ -90,6 +90,12 @@ def read_results(path: Path) -> dict:
     return results
 
 
+def seeds_of(results: dict) -> tuple[int, int]:
+    """A run's (base seed, seed count): two runs with the same pair share seed i's keys."""
+    run = results["config"]["run"]
+    return run["base_seed"], run["seeds"]
+
+
 def read_study(path: Path, spec) -> StudyConfig:
     """The config of the unfinished run folder ``path`` of ``spec``'s study.
 
