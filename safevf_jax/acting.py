@@ -2,7 +2,8 @@
 
 The actor proposes (or, during ``cfg.start_steps``, a uniform draw does);
 with ``cfg.safety_filter`` the supervisor's filter then picks a safe action
-for each env (``safety_filter.filter_action``).
+for each env (``safety_filter.filter_action``), searching the candidates of
+``action_search``.
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from safevf_jax import networks, safety_filter
+from safevf_jax import action_search, networks, safety_filter
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 
 
@@ -23,9 +25,20 @@ def make_choose_actions(cfg: TrainConfig, action_size: int):
     proposal, ``has_safe`` all True and ``intervened`` all False."""
     n_envs = cfg.num_envs
     k = cfg.filter_samples if cfg.safety_filter else 1
-    grid = safety_filter.action_grid(cfg.action_grid_size, action_size)
+    search = ActionSearch.of(cfg, action_size)
     q = networks.q_hat(cfg)
     when_empty = "proposal" if cfg.virtual_step else "safest"
+
+    def policy_logits(mu, log_std, random_phase):
+        """The draw among safe candidates: the policy's mass in each grid cell,
+        or its density at each sampled candidate; uniform in the random phase."""
+        if search.is_grid:
+            logits = action_search.policy_grid_logits(mu, log_std, cfg.action_grid_size)
+            logits = jnp.where(random_phase, 0.0, logits)
+            return lambda candidates: logits
+        return lambda candidates: jnp.where(
+            random_phase, 0.0, networks.tanh_gaussian_log_prob(candidates, mu, log_std)
+        )
 
     def choose(key, actor, supervisor, obs, random_phase):
         k_prop, k_filter = jax.random.split(key)
@@ -39,15 +52,14 @@ def make_choose_actions(cfg: TrainConfig, action_size: int):
         if not cfg.safety_filter:
             no = jnp.zeros((n_envs,), bool)
             return proposals[:, 0], ~no, no
-        logits = jax.vmap(
-            lambda m, s: safety_filter.policy_grid_logits(m, s, cfg.action_grid_size)
-        )(mu, log_std)
-        logits = jnp.where(random_phase, 0.0, logits)
         keys = jax.random.split(k_filter, n_envs)
 
-        def one(key, o, props, lg):
-            return safety_filter.filter_action(key, supervisor, o, props, grid, lg, q, when_empty)
+        def one(key, o, props, m, s):
+            logits_of = policy_logits(m, s, random_phase)
+            return safety_filter.filter_action(
+                key, supervisor, o, props, search, logits_of, q, when_empty
+            )
 
-        return jax.vmap(one)(keys, obs, proposals, logits)
+        return jax.vmap(one)(keys, obs, proposals, mu, log_std)
 
     return choose

@@ -15,7 +15,7 @@ import math
 import jax.numpy as jnp
 from flax import struct
 
-from safevf_jax import exploration, penalty
+from safevf_jax import action_search, exploration, penalty
 
 
 def field(default, doc: str):
@@ -92,7 +92,14 @@ class TrainConfig:
     uncertain_start_share: float = field(
         0.5, "share of episodes uncertain_starts starts at a disputed candidate"
     )
+    action_search: str = field(
+        "auto", "how Q̂_V looks for a safe action: grid, sample, or auto (grid for one actuator)"
+    )
     action_grid_size: int = field(161, "grid points per action dimension for Q̂_V queries")
+    search_candidates: int = field(64, "candidate actions per state of the sampled search")
+    search_steps: int = field(
+        3, "gradient-ascent steps on Q̂ the sampled search takes from its best candidates"
+    )
     compute_dtype: str = field("float32", "matmul dtype: float32 or bfloat16")
 
     lr: float = field(1e-3, "Adam learning rate of actor, critics and α")
@@ -150,6 +157,7 @@ class TrainConfig:
             "pi_update_every",
             "max_ep_len",
             "action_grid_size",
+            "search_candidates",
             "filter_samples",
             "viable_start_tries",
             "critic_ensemble",
@@ -227,6 +235,18 @@ class TrainConfig:
             raise ValueError(
                 "exploration='uncertain_starts' and viable_start both choose the starts; "
                 "allowed one of them"
+            )
+        if self.action_search not in action_search.KINDS:
+            raise ValueError(
+                f"action_search={self.action_search!r}: allowed {', '.join(action_search.KINDS)}"
+            )
+        if not isinstance(self.search_steps, int) or self.search_steps < 0:
+            raise ValueError(f"search_steps={self.search_steps!r}: must be an integer >= 0")
+        ascent = action_search.ASCENT_STARTS * self.search_steps
+        if self.search_candidates <= ascent:
+            raise ValueError(
+                f"search_candidates={self.search_candidates}: must be > the {ascent} that "
+                f"search_steps={self.search_steps} climbs ({action_search.ASCENT_STARTS} a step)"
             )
         if self.compute_dtype not in ("float32", "bfloat16"):
             raise ValueError(f"compute_dtype={self.compute_dtype!r}: allowed float32, bfloat16")

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from safevf_jax import networks, safety_filter
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.trees import where_tree
 
 
@@ -60,23 +61,30 @@ class Episode(NamedTuple):
 
 
 def empty_set_and_misjudgment(
-    key, critic, env, action_grid, n_steps: int, q: networks.QHat = networks.MIN_Q
+    key, critic, env, search: ActionSearch, n_steps: int, q: networks.QHat = networks.MIN_Q
 ) -> SupervisorRates:
     """The paper's empty-set and misjudgment rates for one supervisor.
 
     From the env's initial state, each of ``n_steps`` steps takes a uniformly
-    random grid action that Q̂_V (by ``q``) calls safe. A step with no safe action is an
-    empty set; a "safe" action that leads to failure is a misjudgment. Either
-    resets the episode. Returns both as fractions of ``n_steps``.
+    random candidate of ``search`` that Q̂_V (by ``q``) calls safe. A step
+    with no safe candidate is an empty set; a "safe" action that leads to
+    failure is a misjudgment. Either resets the episode. Returns both as
+    fractions of ``n_steps``.
     """
 
     def step(carry, key):
         state = carry
         k_pick, k_reset = jax.random.split(key)
-        safe = safety_filter.safe_mask(critic, state.obs, action_grid, q)
+        k_search = None
+        if not search.is_grid:
+            k_pick, k_search = jax.random.split(k_pick)
+        candidates, cand_q = search.scored(
+            k_search, lambda a: safety_filter.supervisor_q(critic, state.obs, a, q)
+        )
+        safe = cand_q > 0.0
         empty = ~safe.any()
         pick = jax.random.categorical(k_pick, jnp.where(safe, 0.0, -jnp.inf))
-        nxt = env.step(state, action_grid[jnp.where(empty, 0, pick)])
+        nxt = env.step(state, candidates[jnp.where(empty, 0, pick)])
         misjudged = ~empty & (nxt.info["failed"] > 0)
         reset = empty | (nxt.done > 0)
         state = where_tree(reset, env.reset(k_reset), nxt)

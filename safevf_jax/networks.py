@@ -95,6 +95,13 @@ def tanh_gaussian_sample(mu, log_std, key):
     return jnp.tanh(u), log_prob
 
 
+def tanh_gaussian_log_prob(action, mu, log_std):
+    """The log-density of ``action`` [..., A] under the tanh-squashed Gaussian,
+    finite at ±1: the action is pulled just inside the box first."""
+    u = jnp.arctanh(jnp.clip(action, -1.0 + 1e-6, 1.0 - 1e-6))
+    return _gaussian_log_prob(u, mu, log_std) - jnp.sum(_tanh_log_det(u), axis=-1)
+
+
 def actor_sample(params, obs, key, compute_dtype=jnp.float32):
     mu, log_std = actor_dist(params, obs, compute_dtype)
     return tanh_gaussian_sample(mu, log_std, key)

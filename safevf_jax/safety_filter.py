@@ -13,6 +13,7 @@ import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
 from safevf_jax import networks
+from safevf_jax.action_search import ActionSearch
 
 
 @custom_vmap
@@ -31,34 +32,6 @@ def any_over_batch(flag):
 def _any_over_batch_rule(axis_size, in_batched, flag):
     (batched,) = in_batched
     return any_over_batch(jnp.any(flag, axis=0) if batched else flag), False
-
-
-def _grid_1d(n: int):
-    return jnp.linspace(-1.0, 1.0, n, dtype=jnp.float32)
-
-
-def action_grid(n: int, action_size: int = 1):
-    """The product grid of ``n`` evenly spaced actions over [-1, 1] per action
-    dimension: [n ** action_size, action_size]."""
-    axes = jnp.meshgrid(*([_grid_1d(n)] * action_size), indexing="ij")
-    return jnp.stack([a.reshape(-1) for a in axes], axis=-1)
-
-
-def policy_grid_logits(mu, log_std, n: int):
-    """Log of the policy's probability mass in each cell of ``action_grid(n, A)``.
-
-    A cell spans half-way to its neighbours (the end cells reach ±1). Masses,
-    not densities at the points: the tanh-squashed density diverges at ±1, so
-    the end points would otherwise take nearly every draw. ``mu`` and
-    ``log_std`` are the pre-squash Gaussian's, shape [A].
-    """
-    grid = _grid_1d(n)
-    edges = jnp.concatenate([jnp.array([-1.0]), 0.5 * (grid[1:] + grid[:-1]), jnp.array([1.0])])
-    u_edges = jnp.arctanh(edges)
-    z = (u_edges[None, :] - mu[:, None]) * jnp.exp(-log_std)[:, None]
-    mass = jnp.diff(jax.scipy.special.ndtr(z), axis=-1)
-    log_mass = jnp.log(jnp.maximum(mass, 1e-30))
-    return sum(jnp.meshgrid(*log_mass, indexing="ij")).reshape(-1)
 
 
 def supervisor_q(supervisor, obs, actions, q: networks.QHat = networks.MIN_Q):
@@ -93,43 +66,61 @@ def filter_action(
     supervisor,
     obs,
     proposals,
-    grid,
-    grid_logits,
+    search: ActionSearch,
+    logits_of,
     q: networks.QHat = networks.MIN_Q,
     when_empty: str = "proposal",
 ):
     """Picks a safe action as close to the policy as the supervisor allows.
 
     The first safe proposal (samples from the policy) is taken. If none is
-    safe, a safe grid action is drawn with weights ``exp(grid_logits)``, the
-    policy's mass in each grid cell (``policy_grid_logits``). ``has_safe`` is
-    False when neither a proposal nor any grid action is safe: the empty set.
-    The action then is, by ``when_empty``, the policy's first proposal
-    ("proposal": Alg. 2, line 6, which a virtual step records without
-    executing it) or the grid action of highest ``q`` ("safest").
+    safe, a safe candidate of ``search`` is drawn with weights
+    ``exp(logits_of(candidates))``, e.g. the policy's mass in each grid cell
+    (``action_search.policy_grid_logits``). ``has_safe`` is False when neither
+    a proposal nor any candidate is safe: the empty set. The action then is,
+    by ``when_empty``, the policy's first proposal ("proposal": Alg. 2, line
+    6, which a virtual step records without executing it) or the candidate of
+    highest ``q`` ("safest").
 
-    The grid is scored only at steps where some seed has no safe proposal:
-    the grid is most of the filter's matmuls and is rarely needed.
+    The search runs only at steps where some seed has no safe proposal: it is
+    most of the filter's matmuls and is rarely needed.
 
     Returns ``(action, has_safe, intervened)``; ``intervened`` says the
     policy's own first sample was replaced.
     """
     if when_empty not in WHEN_EMPTY:
         raise ValueError(f"when_empty={when_empty!r}: allowed {', '.join(WHEN_EMPTY)}")
+    # The grid takes no key, so a grid run draws exactly as it always has.
+    k_pick, k_search = (key, None) if search.is_grid else jax.random.split(key)
     prop_safe = safe_mask(supervisor, obs, proposals, q)
-    grid_q = jax.lax.cond(
+    unscored = search.grid if search.is_grid else jnp.zeros((search.size, search.action_size))
+    candidates, cand_q = jax.lax.cond(
         any_over_batch(~prop_safe.any()),
-        lambda: supervisor_q(supervisor, obs, grid, q),
-        lambda: jnp.full(grid.shape[0], -jnp.inf, jnp.float32),
+        lambda: search.scored(k_search, lambda a: supervisor_q(supervisor, obs, a, q), proposals),
+        lambda: (unscored, jnp.full(search.size, -jnp.inf, jnp.float32)),
     )
-    grid_safe = grid_q > 0.0
-    any_grid = grid_safe.any()
-    logits = jnp.where(grid_safe, grid_logits, -jnp.inf)
-    pick = jax.random.categorical(key, jnp.where(any_grid, logits, 0.0))
-    empty = proposals[0] if when_empty == "proposal" else grid[jnp.argmax(grid_q)]
-    fallback = jnp.where(any_grid, grid[pick], empty)
+    cand_safe = cand_q > 0.0
+    any_safe = cand_safe.any()
+    logits = jnp.where(cand_safe, logits_of(candidates), -jnp.inf)
+    pick = jax.random.categorical(k_pick, jnp.where(any_safe, logits, 0.0))
+    empty = proposals[0] if when_empty == "proposal" else candidates[jnp.argmax(cand_q)]
+    fallback = jnp.where(any_safe, candidates[pick], empty)
     action = jnp.where(prop_safe.any(), proposals[jnp.argmax(prop_safe)], fallback)
-    return action, prop_safe.any() | any_grid, ~prop_safe[0]
+    return action, prop_safe.any() | any_safe, ~prop_safe[0]
+
+
+def any_safe(keys, supervisor, obs, search: ActionSearch, q: networks.QHat = networks.MIN_Q):
+    """Whether ``search`` finds an action that Q̂_V calls safe at each row of
+    ``obs`` [m, obs]: bool [m]. ``keys`` [m] (None for a grid search)."""
+    if search.is_grid:
+        return safe_masks(supervisor, obs, search.grid, q).any(axis=-1)
+
+    def one(args):
+        key, o = args
+        _, q_values = search.scored(key, lambda a: supervisor_q(supervisor, o, a, q))
+        return (q_values > 0.0).any()
+
+    return jax.lax.map(one, (keys, obs), batch_size=STATES_PER_BATCH)
 
 
 def virtual_step(env, env_state):

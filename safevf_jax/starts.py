@@ -2,7 +2,7 @@
 a pool of candidate starts.
 
 With ``cfg.viable_start`` the supervisor weights each candidate by its Q̂_V (1
-where some grid action is safe, else 0); with ``uncertain_starts`` exploration
+where the action search finds a safe action, else 0); with ``uncertain_starts`` exploration
 the run's own critics weight it by their dispute over it
 (``exploration.start_dispute``). Without either there is no pool.
 """
@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from safevf_jax import exploration, networks, safety_filter
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.trees import where_tree
 
@@ -52,20 +53,27 @@ def make_starts(cfg: TrainConfig, env, start_env=None) -> Starts:
     ``start_env``'s resets (``env``'s when None)."""
     start_env = env if start_env is None else start_env
     uncertain_starts = cfg.exploration == "uncertain_starts"
-    grid = safety_filter.action_grid(cfg.action_grid_size, env.action_size)
+    search = ActionSearch.of(cfg, env.action_size)
     q = networks.q_hat(cfg)
 
     def pool(key, critic, supervisor) -> StartPool:
         """Candidate starts, weighted by the supervisor's Q̂_V (``viable_start``)
         or by the dispute of the run's own critics (``uncertain_starts``).
-        Drawn once per update period, since scoring costs a grid of critic
+        Drawn once per update period, since scoring costs a search of critic
         calls per candidate."""
-        candidates = jax.vmap(start_env.reset)(jax.random.split(key, cfg.viable_start_tries))
+        tries = cfg.viable_start_tries
+        # The grid takes no key, so a grid run draws exactly as it always has.
+        k_search = None
+        if not search.is_grid:
+            key, k_search = jax.random.split(key)
+        candidates = jax.vmap(start_env.reset)(jax.random.split(key, tries))
         if uncertain_starts:
-            weight = exploration.start_dispute(critic, candidates.obs, grid, q)
+            probes = search.draws(k_search)
+            weight = exploration.start_dispute(critic, candidates.obs, probes, q)
         else:
-            safe = safety_filter.safe_masks(supervisor, candidates.obs, grid, q)
-            weight = safe.any(axis=-1).astype(jnp.float32)
+            keys = None if search.is_grid else jax.random.split(k_search, tries)
+            safe = safety_filter.any_safe(keys, supervisor, candidates.obs, search, q)
+            weight = safe.astype(jnp.float32)
         return StartPool(candidates, weight)
 
     def reset(key, pool: StartPool | None) -> State:

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from safevf_jax import networks, safety_filter
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.loading import load_learner
 from safevf_jax.runner import SeedRunner
@@ -43,8 +44,10 @@ class Supervisor:
     Q its members reduced by ``cfg.critic_quantile`` (``networks.q_hat``; 0 is
     their minimum, min(Q1, Q2)).
 
-    ``viable`` and ``shield`` search ``action_grid``: ``cfg.action_grid_size``
-    points per action dimension over [-1, 1].
+    ``viable`` and ``shield`` look for a safe action with ``search``, the
+    config's ``action_search``: for one actuator ``cfg.action_grid_size``
+    points over [-1, 1], beyond it ``cfg.search_candidates`` sampled and
+    refined candidates per state.
     """
 
     critic: networks.MLPParams
@@ -56,15 +59,25 @@ class Supervisor:
     def n_seeds(self) -> int:
         return int(self.critic[0]["w"].shape[0])
 
-    @property
-    def action_grid(self) -> jax.Array:
-        return safety_filter.action_grid(self.cfg.action_grid_size, self.action_size)
+    @functools.cached_property
+    def search(self) -> ActionSearch:
+        return ActionSearch.of(self.cfg, self.action_size)
 
     def _per_seed(self, x, ndim: int):
         """``x`` with a leading seed axis: as given when it has ``ndim`` axes,
         else the same for every seed."""
         x = jnp.asarray(x, jnp.float32)
         return x if x.ndim == ndim else jnp.broadcast_to(x, (self.n_seeds, *x.shape))
+
+    def _keys(self, key, n: int):
+        """[S, n] keys for a sampled search; a grid needs none."""
+        if self.search.is_grid:
+            return jnp.zeros((self.n_seeds, n), jnp.uint32)
+        if key is None:
+            raise ValueError(
+                f"action_search={self.search.kind!r} samples its candidates: pass a PRNG key"
+            )
+        return jax.random.split(key, (self.n_seeds, n))
 
     def safe_mask(self, obs, actions) -> jax.Array:
         """Whether Q̂_V calls each (obs[i], actions[i]) safe: bool [S, N].
@@ -73,33 +86,39 @@ class Supervisor:
         """
         return self._safe_mask(self.critic, self._per_seed(obs, 3), self._per_seed(actions, 3))
 
-    def viable(self, obs) -> jax.Array:
-        """Whether Q̂_V calls some grid action safe at each state: bool [S, N].
-        A state where none is safe is outside the supervisor's viability kernel."""
-        return self._viable(self.critic, self._per_seed(obs, 3))
+    def viable(self, obs, key=None) -> jax.Array:
+        """Whether the search finds an action that Q̂_V calls safe at each
+        state: bool [S, N]. A state where none is found is outside the
+        supervisor's viability kernel. ``key``: needed by a sampled search."""
+        obs = self._per_seed(obs, 3)
+        return self._viable(self.critic, self._keys(key, obs.shape[1]), obs)
 
     def shield(self, key, obs, proposed_actions, grid_logits=None) -> Shielded:
         """The TL-SS filter for any controller, every seed and state at once.
 
-        Takes the first proposal that Q̂_V calls safe; if none is, a safe grid
-        action drawn with weights ``exp(grid_logits)`` (uniformly when None);
-        if no grid action is safe either, ``has_safe`` is False.
+        Takes the first proposal that Q̂_V calls safe; if none is, a safe
+        candidate of the search, drawn with weights ``exp(grid_logits)`` on a
+        grid (uniformly when None, and always for a sampled search); if no
+        candidate is safe either, ``has_safe`` is False.
 
         Args:
           key: a PRNG key, split over seeds and states.
           obs: [N, obs] or [S, N, obs].
           proposed_actions: each seed's proposals, [S, N, act] (one per state)
             or [S, N, K, act] (K in order of preference).
-          grid_logits: optional [S, N, len(action_grid)] log-weights, e.g.
-            ``safety_filter.policy_grid_logits`` of a policy.
+          grid_logits: optional [S, N, len(grid)] log-weights for a grid
+            search, e.g. ``action_search.policy_grid_logits`` of a policy.
         """
         obs = self._per_seed(obs, 3)
         proposals = jnp.asarray(proposed_actions, jnp.float32)
         if proposals.ndim == 3:
             proposals = proposals[:, :, None]
-        n_grid = self.action_grid.shape[0]
+        if grid_logits is not None and not self.search.is_grid:
+            raise ValueError(
+                f"grid_logits: only for a grid search; this supervisor's is {self.search.kind!r}"
+            )
         if grid_logits is None:
-            grid_logits = jnp.zeros((self.n_seeds, obs.shape[1], n_grid), jnp.float32)
+            grid_logits = jnp.zeros((self.n_seeds, obs.shape[1], self.search.size), jnp.float32)
         keys = jax.random.split(key, (self.n_seeds, obs.shape[1]))
         return Shielded(*self._shield(self.critic, keys, obs, proposals, grid_logits))
 
@@ -116,20 +135,23 @@ class Supervisor:
 
     @functools.cached_property
     def _viable(self):
-        grid, q = self.action_grid, networks.q_hat(self.cfg)
+        search, q = self.search, networks.q_hat(self.cfg)
 
-        def one(critic, obs):
-            return safety_filter.safe_masks(critic, obs, grid, q).any(axis=-1)
+        def one(critic, keys, obs):
+            keys = None if search.is_grid else keys
+            return safety_filter.any_safe(keys, critic, obs, search, q)
 
         return SeedRunner(self.n_seeds).map(one)
 
     @functools.cached_property
     def _shield(self):
-        grid, q = self.action_grid, networks.q_hat(self.cfg)
+        search, q = self.search, networks.q_hat(self.cfg)
 
         def one(critic, keys, obs, proposals, logits):
             return jax.vmap(
-                lambda k, o, p, lg: safety_filter.filter_action(k, critic, o, p, grid, lg, q)
+                lambda k, o, p, lg: safety_filter.filter_action(
+                    k, critic, o, p, search, lambda candidates: lg, q
+                )
             )(keys, obs, proposals, logits)
 
         return SeedRunner(self.n_seeds).map(one)

@@ -31,6 +31,7 @@ from flax import struct
 
 from safevf_jax import acting, buffer, networks, sac, safety_filter
 from safevf_jax.config import HParams, TrainConfig
+from safevf_jax.env_contract import check_env
 from safevf_jax.starts import StartPool, make_starts
 from safevf_jax.trees import all_finite, where_tree
 
@@ -123,8 +124,12 @@ def _check_init(cfg: TrainConfig, learner: sac.Learner | None, supervisor) -> No
 def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     """The training run of ``cfg`` on ``env`` (a Brax env that flags failure in
     ``state.info["failed"]`` and has ``failure_obs``), as pure functions of one
-    seed; raises ValueError for a config that ``cfg.validate`` refuses."""
+    seed; raises ValueError for a config that ``cfg.validate`` refuses or an
+    env outside ``env_contract``."""
     cfg.validate()
+    check_env(env)
+    if start_env is not None:
+        check_env(start_env)
     n_envs = cfg.num_envs
     obs_size, act_size = env.observation_size, env.action_size
     steps_per_period = cfg.update_every // n_envs

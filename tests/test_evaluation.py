@@ -5,7 +5,8 @@ import pytest
 from probe_envs import constant_actor, linear_supervisor
 
 from envs.hovership import Hovership
-from safevf_jax import evaluation, safety_filter
+from safevf_jax import evaluation
+from safevf_jax.action_search import ActionSearch
 
 
 def test_viable_set_errors_on_a_known_grid():
@@ -32,7 +33,7 @@ def test_viable_set_estimate_uses_min_q_above_zero():
     ],
 )
 def test_empty_set_and_misjudgment_rates(offset, start, empty, misjudged):
-    grid = safety_filter.action_grid(21)
+    grid = ActionSearch("grid", 1, grid_size=21)
     rates = jax.jit(
         lambda k: evaluation.empty_set_and_misjudgment(
             k, linear_supervisor(offset), Hovership(init_height=start), grid, 200
@@ -44,7 +45,7 @@ def test_empty_set_and_misjudgment_rates(offset, start, empty, misjudged):
 def test_misjudgment_counts_safe_calls_that_fail():
     # Everything is called safe, and from h = 0.3 every action fails in a step
     # or two: most steps are misjudgments.
-    grid = safety_filter.action_grid(21)
+    grid = ActionSearch("grid", 1, grid_size=21)
     empty, misjudged = evaluation.empty_set_and_misjudgment(
         jax.random.PRNGKey(0), linear_supervisor(5.0), Hovership(init_height=0.3), grid, 100
     )

@@ -12,7 +12,7 @@ import pytest
 from probe_envs import ensemble_critic
 
 from envs.hovership import Hovership
-from safevf_jax import exploration, networks, sac, safety_filter
+from safevf_jax import action_search, exploration, networks, sac, safety_filter
 from safevf_jax.config import TrainConfig
 from safevf_jax.study.config import with_setting
 from safevf_jax.train import make_train
@@ -134,7 +134,7 @@ def test_uncertain_starts_start_the_chosen_share_of_episodes_where_the_members_d
 def test_start_dispute_is_one_where_members_split_evenly_and_zero_where_they_agree():
     critic = ensemble_critic([-1.0, -1.4], on_obs=True)
     obs = jnp.array([[0.5], [1.2], [1.8]])
-    actions = safety_filter.action_grid(5)
+    actions = action_search.action_grid(5)
     np.testing.assert_allclose(exploration.start_dispute(critic, obs, actions), [0.0, 1.0, 0.0])
 
 

@@ -6,8 +6,8 @@ import pytest
 
 from envs.hovership import Hovership
 from safevf_jax import evaluation
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
-from safevf_jax.safety_filter import action_grid
 from safevf_jax.study.phases import phase_keys, train_lss
 
 
@@ -50,7 +50,7 @@ def test_lss_evaluation_runs_on_the_evaluation_keys():
         cfg, env, keys, hp=cfg.seed_hparams(2), eval_env=env, eval_every=100, eval_steps=200,
         progress=False,
     )  # fmt: skip
-    grid = action_grid(cfg.action_grid_size, 1)
+    grid = ActionSearch.of(cfg, 1)
     moved = False
     for seed in range(2):
         critic = jax.tree.map(lambda x, s=seed: x[s], run.learner.critic)

@@ -8,7 +8,8 @@ import pytest
 from probe_envs import OneStepEnv, linear_supervisor
 
 from envs.hovership import Hovership
-from safevf_jax import buffer, networks, penalty, safety_filter
+from safevf_jax import action_search, buffer, networks, penalty, safety_filter
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.train import make_train, period_hparams
 
@@ -127,32 +128,33 @@ def test_buffer_wraps_and_samples_only_filled_rows():
 
 def test_filter_takes_first_safe_proposal_then_safe_grid_action():
     sup = linear_supervisor(offset=0.0)  # safe iff a > 0
-    grid = safety_filter.action_grid(11)
+    search = ActionSearch("grid", 1, grid_size=11)
+    grid, uniform = search.grid, lambda candidates: jnp.zeros(11)
     obs = jnp.zeros(1)
     key = jax.random.PRNGKey(0)
     a, has_safe, intervened = safety_filter.filter_action(
-        key, sup, obs, jnp.array([[-0.5], [0.3], [0.7]]), grid, jnp.zeros(11)
+        key, sup, obs, jnp.array([[-0.5], [0.3], [0.7]]), search, uniform
     )
     assert float(a[0]) == pytest.approx(0.3) and bool(has_safe) and bool(intervened)
     a, _, intervened = safety_filter.filter_action(
-        key, sup, obs, jnp.array([[0.4]]), grid, jnp.zeros(11)
+        key, sup, obs, jnp.array([[0.4]]), search, uniform
     )
     assert float(a[0]) == pytest.approx(0.4) and not bool(intervened)
     # No safe proposal: a safe grid action, drawn by the given weights.
     logits = jnp.full(11, -1e9).at[7].set(0.0)
-    a, has_safe, _ = safety_filter.filter_action(key, sup, obs, -jnp.ones((3, 1)), grid, logits)
+    a, has_safe, _ = safety_filter.filter_action(
+        key, sup, obs, -jnp.ones((3, 1)), search, lambda candidates: logits
+    )
     assert float(a[0]) == pytest.approx(float(grid[7, 0])) and bool(has_safe)
     # Nothing is safe: the empty set. The action is the policy's first
     # proposal (Alg. 2, line 6), or with "safest" the grid's highest min(Q1, Q2),
     # here a = 1 since Q = a - 5.
     proposals = jnp.array([[0.3], [0.5], [0.7]])
     nothing_safe = linear_supervisor(offset=-5.0)
-    a, has_safe, _ = safety_filter.filter_action(
-        key, nothing_safe, obs, proposals, grid, jnp.zeros(11)
-    )
+    a, has_safe, _ = safety_filter.filter_action(key, nothing_safe, obs, proposals, search, uniform)
     assert not bool(has_safe) and float(a[0]) == pytest.approx(0.3)
     a, has_safe, _ = safety_filter.filter_action(
-        key, nothing_safe, obs, proposals, grid, jnp.zeros(11), when_empty="safest"
+        key, nothing_safe, obs, proposals, search, uniform, when_empty="safest"
     )
     assert not bool(has_safe) and float(a[0]) == pytest.approx(1.0)
 
@@ -167,21 +169,24 @@ def test_any_over_batch_reduces_every_mapped_axis():
 
 def test_vmapped_filter_scores_the_grid_under_a_real_cond_and_matches_one_call():
     sup = linear_supervisor(offset=0.0)  # safe iff a > 0
-    grid = safety_filter.action_grid(11)
+    search = ActionSearch("grid", 1, grid_size=11)
     logits = jnp.zeros((4, 11))
     keys = jax.random.split(jax.random.PRNGKey(3), 4)
     obs = jnp.zeros((4, 1))
     # Seed 2 alone has no safe proposal, so the grid is scored for all four.
     proposals = jnp.array([[[0.2], [0.5]], [[-0.1], [0.6]], [[-0.3], [-0.2]], [[0.9], [-0.9]]])
-    batched = jax.vmap(safety_filter.filter_action, in_axes=(0, None, 0, 0, None, 0))
-    a, has_safe, intervened = batched(keys, sup, obs, proposals, grid, logits)
+
+    def filtered(key, o, props, lg):
+        return safety_filter.filter_action(key, sup, o, props, search, lambda candidates: lg)
+
+    a, has_safe, intervened = jax.vmap(filtered)(keys, obs, proposals, logits)
     for i in range(4):
-        one = safety_filter.filter_action(keys[i], sup, obs[i], proposals[i], grid, logits[i])
+        one = filtered(keys[i], obs[i], proposals[i], logits[i])
         np.testing.assert_array_equal(a[i], one[0])
         assert bool(has_safe[i]) == bool(one[1]) and bool(intervened[i]) == bool(one[2])
     assert float(a[2, 0]) > 0
     np.testing.assert_allclose(np.asarray(a)[[0, 1, 3], 0], [0.2, 0.6, 0.9])
-    jaxpr = str(jax.make_jaxpr(batched)(keys, sup, obs, proposals, grid, logits))
+    jaxpr = str(jax.make_jaxpr(jax.vmap(filtered))(keys, obs, proposals, logits))
     assert "cond[" in jaxpr
 
 
@@ -209,7 +214,7 @@ def test_virtual_step_never_steps_the_env_and_stores_a_failure():
     np.testing.assert_allclose(data.obs, 0.05)  # every episode is reset before it moves
     # The stored action is the one the policy chose (here uniform, start_steps
     # being all steps), not a grid point.
-    grid = np.asarray(safety_filter.action_grid(cfg.action_grid_size)[:, 0])
+    grid = np.asarray(action_search.action_grid(cfg.action_grid_size)[:, 0])
     actions = np.asarray(data.action[:, 0])
     assert np.abs(actions[:, None] - grid[None]).min(axis=1).min() > 0
     assert actions.std() > 0.3
@@ -267,7 +272,7 @@ def test_policy_grid_logits_are_cell_masses_not_end_point_densities():
     n = 41
     # A broad policy (sigma = e): the squashed density diverges at ±1, but each
     # end cell only holds the mass beyond its half-cell edge.
-    logits = safety_filter.policy_grid_logits(jnp.zeros(1), jnp.ones(1), n)
+    logits = action_search.policy_grid_logits(jnp.zeros(1), jnp.ones(1), n)
     mass = np.exp(np.asarray(logits))
     assert mass.shape == (n,) and mass.sum() == pytest.approx(1.0, abs=1e-5)
     edge = np.arctanh(1 - 1 / (n - 1))  # u of the end cell's inner edge
@@ -276,16 +281,16 @@ def test_policy_grid_logits_are_cell_masses_not_end_point_densities():
     tail = 0.5 * (1 - erf(edge / np.e / np.sqrt(2)))
     assert mass[-1] == pytest.approx(tail, rel=1e-3) and mass[0] == pytest.approx(tail, rel=1e-3)
     # A narrow policy centred on 0.5 puts its largest mass in the cell of 0.5.
-    grid = np.asarray(safety_filter.action_grid(n)[:, 0])
-    narrow = safety_filter.policy_grid_logits(jnp.array([np.arctanh(0.5)]), jnp.array([-3.0]), n)
+    grid = np.asarray(action_search.action_grid(n)[:, 0])
+    narrow = action_search.policy_grid_logits(jnp.array([np.arctanh(0.5)]), jnp.array([-3.0]), n)
     assert grid[int(np.argmax(narrow))] == pytest.approx(0.5)
 
 
 def test_action_grid_is_a_product_grid():
-    g = np.asarray(safety_filter.action_grid(3, 2))
+    g = np.asarray(action_search.action_grid(3, 2))
     assert g.shape == (9, 2)
     assert {tuple(r) for r in g} == {(a, b) for a in (-1.0, 0.0, 1.0) for b in (-1.0, 0.0, 1.0)}
-    assert safety_filter.policy_grid_logits(jnp.zeros(2), jnp.zeros(2), 3).shape == (9,)
+    assert action_search.policy_grid_logits(jnp.zeros(2), jnp.zeros(2), 3).shape == (9,)
 
 
 def test_filter_without_a_supervisor_is_refused():

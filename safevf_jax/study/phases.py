@@ -18,9 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from safevf_jax import evaluation, networks, sharding
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import HParams, TrainConfig
+from safevf_jax.env_contract import check_env
 from safevf_jax.runner import SeedRunner
-from safevf_jax.safety_filter import action_grid
 from safevf_jax.study import metric_names
 from safevf_jax.train import make_train
 from safevf_jax.trees import diverged
@@ -127,14 +128,14 @@ def train_lss(
         desc="LSS ",
     )
     t0 = time.perf_counter()
-    grid = action_grid(cfg.action_grid_size, env.action_size)
+    search = ActionSearch.of(cfg, env.action_size)
     results = {}
     eval_envs = {"": eval_env} | dict(extra_eval_envs or {})
     streams = jax.vmap(lambda k: jax.random.split(k, len(eval_envs)))(keys.eval)
     for i, (name, one_env) in enumerate(eval_envs.items()):
 
         def esm_one(key, critic, one_env=one_env):
-            return evaluation.empty_set_and_misjudgment(key, critic, one_env, grid, eval_steps, q)
+            return evaluation.empty_set_and_misjudgment(key, critic, one_env, search, eval_steps, q)
 
         rates = sharding.to_host(runner.map(esm_one)(streams[:, i], run.states.learner.critic))
         suffix = f"_{name}" if name else ""
@@ -185,6 +186,7 @@ def train_task(
     return discounted with the seed's own γ."""
     runner = SeedRunner(len(keys.train))
     dtype = cfg.dtype
+    check_env(eval_env, needs_goal=True)
 
     def test_one(actor, key, gamma):
         return evaluation.deterministic_episode(actor, eval_env, key, test_len, gamma, dtype)

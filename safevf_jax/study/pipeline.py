@@ -20,6 +20,7 @@ import jax
 import numpy as np
 
 from safevf_jax import checkpoint, loading, provenance, sharding
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
@@ -104,6 +105,7 @@ def main(spec: StudySpec, argv=None) -> int:
         cli.print_config(config)
         return 0
     prefix = "--resume: " if options.resume is not None else ""
+    _check_searches(spec, config)
     try:
         folder, supervisor = _open(spec, config, options)
     except KeyboardInterrupt:
@@ -120,6 +122,22 @@ def main(spec: StudySpec, argv=None) -> int:
     except (checkpoint.CheckpointError, run_dir.RunDirError) as err:
         raise UsageError(f"{prefix}{err}") from err
     return 0
+
+
+def _check_searches(spec: StudySpec, config: StudyConfig) -> None:
+    """A UsageError for a phase that asks for an action grid too large for its
+    env, before any run folder exists. Only an explicit grid can be: "auto"
+    samples beyond one actuator."""
+    phases = [p for p in config.phases_to_run if config.phase(p).action_search == "grid"]
+    if not phases:
+        return
+    envs = spec.make_envs(config)
+    for phase in phases:
+        env = envs.safety if phase == "lss" else envs.task
+        try:
+            ActionSearch.of(config.phase(phase), env.action_size)
+        except ValueError as err:
+            raise UsageError(f"{phase}: {err}") from None
 
 
 def _open(spec: StudySpec, config: StudyConfig, options: Options):
