@@ -31,12 +31,14 @@ with _without_warp_notice():
 from envs.cartpole import CartPole  # noqa: E402
 from envs.hovership import Hovership  # noqa: E402
 from envs.pendulum import SafePendulum, safe_inverted_pendulum  # noqa: E402
+from envs.pointmass import PointMass  # noqa: E402
 from envs.safe_env import SafeEnv  # noqa: E402
 
 _REGISTRY = {
     "hovership": Hovership,
     "cartpole": CartPole,
     "safe_inverted_pendulum": safe_inverted_pendulum,
+    "pointmass": PointMass,
 }
 
 for _name, _factory in _REGISTRY.items():
@@ -57,6 +59,7 @@ def make(name: str, **kwargs):
 __all__ = [
     "CartPole",
     "Hovership",
+    "PointMass",
     "SafeEnv",
     "SafePendulum",
     "make",

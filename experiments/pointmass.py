@@ -1,0 +1,153 @@
+"""The point mass with two thrusters: a study in two action dimensions, scored exactly.
+
+    python -m experiments.pointmass --preset smoke
+    python -m experiments.pointmass --seeds 10
+
+LSS with r = 0 from starts spread over the box, then TL-SS and SAC-PA on a
+goal near a corner, from rest at the centre. Q̂_V is scored against the
+exact Q_V (``envs.pointmass.viable_pair``, the product of two braking
+kernels in closed form) on a fixed sample of states and a grid of actions.
+The filter, the virtual step and the empty-set and misjudgment rates use the
+sampled action search (``safevf_jax.action_search``), as any env with more
+than one actuator does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import pointmass
+from envs.pointmass import PointMass, PointMassParams
+from safevf_jax import (
+    EvalSettings,
+    GroundTruth,
+    RunSettings,
+    StudyConfig,
+    StudyEnvs,
+    StudySpec,
+    TrainConfig,
+    run_study,
+    setting,
+)
+
+ENV_NAME = "pointmass"
+# The ground truth's fixed sample: states uniform over the box's positions and
+# these speeds, every one scored at each action of a grid per axis.
+TRUTH_SPEED = 1.5
+TRUTH_STATES = 2_000
+TRUTH_ACTIONS = 11
+
+
+@dataclasses.dataclass(frozen=True)
+class PointMassTask:
+    goal: float = setting(
+        0.8, "the task's goal sits at (goal, goal), reward exp(-|p - goal|² / 0.1); in (0, 1)"
+    )
+
+    def validate(self) -> None:
+        if not 0.0 < self.goal < 1.0:
+            raise ValueError(f"--goal {self.goal!r}: must be in (0, 1), inside the box")
+
+
+LSS = TrainConfig(
+    total_steps=30_000, start_steps=5_000, update_after=1_000, update_every=50, batch_size=100,
+    hidden=(64, 64), lr=1e-3, alpha=1.0, gamma=1.0, penalty_init=30.0, penalty_lr=1.0,
+    max_ep_len=200, buffer_size=100_000,
+)  # fmt: skip
+# Both arms alike: the same warm-up of random actions (filtered for TL-SS),
+# the same learner and the same episodes.
+TASK = TrainConfig(
+    total_steps=10_000, start_steps=1_000, update_after=1_000, update_every=50, batch_size=100,
+    hidden=(64, 64), lr=1e-3, alpha=0.1, gamma=0.99, penalty_init=50.0, penalty_lr=1.0,
+    max_ep_len=200, buffer_size=100_000,
+)  # fmt: skip
+
+DEFAULT = StudyConfig(
+    env=ENV_NAME,
+    preset="default",
+    lss=LSS,
+    tlss=dataclasses.replace(TASK, safety_filter=True),
+    sacpa=TASK,
+    task=PointMassTask(),
+    eval=EvalSettings(eval_every=1_000, eval_steps=1_000, test_len=200),
+    run=RunSettings(seeds=10),
+    tuned_on=(1,),
+)
+
+
+def _smoke(cfg: TrainConfig, **changes) -> TrainConfig:
+    return dataclasses.replace(cfg, **{"total_steps": 1_000, "update_after": 200, **changes})
+
+
+# Every phase and every output in about a minute on 2 cores: a check, not a result.
+SMOKE = DEFAULT.replace(
+    preset="smoke",
+    lss=_smoke(LSS, start_steps=500),
+    tlss=_smoke(DEFAULT.tlss, start_steps=200),
+    sacpa=_smoke(TASK, start_steps=200),
+    eval=EvalSettings(eval_every=500, eval_steps=200, test_len=100),
+    run=RunSettings(seeds=4),
+)
+
+
+def truth_sample(params: PointMassParams | None = None):
+    """The fixed states [TRUTH_STATES, 4] and env actions [TRUTH_ACTIONS², 2]
+    that Q̂_V is scored on, the same for every run."""
+    params = PointMassParams() if params is None else params
+    rng = np.random.default_rng(0)
+    w = params.half_width
+    p = rng.uniform(-w, w, (TRUTH_STATES, 2))
+    v = rng.uniform(-TRUTH_SPEED, TRUTH_SPEED, (TRUTH_STATES, 2))
+    states = np.concatenate([p, v], axis=1).astype(np.float32)
+    axis = np.linspace(-1.0, 1.0, TRUTH_ACTIONS, dtype=np.float32)
+    actions = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
+    return states, actions
+
+
+def exact_q_v(states, actions, params: PointMassParams | None = None) -> np.ndarray:
+    """The exact Q_V at every pair of ``states`` and ``actions``: bool [n_s, n_a]."""
+    pair = jax.vmap(jax.vmap(pointmass.viable_pair, (None, 0, None)), (0, None, None))
+    return np.asarray(pair(jnp.asarray(states), jnp.asarray(actions), params))
+
+
+def ground_truth(config: StudyConfig | None = None) -> GroundTruth:
+    """The exact Q_V on the fixed sample (the same for every config)."""
+    states, actions = truth_sample()
+    return GroundTruth(exact_q_v(states, actions), jnp.asarray(states), jnp.asarray(actions))
+
+
+def make_envs(config: StudyConfig) -> StudyEnvs:
+    goal = (config.task.goal, config.task.goal)
+    task = PointMass(start_width=0.0, start_speed=0.0, goal=goal)
+    safety = PointMass()
+    return StudyEnvs(
+        safety=safety,
+        lss_eval=PointMass(start_width=0.0, start_speed=0.0),
+        task=task,
+        start=task,
+        lss_eval_extra={"spread": safety},
+    )
+
+
+SPEC = StudySpec(
+    env_name=ENV_NAME,
+    description="Point mass with two thrusters: LSS, then TL-SS and SAC-PA, scored exactly.",
+    presets={"default": DEFAULT, "smoke": SMOKE},
+    task_cls=PointMassTask,
+    make_envs=make_envs,
+    reward_title=lambda config: f"point mass, goal ({config.task.goal}, {config.task.goal})",
+    ground_truth=ground_truth,
+)
+
+
+def main(argv=None) -> int:
+    return run_study(SPEC, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
