@@ -33,6 +33,7 @@ from envs.hovership import Hovership, HovershipParams
 from envs.pendulum import SafePendulum
 from experiments import cartpole, hovership
 from experiments.bench_report import report
+from experiments.bench_search import bench_search
 from experiments.bench_timing import first_call_s, timed
 from experiments.bench_update import bench_ensemble, bench_update
 from safevf_jax import SeedRunner, TrainConfig, make_train, sharding
@@ -44,8 +45,8 @@ from safevf_jax.truth import grid, hj
 VIBLY_MAP_S = (5.5, 10.0)
 VIBLY_FIXED_POINT_S = 0.7
 SECTIONS = (
-    "sgemm", "viability", "env", "pendulum", "update", "ensemble", "gemm", "compile", "memory",
-    "truth",
+    "sgemm", "viability", "env", "pendulum", "update", "ensemble", "search", "gemm", "compile",
+    "memory", "truth",
 )  # fmt: skip
 # What runs without --only: every section but the kernel solves.
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "truth")
@@ -322,6 +323,7 @@ def main(argv=None) -> int:
         "pendulum": lambda: bench_pendulum(args.repeats),
         "update": lambda: bench_update(args.repeats, tuple(args.seeds)),
         "ensemble": lambda: bench_ensemble(args.repeats),
+        "search": lambda: bench_search(args.repeats),
         "gemm": lambda: bench_gemm(args.repeats),
         "compile": bench_compile,
         "memory": bench_memory,

@@ -67,6 +67,14 @@ def report(res: dict) -> str:
                     f"  E = {int(e):2d}: {v['updates_per_s']:9,.0f} seed-updates/s, "
                     f"{v['cost_vs_first']:5.2f}x the cost at E = {first}"
                 )
+    if "search" in res:
+        lines.append("safe-action search, a (256, 256) twin critic, per state:")
+        for a, per in res["search"].items():
+            for name, v in per.items():
+                lines.append(
+                    f"  A = {int(a)}, {name:12s}: {v['candidates']:6,d} candidates, "
+                    f"{v['us_per_state']:9.1f} us/state"
+                )
     if "gemm" in res:
         peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
         lines.append("a 256x256 layer's matmuls, 50 seeds x 2 twins of [100, 256]:")
