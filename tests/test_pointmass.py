@@ -110,3 +110,8 @@ def test_a_grid_too_large_for_two_actuators_is_one_line_exit_2(tmp_path, capsys)
     assert "\n" not in err and "lss: action_grid_size=161" in err
     assert "action_search='sample'" in err
     assert not any(tmp_path.iterdir())
+
+
+def test_a_study_without_a_paper_preset_starts_from_its_first(capsys):
+    assert study.main(["--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["preset"] == "default"

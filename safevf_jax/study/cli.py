@@ -186,7 +186,7 @@ def parse(spec, argv) -> tuple[StudyConfig, Options]:
     run's own config. Raises UsageError on bad input."""
     argv = sys.argv[1:] if argv is None else list(argv)
     pre = Parser(add_help=False)
-    pre.add_argument("--preset", default="paper")
+    pre.add_argument("--preset", default=next(iter(spec.presets)))
     preset = pre.parse_known_args(argv)[0].preset
     if preset not in spec.presets:
         raise UsageError(f"--preset {preset!r}: allowed {', '.join(spec.presets)}")
