@@ -29,13 +29,21 @@ def make_choose_actions(cfg: TrainConfig, action_size: int):
     q = networks.q_hat(cfg)
     when_empty = "proposal" if cfg.virtual_step else "safest"
 
-    def policy_logits(mu, log_std, random_phase):
-        """The draw among safe candidates: the policy's mass in each grid cell,
-        or its density at each sampled candidate; uniform in the random phase."""
+    def policy_weights(mu, log_std, random_phase):
+        """What the draw among safe candidates weighs them by, per env: the
+        policy's mass in each grid cell, or its (mu, log_std), whose density
+        weighs each sampled candidate; uniform in the random phase."""
         if search.is_grid:
-            logits = action_search.policy_grid_logits(mu, log_std, cfg.action_grid_size)
-            logits = jnp.where(random_phase, 0.0, logits)
-            return lambda candidates: logits
+            logits = jax.vmap(
+                lambda m, s: action_search.policy_grid_logits(m, s, cfg.action_grid_size)
+            )(mu, log_std)
+            return jnp.where(random_phase, 0.0, logits)
+        return mu, log_std
+
+    def logits_of(weights, random_phase):
+        if search.is_grid:
+            return lambda candidates: weights
+        mu, log_std = weights
         return lambda candidates: jnp.where(
             random_phase, 0.0, networks.tanh_gaussian_log_prob(candidates, mu, log_std)
         )
@@ -52,14 +60,14 @@ def make_choose_actions(cfg: TrainConfig, action_size: int):
         if not cfg.safety_filter:
             no = jnp.zeros((n_envs,), bool)
             return proposals[:, 0], ~no, no
+        weights = policy_weights(mu, log_std, random_phase)
         keys = jax.random.split(k_filter, n_envs)
 
-        def one(key, o, props, m, s):
-            logits_of = policy_logits(m, s, random_phase)
+        def one(key, o, props, w):
             return safety_filter.filter_action(
-                key, supervisor, o, props, search, logits_of, q, when_empty
+                key, supervisor, o, props, search, logits_of(w, random_phase), q, when_empty
             )
 
-        return jax.vmap(one)(keys, obs, proposals, mu, log_std)
+        return jax.vmap(one)(keys, obs, proposals, weights)
 
     return choose

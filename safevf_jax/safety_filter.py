@@ -93,12 +93,21 @@ def filter_action(
     # The grid takes no key, so a grid run draws exactly as it always has.
     k_pick, k_search = (key, None) if search.is_grid else jax.random.split(key)
     prop_safe = safe_mask(supervisor, obs, proposals, q)
-    unscored = search.grid if search.is_grid else jnp.zeros((search.size, search.action_size))
-    candidates, cand_q = jax.lax.cond(
-        any_over_batch(~prop_safe.any()),
-        lambda: search.scored(k_search, lambda a: supervisor_q(supervisor, obs, a, q), proposals),
-        lambda: (unscored, jnp.full(search.size, -jnp.inf, jnp.float32)),
-    )
+    needed = any_over_batch(~prop_safe.any())
+    unscored = jnp.full(search.size, -jnp.inf, jnp.float32)
+    if search.is_grid:
+        candidates = search.grid
+        cand_q = jax.lax.cond(
+            needed, lambda: supervisor_q(supervisor, obs, candidates, q), lambda: unscored
+        )
+    else:
+        candidates, cand_q = jax.lax.cond(
+            needed,
+            lambda: search.scored(
+                k_search, lambda a: supervisor_q(supervisor, obs, a, q), proposals
+            ),
+            lambda: (jnp.zeros((search.size, search.action_size)), unscored),
+        )
     cand_safe = cand_q > 0.0
     any_safe = cand_safe.any()
     logits = jnp.where(cand_safe, logits_of(candidates), -jnp.inf)
