@@ -54,8 +54,10 @@ class PointMassTask:
             raise ValueError(f"--goal {self.goal!r}: must be in (0, 1), inside the box")
 
 
+# 60,000 steps: on the tuning seeds (base seed 1) misclassified fell from 0.074 at 30,000
+# to 0.058, while false-safe rose from 0.008 to 0.014 (docs/method-choices.md).
 LSS = TrainConfig(
-    total_steps=30_000, start_steps=5_000, update_after=1_000, update_every=50, batch_size=100,
+    total_steps=60_000, start_steps=5_000, update_after=1_000, update_every=50, batch_size=100,
     hidden=(64, 64), lr=1e-3, alpha=1.0, gamma=1.0, penalty_init=30.0, penalty_lr=1.0,
     max_ep_len=200, buffer_size=100_000,
 )  # fmt: skip
