@@ -75,6 +75,12 @@ class ActionSearch:
     grid_size: int = 161
     candidates: int = 64
     steps: int = 3
+    # The grid as ``of`` computes it, outside any trace: a constant of every
+    # program that uses it. Built inside a program instead, XLA would round
+    # some of its actions differently, and the filter would draw differently.
+    grid_constant: jax.Array | None = dataclasses.field(
+        default=None, compare=False, hash=False, repr=False
+    )
 
     @classmethod
     def of(cls, cfg, action_size: int) -> ActionSearch:
@@ -89,7 +95,13 @@ class ActionSearch:
                 f"is a grid of {cfg.action_grid_size**action_size:,} actions, over the limit "
                 f"{MAX_GRID_ACTIONS:,}: use action_search='sample' (search_candidates per state)"
             )
-        return cls(kind, action_size, cfg.action_grid_size, cfg.search_candidates, cfg.search_steps)
+        grid = None
+        if kind == "grid":
+            grid = action_grid(cfg.action_grid_size, action_size)
+            grid = None if isinstance(grid, jax.core.Tracer) else grid
+        return cls(
+            kind, action_size, cfg.action_grid_size, cfg.search_candidates, cfg.search_steps, grid
+        )
 
     @property
     def is_grid(self) -> bool:
@@ -104,6 +116,8 @@ class ActionSearch:
 
     @property
     def grid(self):
+        if self.grid_constant is not None:
+            return self.grid_constant
         return action_grid(self.grid_size, self.action_size)
 
     def draws(self, key):

@@ -94,11 +94,14 @@ def filter_action(
     k_pick, k_search = (key, None) if search.is_grid else jax.random.split(key)
     prop_safe = safe_mask(supervisor, obs, proposals, q)
     needed = any_over_batch(~prop_safe.any())
-    unscored = jnp.full(search.size, -jnp.inf, jnp.float32)
+
+    def unscored():
+        return jnp.full(search.size, -jnp.inf, jnp.float32)
+
     if search.is_grid:
         candidates = search.grid
         cand_q = jax.lax.cond(
-            needed, lambda: supervisor_q(supervisor, obs, candidates, q), lambda: unscored
+            needed, lambda: supervisor_q(supervisor, obs, candidates, q), unscored
         )
     else:
         candidates, cand_q = jax.lax.cond(
@@ -106,7 +109,7 @@ def filter_action(
             lambda: search.scored(
                 k_search, lambda a: supervisor_q(supervisor, obs, a, q), proposals
             ),
-            lambda: (jnp.zeros((search.size, search.action_size)), unscored),
+            lambda: (jnp.zeros((search.size, search.action_size)), unscored()),
         )
     cand_safe = cand_q > 0.0
     any_safe = cand_safe.any()
