@@ -5,7 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.base import Env, State
+from probe_envs import linear_supervisor
 
+from experiments import search_miss
 from safevf_jax import safety_filter
 from safevf_jax.action_search import MAX_GRID_ACTIONS, ActionSearch
 from safevf_jax.config import TrainConfig
@@ -144,3 +146,16 @@ def test_a_sampled_supervisor_needs_a_key_and_finds_the_viable_states():
         jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(-2.5)), TrainConfig(), 1, 2
     )
     np.testing.assert_array_equal(hopeless.viable(jnp.zeros((3, 1)), jax.random.PRNGKey(0)), False)
+
+
+def test_search_miss_counts_states_where_only_the_grid_finds_a_safe_action():
+    # Safe only for a > 0.99: the grid's end point a = 1 is safe, uniform
+    # draws rarely land there, and the ascent climbs to it.
+    critic = jax.tree.map(lambda x: jnp.stack([x, x]), linear_supervisor(offset=-0.99))
+    sup = Supervisor(critic, TrainConfig(), obs_size=1, action_size=1)
+    obs = np.zeros((200, 1), np.float32)
+    drawn = search_miss.misses(sup, obs, budget=64, steps=0, key=jax.random.PRNGKey(0))
+    climbed = search_miss.misses(sup, obs, budget=64, steps=3, key=jax.random.PRNGKey(0))
+    assert min(drawn["of_states"]) > 0.5 and drawn["of_states"] == drawn["of_viable"]
+    assert climbed["of_states"] == [0.0, 0.0]
+    assert climbed["found_beyond_grid"] == [0.0, 0.0]
