@@ -1,13 +1,14 @@
-"""What an env must offer to be trained on, checked by shape alone before any compile.
+"""What an env must offer to be trained on, checked on its reset by shape, before any compile.
 
 The contract (docs/own-env.md):
 - ``observation_size`` and ``action_size``: positive integers; the learner
   acts in [-1, 1] ** action_size, so the env maps that box onto its controls;
 - flat observations: ``reset(key).obs`` of shape ``(observation_size,)``;
-- ``state.info["failed"]``, a scalar, after ``reset`` and after ``step``;
+- ``state.info["failed"]``, a scalar, set by ``reset`` (to 0) and by ``step``;
 - ``failure_obs(state)``: the observation of the failure state closest to
   ``state``, shaped like an observation;
-- ``state.info["goal"]``, a scalar, where a task ends its episodes at a goal.
+- ``state.info["goal"]``, a scalar set the same way, where a task ends its
+  episodes at a goal.
 
 ``SafeEnv`` gives any Brax env all but the first two.
 """
@@ -37,7 +38,8 @@ def _scalar_info(state, key: str, where: str, hint: str) -> None:
 
 def check_env(env, needs_goal: bool = False) -> None:
     """Raises ValueError, one line naming what is wrong, for an env outside the contract."""
-    obs_size, act_size = _size(env, "observation_size"), _size(env, "action_size")
+    obs_size = _size(env, "observation_size")
+    _size(env, "action_size")
     if not callable(getattr(env, "failure_obs", None)):
         raise ValueError(
             f"{type(env).__name__} has no failure_obs(state): wrap it in "
@@ -50,13 +52,14 @@ def check_env(env, needs_goal: bool = False) -> None:
             f"env.reset(key).obs has shape {state.obs.shape}: observations must be flat, "
             f"shape (observation_size,) = ({obs_size},)"
         )
+    # The reset alone is traced: tracing an MJX step costs half a minute the
+    # first time. A step must keep the reset's info keys anyway, or the scan
+    # over steps cannot carry its state.
     hint = "wrap the env in envs.SafeEnv(env, failure_fn), or set it (1.0 on failure, else 0.0)"
     _scalar_info(state, "failed", "env.reset(key)", hint)
-    stepped = jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((act_size,), jnp.float32))
-    _scalar_info(stepped, "failed", "env.step(state, action)", hint)
     if needs_goal:
         _scalar_info(
-            stepped, "goal", "env.step(state, action)",
+            state, "goal", "env.reset(key)",
             "the task's tests read it (1.0 where the episode ends at its goal, else 0.0)",
         )  # fmt: skip
     failure = jax.eval_shape(env.failure_obs, state)
