@@ -8,7 +8,7 @@ import importlib
 import os
 import sys
 
-STUDIES = ("hovership", "cartpole", "pendulum")
+STUDIES = ("hovership", "cartpole", "pendulum", "pointmass")
 
 
 def _prog() -> str:
