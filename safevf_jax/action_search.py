@@ -120,6 +120,14 @@ class ActionSearch:
             return self.grid_constant
         return action_grid(self.grid_size, self.action_size)
 
+    def split(self, key):
+        """``(key, search_key)``: a key for the caller and one for ``scored``.
+        The grid takes no key, so a grid run draws exactly as it always has:
+        ``(key, None)``."""
+        if self.is_grid:
+            return key, None
+        return tuple(jax.random.split(key))
+
     def draws(self, key):
         """Actions that cover the box without a critic: the grid, or
         ``candidates`` uniform draws: [size, A]."""

@@ -75,9 +75,7 @@ def empty_set_and_misjudgment(
     def step(carry, key):
         state = carry
         k_pick, k_reset = jax.random.split(key)
-        k_search = None
-        if not search.is_grid:
-            k_pick, k_search = jax.random.split(k_pick)
+        k_pick, k_search = search.split(k_pick)
         candidates, cand_q = search.scored(
             k_search, lambda a: safety_filter.supervisor_q(critic, state.obs, a, q)
         )

@@ -90,8 +90,7 @@ def filter_action(
     """
     if when_empty not in WHEN_EMPTY:
         raise ValueError(f"when_empty={when_empty!r}: allowed {', '.join(WHEN_EMPTY)}")
-    # The grid takes no key, so a grid run draws exactly as it always has.
-    k_pick, k_search = (key, None) if search.is_grid else jax.random.split(key)
+    k_pick, k_search = search.split(key)
     prop_safe = safe_mask(supervisor, obs, proposals, q)
     needed = any_over_batch(~prop_safe.any())
 

@@ -62,10 +62,7 @@ def make_starts(cfg: TrainConfig, env, start_env=None) -> Starts:
         Drawn once per update period, since scoring costs a search of critic
         calls per candidate."""
         tries = cfg.viable_start_tries
-        # The grid takes no key, so a grid run draws exactly as it always has.
-        k_search = None
-        if not search.is_grid:
-            key, k_search = jax.random.split(key)
+        key, k_search = search.split(key)
         candidates = jax.vmap(start_env.reset)(jax.random.split(key, tries))
         if uncertain_starts:
             probes = search.draws(k_search)
