@@ -29,6 +29,7 @@ with _without_warp_notice():
     from brax import envs as _brax_envs
 
 from envs.cartpole import CartPole  # noqa: E402
+from envs.hopper import SafeHopper, safe_hopper  # noqa: E402
 from envs.hovership import Hovership  # noqa: E402
 from envs.pendulum import SafePendulum, safe_inverted_pendulum  # noqa: E402
 from envs.pointmass import PointMass  # noqa: E402
@@ -39,6 +40,7 @@ _REGISTRY = {
     "cartpole": CartPole,
     "safe_inverted_pendulum": safe_inverted_pendulum,
     "pointmass": PointMass,
+    "safe_hopper": safe_hopper,
 }
 
 for _name, _factory in _REGISTRY.items():
@@ -61,8 +63,10 @@ __all__ = [
     "Hovership",
     "PointMass",
     "SafeEnv",
+    "SafeHopper",
     "SafePendulum",
     "make",
     "names",
+    "safe_hopper",
     "safe_inverted_pendulum",
 ]

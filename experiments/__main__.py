@@ -8,7 +8,7 @@ import importlib
 import os
 import sys
 
-STUDIES = ("hovership", "cartpole", "pendulum", "pointmass")
+STUDIES = ("hovership", "cartpole", "pendulum", "pointmass", "hopper")
 
 
 def _prog() -> str:

@@ -1,0 +1,129 @@
+"""Brax's hopper: the method on a robot with three actuators.
+
+    python -m experiments.hopper --preset smoke
+    python -m experiments.hopper --preset quick --seeds 10
+    python -m experiments.hopper --seeds 10
+
+LSS with r = 0 from wide starts (``envs.hopper.START_ANGLES``), failure being
+Brax's own fall rule; then TL-SS and SAC-PA on Brax's forward reward from
+Brax's standing start. The hopper has no known viable set, so Q̂_V is judged
+by what it does: the falls while learning, the empty-set and misjudgment
+rates and the return. The filter, the virtual step and those rates use the
+sampled action search (``safevf_jax.action_search``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+from envs.hopper import BACKENDS, SafeHopper
+from safevf_jax import (
+    EvalSettings,
+    RunSettings,
+    StudyConfig,
+    StudyEnvs,
+    StudySpec,
+    TrainConfig,
+    run_study,
+    setting,
+)
+
+ENV_NAME = "hopper"
+
+
+@dataclasses.dataclass(frozen=True)
+class HopperTask:
+    # docs/method-choices.md, "The hopper's physics": generalized falls as
+    # MuJoCo's own model (MJX) does, in two thirds of its step time; spring and
+    # positional, faster still, keep the hopper up four times as long.
+    backend: str = setting("generalized", f"Brax physics pipeline: {', '.join(BACKENDS)}")
+
+    def validate(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"--backend {self.backend!r}: allowed {', '.join(BACKENDS)}")
+
+
+LSS = TrainConfig(
+    total_steps=100_000, start_steps=10_000, update_after=1_000, update_every=50,
+    batch_size=100, hidden=(256, 256), lr=1e-3, alpha=1.0, gamma=1.0, penalty_init=30.0,
+    penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000,
+)  # fmt: skip
+# Both arms alike: the same warm-up of random actions (filtered for TL-SS),
+# the same learner, episodes and temperature.
+TASK = TrainConfig(
+    total_steps=50_000, start_steps=2_000, update_after=1_000, update_every=50,
+    batch_size=100, hidden=(256, 256), lr=1e-3, alpha=0.1, gamma=0.99, penalty_init=50.0,
+    penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000,
+)  # fmt: skip
+
+FULL = StudyConfig(
+    env=ENV_NAME,
+    preset="full",
+    lss=LSS,
+    tlss=dataclasses.replace(TASK, safety_filter=True),
+    sacpa=TASK,
+    task=HopperTask(),
+    eval=EvalSettings(eval_every=5_000, eval_steps=1_000, test_len=1_000),
+    run=RunSettings(seeds=10),
+)
+
+
+def _shrunk(config: StudyConfig, preset: str, lss: dict, task: dict, **rest) -> StudyConfig:
+    return config.replace(
+        preset=preset,
+        lss=dataclasses.replace(config.lss, **lss),
+        tlss=dataclasses.replace(config.tlss, **task),
+        sacpa=dataclasses.replace(config.sacpa, **task),
+        **rest,
+    )
+
+
+# A first look in minutes: shorter phases and (64, 64) networks.
+QUICK = _shrunk(
+    FULL,
+    "quick",
+    lss=dict(total_steps=30_000, start_steps=5_000, hidden=(64, 64)),
+    task=dict(total_steps=15_000, hidden=(64, 64)),
+    eval=EvalSettings(eval_every=2_500, eval_steps=500, test_len=500),
+)
+# Every phase and every output in about a minute on 2 cores: a check, not a result.
+SMOKE = _shrunk(
+    QUICK,
+    "smoke",
+    lss=dict(total_steps=1_000, start_steps=500, update_after=200),
+    task=dict(total_steps=1_000, start_steps=200, update_after=200),
+    eval=EvalSettings(eval_every=500, eval_steps=100, test_len=100),
+    run=RunSettings(seeds=2),
+)
+
+
+def make_envs(config: StudyConfig) -> StudyEnvs:
+    backend = config.task.backend
+    task = SafeHopper(backend, task_reward=True)
+    safety = SafeHopper(backend, random_start=True)
+    return StudyEnvs(
+        safety=safety,
+        lss_eval=SafeHopper(backend),
+        task=task,
+        start=task,
+        lss_eval_extra={"spread": safety},
+    )
+
+
+SPEC = StudySpec(
+    env_name=ENV_NAME,
+    description="Brax hopper study: LSS, then TL-SS and SAC-PA, all seeds at once.",
+    presets={"full": FULL, "quick": QUICK, "smoke": SMOKE},
+    task_cls=HopperTask,
+    make_envs=make_envs,
+    reward_title=lambda config: "Brax hopper, forward speed",
+)
+
+
+def main(argv=None) -> int:
+    return run_study(SPEC, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Brax's hopper as a safe env (three actuators), and its study at the smoke preset."""
+
+import json
+import types
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.hopper import Hopper
+
+import envs
+from envs import hopper
+from envs.hopper import SafeHopper
+from experiments import hopper as study
+from safevf_jax import load_supervisor
+
+STANDING = np.array([1.25, 0.0, 0.0, 0.0, 0.0] + [0.0] * 6, np.float32)
+
+
+def _pipeline_state(z=1.25, pitch=0.0, joint_speed=0.0):
+    """The three fields of a Brax pipeline state that the fall rule reads."""
+    pos = jnp.zeros((4, 3)).at[0, 2].set(z)
+    q = jnp.array([0.0, z - 1.25, pitch, 0.0, 0.0, 0.0])
+    qd = jnp.zeros(6).at[4].set(joint_speed)
+    return types.SimpleNamespace(x=types.SimpleNamespace(pos=pos), q=q, qd=qd)
+
+
+@pytest.mark.parametrize(
+    "kwargs, falls",
+    [
+        ({}, False),
+        ({"z": 0.71, "pitch": 0.19}, False),
+        ({"z": 0.7}, True),
+        ({"pitch": -0.2}, True),
+        ({"joint_speed": 99.0}, False),
+        ({"joint_speed": -100.0}, True),
+    ],
+)
+def test_the_fall_rule_is_brax_height_pitch_and_state_range(kwargs, falls):
+    assert bool(hopper.unhealthy(_pipeline_state(**kwargs))) is falls
+
+
+def test_the_closest_failure_lowers_the_torso_or_tips_it_whichever_is_nearer():
+    low = STANDING.copy()
+    low[0], low[1] = 0.8, 0.05
+    np.testing.assert_allclose(hopper.closest_failure_obs(jnp.asarray(low))[:2], [0.7, 0.05])
+    tipped = STANDING.copy()
+    tipped[0], tipped[1] = 1.2, -0.18
+    np.testing.assert_allclose(hopper.closest_failure_obs(jnp.asarray(tipped))[:2], [1.2, -0.2])
+    # Every other coordinate stays as it was.
+    np.testing.assert_array_equal(hopper.closest_failure_obs(jnp.asarray(low))[2:], low[2:])
+
+
+def test_the_study_learns_lss_from_wide_starts_and_the_task_from_standing():
+    roles = study.make_envs(study.SMOKE)
+    assert roles.safety.random_start and not roles.safety.task_reward
+    assert not roles.task.random_start and roles.task.task_reward
+    assert roles.task.action_size == 3 and roles.task.observation_size == 11
+    assert isinstance(envs.make("safe_hopper"), SafeHopper)
+
+
+def test_an_unknown_backend_is_one_line_exit_2(tmp_path, capsys):
+    assert study.main(["--preset", "smoke", "--backend", "warp", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "'warp'" in err and "generalized" in err
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_failure_and_reward_are_brax_own_unhealthy_and_forward_speed():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Brax System", UserWarning)
+        brax_env = Hopper(backend="generalized")
+    env = SafeHopper("generalized", task_reward=True)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (8, 60, 3), minval=-1.0, maxval=1.0)
+    keys = jax.random.split(jax.random.PRNGKey(2), 8)
+
+    def run(e, key, acts):
+        def body(s, a):
+            s = e.step(s, a)
+            return s, (s.done, s.reward, s.info.get("failed", s.done))
+
+        return jax.lax.scan(body, e.reset(key), acts)[1]
+
+    done, brax_reward, _ = jax.jit(jax.vmap(lambda k, a: run(brax_env, k, a)))(keys, actions)
+    safe_done, reward, failed = jax.jit(jax.vmap(lambda k, a: run(env, k, a)))(keys, actions)
+    # Brax's hopper ends an episode exactly where it is unhealthy; the safe
+    # env flags failure there, and only there ends it.
+    np.testing.assert_array_equal(np.asarray(failed), np.asarray(done))
+    np.testing.assert_array_equal(np.asarray(safe_done), np.asarray(done))
+    assert 0 < float(np.asarray(done).mean()) < 1
+    # Brax's reward is forward speed + 1 for staying healthy - 0.001 |a|².
+    ctrl = 1e-3 * np.sum(np.asarray(actions) ** 2, axis=-1)
+    np.testing.assert_allclose(np.asarray(reward), np.asarray(brax_reward) - 1.0 + ctrl, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_wide_starts_spread_the_angles_and_speeds_and_keep_the_height():
+    env = SafeHopper(random_start=True)
+    obs = np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).obs))(
+        jax.random.split(jax.random.PRNGKey(0), 400)
+    ))  # fmt: skip
+    angles = np.abs(obs[:, 1:5]).max(axis=0)
+    np.testing.assert_array_less(angles, hopper.START_ANGLES)
+    assert np.all(angles > 0.9 * np.asarray(hopper.START_ANGLES))
+    assert np.abs(obs[:, 5:]).max() <= hopper.START_SPEED
+    np.testing.assert_allclose(obs[:, 0], hopper.START_HEIGHT, atol=0.01)
+    standing = np.asarray(jax.jit(SafeHopper().reset)(jax.random.PRNGKey(0)).obs)
+    assert np.abs(standing[1:]).max() <= 0.005
+
+
+@pytest.mark.slow
+def test_the_smoke_study_saves_a_supervisor_that_samples_three_actuators(tmp_path):
+    argv = [
+        "--preset", "smoke", "--set", "all.total_steps=300", "--set", "all.hidden=(16,16)",
+        "--set", "all.update_after=100", "--set", "lss.start_steps=300", "--set",
+        "task.start_steps=100", "--eval-every", "100", "--eval-steps", "50", "--test-len", "50",
+        "--no-progress", "--no-tensorboard", "--out", str(tmp_path),
+    ]  # fmt: skip
+    assert study.main(argv) == 0
+    (run,) = tmp_path.iterdir()
+    results = json.loads((run / "results.json").read_text())
+    assert results["complete"] and len(results["tlss"]["failures"]) == 2
+    sup = load_supervisor(run)
+    assert sup.search.kind == "sample" and sup.search.candidates == 64
+    obs = jnp.asarray(np.stack([STANDING, STANDING]))
+    safe = sup.viable(obs, key=jax.random.PRNGKey(0))
+    assert safe.shape == (2, 2)
