@@ -32,6 +32,7 @@ from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
 from envs.pendulum import SafePendulum
 from experiments import cartpole, hovership
+from experiments.bench_hopper import bench_hopper_env, bench_hopper_updates
 from experiments.bench_report import report
 from experiments.bench_search import bench_search
 from experiments.bench_timing import first_call_s, timed
@@ -45,8 +46,8 @@ from safevf_jax.truth import grid, hj
 VIBLY_MAP_S = (5.5, 10.0)
 VIBLY_FIXED_POINT_S = 0.7
 SECTIONS = (
-    "sgemm", "viability", "env", "pendulum", "update", "ensemble", "search", "gemm", "compile",
-    "memory", "truth",
+    "sgemm", "viability", "env", "pendulum", "hopper", "update", "hopper_updates", "ensemble",
+    "search", "gemm", "compile", "memory", "truth",
 )  # fmt: skip
 # What runs without --only: every section but the kernel solves.
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "truth")
@@ -321,7 +322,9 @@ def main(argv=None) -> int:
         "viability": lambda: bench_viability(max(args.repeats, 20)),
         "env": lambda: bench_env(args.repeats),
         "pendulum": lambda: bench_pendulum(args.repeats),
+        "hopper": lambda: bench_hopper_env(args.repeats),
         "update": lambda: bench_update(args.repeats, tuple(args.seeds)),
+        "hopper_updates": lambda: bench_hopper_updates(args.repeats, tuple(args.seeds)),
         "ensemble": lambda: bench_ensemble(args.repeats),
         "search": lambda: bench_search(args.repeats),
         "gemm": lambda: bench_gemm(args.repeats),

@@ -39,6 +39,29 @@ def report(res: dict) -> str:
                     f"pendulum {backend:11s} batch {int(n):>5,d}: {v['steps_per_s']:11,.0f} "
                     f"steps/s, {state}"
                 )
+    if "hopper" in res:
+        h = res["hopper"]
+        lines.append(
+            f"hopper, {h['hoppers']} stepped together; falls of {h['fidelity_hoppers']} "
+            f"under random actions, beside MJX's (same starts and actions):"
+        )
+        for backend, v in h["by_backend"].items():
+            lines.append(
+                f"  {backend:11s}: {v['ms_per_batched_step']:7.3f} ms/step, median fall at "
+                f"step {v['random_actions_median_fall_step']:5.1f}, |gap| to MJX's median "
+                f"{v['fall_step_gap_vs_mjx_median']:5.1f} mean "
+                f"{v['fall_step_gap_vs_mjx_mean']:5.1f} steps; no action: falls at step "
+                f"{v['no_action_fall_step']}"
+            )
+    if "hopper_updates" in res:
+        h = res["hopper_updates"]
+        lines.append(f"hopper LSS, {tuple(h['hidden'])} networks, env steps and updates:")
+        for s, v in h.items():
+            if s.isdigit():
+                lines.append(
+                    f"  {int(s):4d} seeds: {v['seed_updates_per_s']:9,.0f} seed-updates/s "
+                    f"{v['ms_per_seed_update']:7.3f} ms/seed-update"
+                )
     if "update" in res:
         peak = res.get("sgemm", {}).get("float32", {}).get("gflops")
         for dtype, per in res["update"].items():

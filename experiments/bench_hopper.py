@@ -1,0 +1,100 @@
+"""Benchmarks of Brax's hopper: its step on each physics backend, how closely
+each backend's falls follow MuJoCo's own (MJX), and the study's training
+throughput in seed-updates per second."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.hopper import BACKENDS, SafeHopper
+from experiments import hopper
+from experiments.bench_timing import timed
+from safevf_jax import SeedRunner, make_train
+
+
+def _rollout(env, n: int, steps: int, random_actions: bool):
+    """``n`` hoppers from Brax's standing start for ``steps`` steps, all under
+    one key's uniformly random actions (or none): the step each first falls
+    (``steps`` if never) and the observations."""
+
+    @jax.jit
+    def roll(key):
+        k_reset, k_act = jax.random.split(key)
+
+        def body(carry, k):
+            s, fell_at, t = carry
+            a = jax.random.uniform(k, (n, 3), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a if random_actions else jnp.zeros_like(a))
+            first = (s.info["failed"] > 0) & (fell_at == steps)
+            return (s, jnp.where(first, t, fell_at), t + 1), s.obs
+
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        start = (s0, jnp.full((n,), steps), jnp.int32(1))
+        (_, fell_at, _), obs = jax.lax.scan(body, start, jax.random.split(k_act, steps))
+        return fell_at, obs
+
+    return roll
+
+
+def bench_hopper_env(repeats: int, n: int = 10, steps: int = 250, fidelity_n: int = 200):
+    """Per backend: ms per step of ``n`` hoppers stepped together under random
+    actions (after compiling, at most three timed calls as four compiles fill
+    most of the section); and the falls of ``fidelity_n`` hoppers, under
+    random actions and under none, beside MJX's. The same keys give every
+    backend the same starts and actions, so MJX's fall steps are the
+    reference each is compared with."""
+    repeats = min(repeats, 3)
+    key = jax.random.PRNGKey(0)
+    out, falls = {}, {}
+    for backend in BACKENDS:
+        env = SafeHopper(backend)
+        roll = _rollout(env, n, steps, True)
+        t = timed(lambda roll=roll: roll(key), repeats)
+        fell_random, _ = _rollout(env, fidelity_n, steps, True)(key)
+        fell_still, _ = _rollout(env, 1, steps, False)(key)
+        falls[backend] = np.asarray(fell_random)
+        out[backend] = {
+            "seconds": t,
+            "ms_per_batched_step": 1e3 * t["median"] / steps,
+            "steps_per_s": n * steps / t["median"],
+            "dt": float(env.dt),
+            "random_actions_median_fall_step": float(np.median(falls[backend])),
+            "random_actions_fell_share": float(np.mean(falls[backend] < steps)),
+            "no_action_fall_step": int(np.asarray(fell_still)[0]),
+        }
+    reference = falls["mjx"]
+    for backend in BACKENDS:
+        gap = np.abs(falls[backend] - reference)
+        out[backend]["fall_step_gap_vs_mjx_median"] = float(np.median(gap))
+        out[backend]["fall_step_gap_vs_mjx_mean"] = float(np.mean(gap))
+    return {"hoppers": n, "steps": steps, "fidelity_hoppers": fidelity_n, "by_backend": out}
+
+
+def bench_hopper_updates(repeats: int, seeds=(1, 10, 50), periods: int = 2):
+    """Seed-updates per second of the full preset's LSS on the study's
+    backend: ``periods`` update periods (env steps, then that many SAC
+    updates) after a first period fills the buffer, every seed at once."""
+    repeats = min(repeats, 3)
+    cfg = dataclasses.replace(
+        hopper.FULL.lss, start_steps=hopper.FULL.lss.update_every, update_after=0
+    )
+    trainer = make_train(cfg, SafeHopper(hopper.FULL.task.backend, random_start=True))
+    out = {"hidden": list(cfg.hidden), "updates_per_period": cfg.update_every}
+    for s in seeds:
+        runner = SeedRunner(s)
+        keys = runner.shard(jax.random.split(jax.random.PRNGKey(0), s))
+        chunk = runner.map(trainer.run_chunk, in_axes=(0, None))
+        filled, _ = chunk(runner.map(trainer.init)(keys), jnp.arange(1))
+        later = jnp.arange(1, 1 + periods)
+        t = timed(lambda c=chunk, f=filled, p=later: c(f, p), repeats)
+        updates = s * periods * cfg.update_every
+        out[str(s)] = {
+            "seconds": t,
+            "seed_updates_per_s": updates / t["median"],
+            "ms_per_seed_update": 1e3 * t["median"] / updates,
+        }
+    return out
