@@ -34,8 +34,8 @@ ENV_NAME = "hopper"
 
 @dataclasses.dataclass(frozen=True)
 class HopperTask:
-    # docs/method-choices.md, "The hopper's physics": generalized falls as
-    # MuJoCo's own model (MJX) does, in two thirds of its step time; spring and
+    # docs/method-choices.md, "Hopper: settings": generalized falls as MuJoCo's
+    # own model (MJX) does, in a fraction of its step time; spring and
     # positional, faster still, keep the hopper up four times as long.
     backend: str = setting("generalized", f"Brax physics pipeline: {', '.join(BACKENDS)}")
 
