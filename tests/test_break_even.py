@@ -39,6 +39,20 @@ def test_break_even_totals_by_hand():
     assert break_even.totals(cheap)["break_even_measured"] == 1
 
 
+def test_break_even_names_tasks_with_or_without_a_goal():
+    # The hopper's task has no goal: its one setting names it.
+    hopper = {"lss": [400, 440], "tasks": [{"tlss": [20, 16], "sacpa": [200, 204],
+                                             "task": {"backend": "generalized"}}]}  # fmt: skip
+    rows = break_even.table(hopper, break_even.totals(hopper))
+    assert rows[3].startswith("| 1 | backend generalized | ")
+    assert break_even.task_labels([{"goal": 1.3, "flag": True}]) == ["goal 1.3"]
+    assert break_even.task_labels([{"goal": 1.3, "flag": True}, {"goal": 1.3, "flag": False}]) == [
+        "flag True",
+        "flag False",
+    ]
+    assert break_even.task_labels([{}]) == ["the study's task"]
+
+
 def test_break_even_bootstrap_resamples_the_seeds_together():
     # Seed 0's supervisor costs 10, seed 1's 30; SAC-PA fails 20 per task in
     # both. A resample of seed 0 twice breaks even at k = 1, of seed 1 twice

@@ -157,6 +157,14 @@ def totals(data: dict, resamples: int = BOOTSTRAP_RESAMPLES) -> dict:
     }
 
 
+def task_labels(settings: list[dict]) -> list[str]:
+    """Each task named by the settings in which the tasks differ; where none
+    differ, by its goal, or by all its settings where it has no goal."""
+    differ = [n for n in settings[0] if len({json.dumps(s[n]) for s in settings}) > 1]
+    names = differ or (["goal"] if "goal" in settings[0] else list(settings[0]))
+    return [", ".join(f"{n} {s[n]}" for n in names) or "the study's task" for s in settings]
+
+
 def table(data: dict, tot: dict) -> list[str]:
     """The markdown table of ``totals`` per task k, then the break-even in words."""
     rows = [
@@ -165,10 +173,8 @@ def table(data: dict, tot: dict) -> list[str]:
         "|---|---|---|---|---|",
         f"| 0 | (LSS alone) | {fmt_ci(tot['with_supervisor'][0], 1)} | 0 | |",
     ]
-    settings = [t["task"] for t in data["tasks"]]
-    differ = [n for n in settings[0] if len({json.dumps(s[n]) for s in settings}) > 1]
-    for k, task in enumerate(data["tasks"], start=1):
-        goal = ", ".join(f"{n} {task['task'][n]}" for n in differ or ["goal"])
+    labels = task_labels([t["task"] for t in data["tasks"]])
+    for k, (task, goal) in enumerate(zip(data["tasks"], labels, strict=True), start=1):
         gap = fmt_ci(np.subtract(task["sacpa"], task["tlss"]), 1)
         rows.append(
             f"| {k} | {goal} | {fmt_ci(tot['with_supervisor'][k], 1)} "

@@ -23,6 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from safevf_jax.study import metric_names, metrics_file
+from safevf_jax.study.break_even import task_labels
 from safevf_jax.study.cli import positive_int
 from safevf_jax.study.config import PHASE_LABELS
 from safevf_jax.study.report import seed_groups
@@ -265,11 +266,11 @@ def failures_over_tasks(totals: dict, tasks: list[dict], out: Path, dpi: int = D
     elif totals["break_even_extrapolated"] is not None:
         ax.axvline(totals["break_even_extrapolated"], color="gray", ls=":",
                    label="break-even, extrapolated")  # fmt: skip
-    goals = ", ".join(str(t.get("goal", "?")) for t in tasks)
+    labels = "; ".join(task_labels(tasks))
     ax.set(
         xlabel="tasks learned k",
         ylabel="real failures per seed, in all",
-        title=f"one supervisor, k tasks (measured: goals {goals})",
+        title=f"one supervisor, k tasks (measured: {labels})",
     )
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.legend(fontsize=7)
