@@ -3,7 +3,9 @@ statistics, and the plots command that redraws and compares runs."""
 
 import csv
 import dataclasses
+import json
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +16,8 @@ from safevf_jax import load_learner
 from safevf_jax.study import live_log, plots, report
 from safevf_jax.study.config import StudyConfig
 from safevf_jax.study.metric_names import PERIOD as PERIOD_METRICS
+
+ROOT = Path(__file__).resolve().parents[1]
 
 HOVERSHIP_FIGURES = {
     "reward.png", "goal_fraction.png", "failures.png", "penalty.png",
@@ -236,3 +240,14 @@ def test_the_paper_table_puts_a_reference_beside_its_named_unit_with_the_ratio()
     assert rows[-1] == "| SAC-PA ÷ TL-SS failures per episode | 20.0× | | | 22.4× | |"
     results["tlss"] = phase([0.0, 0.0], [0, 0], [20, 20])
     assert "unbounded (TL-SS 0.0000)" in report.paper_table(results)[-1]
+
+
+def test_only_a_study_the_paper_ran_gets_the_paper_table():
+    results = json.loads((ROOT / "docs/runs/hopper-quick/results.json").read_text())
+
+    def beside(results):
+        return [r for r in report.table(results).splitlines() if r.startswith("| Beside the paper")]
+
+    assert beside(results) == []
+    results["reference"] = {"paper": {"tlss/failure_rate": "0.0008"}}
+    assert len(beside(results)) == 1

@@ -330,7 +330,8 @@ def table(results: dict) -> str:
     rows.append(tuning_line(results["config"]))
     if "lss" in results:
         rows += ["", *LSS_NOTE]
-    if all(p in results for p in ("lss", "tlss", "sacpa")):
+    # Only a study that the paper ran has its figures to stand beside.
+    if results.get("reference") and all(p in results for p in ("lss", "tlss", "sacpa")):
         rows += ["", *paper_table(results)]
         rows += ["", results.get("reference", {}).get("units_note", PAPER_NOTE[0])]
     for section in (viable_set_table(results), task_table(results)):
