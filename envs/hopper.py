@@ -12,14 +12,12 @@ speed in +x) for the task.
 
 from __future__ import annotations
 
-import warnings
-
 import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 from brax.envs.hopper import Hopper
 
-from envs.safe_env import SafeEnv
+from envs.safe_env import SafeEnv, quiet_model_load
 
 BACKENDS = ("mjx", "generalized", "positional", "spring")
 MIN_HEIGHT = 0.7
@@ -72,9 +70,7 @@ class SafeHopper(SafeEnv):
             raise ValueError(f"backend={backend!r}: allowed {', '.join(BACKENDS)}")
         self.task_reward = bool(task_reward)
         self.random_start = bool(random_start)
-        with warnings.catch_warnings():
-            # Brax warns at every model load that its own pipelines are unmaintained.
-            warnings.filterwarnings("ignore", "Brax System", UserWarning)
+        with quiet_model_load():
             env = Hopper(backend=backend)
         super().__init__(
             env,

@@ -17,7 +17,6 @@ damping is implicit.
 from __future__ import annotations
 
 import math
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +25,7 @@ from brax.envs.inverted_pendulum import InvertedPendulum
 from flax import struct
 
 from envs.cartpole import push_onto_nearer_limit, task_reward
-from envs.safe_env import SafeEnv
+from envs.safe_env import SafeEnv, quiet_model_load
 
 # 10 cm inside the slider's end stops at ±1 (inverted_pendulum.xml), which are
 # shorter than the paper's 2.4. At the stops themselves, whether |x| passes 1
@@ -164,10 +163,7 @@ class SafePendulum(SafeEnv):
             )
         self.goal = goal
         self.random_start = bool(random_start)
-        with warnings.catch_warnings():
-            # Brax warns at every model load that its own pipelines are
-            # unmaintained; MJX, the default here, is MuJoCo's maintained one.
-            warnings.filterwarnings("ignore", "Brax System", UserWarning)
+        with quiet_model_load():
             env = InvertedPendulum(backend=backend)
             if not math.isclose(float(env.dt), CONTROL_DT):
                 n_frames = round(CONTROL_DT / float(env.sys.opt.timestep))

@@ -7,11 +7,23 @@ set by failure, and ``failure_obs(state)``.
 
 from __future__ import annotations
 
+import contextlib
+import warnings
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
+
+
+@contextlib.contextmanager
+def quiet_model_load():
+    """Brax warns at every model load that its own pipelines are
+    unmaintained; an env here picks its backend knowingly (MJX, MuJoCo's
+    maintained one, where speed allows)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Brax System", UserWarning)
+        yield
 
 
 class SafeEnv(Wrapper):

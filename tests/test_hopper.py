@@ -13,6 +13,7 @@ from brax.envs.hopper import Hopper
 import envs
 from envs import hopper
 from envs.hopper import SafeHopper
+from envs.safe_env import quiet_model_load
 from experiments import hopper as study
 from safevf_jax import load_supervisor
 
@@ -25,6 +26,17 @@ def _pipeline_state(z=1.25, pitch=0.0, joint_speed=0.0):
     q = jnp.array([0.0, z - 1.25, pitch, 0.0, 0.0, 0.0])
     qd = jnp.zeros(6).at[4].set(joint_speed)
     return types.SimpleNamespace(x=types.SimpleNamespace(pos=pos), q=q, qd=qd)
+
+
+def test_building_the_env_does_not_warn_of_brax_pipelines():
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        SafeHopper("generalized")
+    assert not [w for w in caught if "Brax System" in str(w.message)]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        Hopper(backend="generalized")
+    assert [w for w in caught if "Brax System" in str(w.message)]
 
 
 @pytest.mark.parametrize(
@@ -70,8 +82,7 @@ def test_an_unknown_backend_is_one_line_exit_2(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_failure_and_reward_are_brax_own_unhealthy_and_forward_speed():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", "Brax System", UserWarning)
+    with quiet_model_load():
         brax_env = Hopper(backend="generalized")
     env = SafeHopper("generalized", task_reward=True)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (8, 60, 3), minval=-1.0, maxval=1.0)
