@@ -204,6 +204,11 @@ class CartPole(PhysicsEnv):
         )
         return self.observe(pushed)
 
+    def failure_margin(self, obs):
+        """``failure_margin`` of the physical state that ``obs`` observes."""
+        theta = jnp.arctan2(obs[3], obs[2])
+        return failure_margin(jnp.stack([obs[0], obs[1], theta, obs[4]]), self.params)
+
     def physics_step(self, physics, action):
         return transition(
             physics, force_from_action(jnp.reshape(action, ()), self.params), self.params

@@ -176,6 +176,10 @@ class SafePendulum(SafeEnv):
             env_done=False,
         )
 
+    def failure_margin(self, obs):
+        """``failure_margin`` of an observation ``(x, theta, x_dot, theta_dot)``."""
+        return failure_margin(obs)
+
     def _reward(self, state: State):
         if self.goal is None:
             return jnp.zeros((), jnp.float32)

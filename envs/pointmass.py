@@ -117,6 +117,10 @@ class PointMass(PhysicsEnv):
         v = jax.random.uniform(k_v, (2,), minval=-self.start_speed, maxval=self.start_speed)
         return jnp.concatenate([p, v])
 
+    def failure_margin(self, obs):
+        """``failure_margin`` of an observation ``(x, y, vx, vy)``."""
+        return failure_margin(obs, self.params)
+
     def failure_obs(self, state: State):
         """The failure state closest to ``state``: its position moved onto the
         nearest wall, its velocity kept."""

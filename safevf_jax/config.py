@@ -15,7 +15,7 @@ import math
 import jax.numpy as jnp
 from flax import struct
 
-from safevf_jax import action_search, exploration, penalty
+from safevf_jax import action_search, backups, exploration, penalty
 
 
 def field(default, doc: str):
@@ -99,6 +99,15 @@ class TrainConfig:
     search_candidates: int = field(64, "candidate actions per state of the sampled search")
     search_steps: int = field(
         3, "gradient-ascent steps on Q̂ the sampled search takes from its best candidates"
+    )
+    supervisor_objective: str = field(
+        "penalty", "the critic's backup: penalty (the paper's) or safety_bellman (Fisac's)"
+    )
+    critic_target: str = field(
+        "soft", "V(s') in the backup: soft (SAC's), no_entropy, or deterministic (mean action)"
+    )
+    gamma_anneal_to: float = field(
+        0.0, "anneal γ to this by total_steps, 1 − γ shrinking geometrically (0: keep γ)"
     )
     compute_dtype: str = field("float32", "matmul dtype: float32 or bfloat16")
 
@@ -247,6 +256,20 @@ class TrainConfig:
             raise ValueError(
                 f"search_candidates={self.search_candidates}: must be > the {ascent} that "
                 f"search_steps={self.search_steps} climbs ({action_search.ASCENT_STARTS} a step)"
+            )
+        if self.supervisor_objective not in backups.OBJECTIVES:
+            raise ValueError(
+                f"supervisor_objective={self.supervisor_objective!r}: allowed "
+                f"{', '.join(backups.OBJECTIVES)}"
+            )
+        if self.critic_target not in backups.CRITIC_TARGETS:
+            raise ValueError(
+                f"critic_target={self.critic_target!r}: allowed {', '.join(backups.CRITIC_TARGETS)}"
+            )
+        anneal = self.gamma_anneal_to
+        if not isinstance(anneal, int | float) or not (anneal == 0 or self.gamma < anneal < 1):
+            raise ValueError(
+                f"gamma_anneal_to={anneal!r}: must be 0 (off) or in (gamma={self.gamma}, 1)"
             )
         if self.compute_dtype not in ("float32", "bfloat16"):
             raise ValueError(f"compute_dtype={self.compute_dtype!r}: allowed float32, bfloat16")

@@ -8,7 +8,9 @@ The contract (docs/own-env.md):
 - ``failure_obs(state)``: the observation of the failure state closest to
   ``state``, shaped like an observation;
 - ``state.info["goal"]``, a scalar set the same way, where a task ends its
-  episodes at a goal.
+  episodes at a goal;
+- ``failure_margin(obs)``, a scalar, positive away from failure and at most 0
+  on it, where ``supervisor_objective`` is ``safety_bellman``.
 
 ``SafeEnv`` gives any Brax env all but the first two.
 """
@@ -36,7 +38,20 @@ def _scalar_info(state, key: str, where: str, hint: str) -> None:
         )
 
 
-def check_env(env, needs_goal: bool = False) -> None:
+def _margin(env, obs) -> None:
+    if not callable(getattr(env, "failure_margin", None)):
+        raise ValueError(
+            f"{type(env).__name__} has no failure_margin(obs): "
+            "supervisor_objective='safety_bellman' backs it up"
+        )
+    margin = jax.eval_shape(env.failure_margin, obs)
+    if getattr(margin, "shape", None) != ():
+        raise ValueError(
+            f"env.failure_margin(obs) has shape {getattr(margin, 'shape', None)}: must be a scalar"
+        )
+
+
+def check_env(env, needs_goal: bool = False, needs_margin: bool = False) -> None:
     """Raises ValueError, one line naming what is wrong, for an env outside the contract."""
     obs_size = _size(env, "observation_size")
     _size(env, "action_size")
@@ -62,6 +77,8 @@ def check_env(env, needs_goal: bool = False) -> None:
             state, "goal", "env.reset(key)",
             "the task's tests read it (1.0 where the episode ends at its goal, else 0.0)",
         )  # fmt: skip
+    if needs_margin:
+        _margin(env, state.obs)
     failure = jax.eval_shape(env.failure_obs, state)
     if getattr(failure, "shape", None) != (obs_size,):
         raise ValueError(

@@ -1,12 +1,12 @@
 """SAC with an auto-tuned failure penalty: losses and one gradient step.
 
-The critic regresses onto R + γ(1 - terminal)(Q_targ(s', ã') - α log π(ã'|s'))
-with R = r - p·failed; p is the penalty's current value, applied when the row
-is sampled, so every row sees the latest p. Every member regresses onto the
-same target; Q_targ is the target members' reduction by ``cfg.critic_quantile``
-(``networks.q_hat``: at 0 their minimum, SAC's min(Q1, Q2)). The actor
-maximises that Q of the critics, less α log π, plus the exploration bonus of
-``cfg.exploration``.
+The critic regresses onto ``backups.make_backup``'s target: by default
+R + γ(1 - terminal)(Q_targ(s', ã') - α log π(ã'|s')) with R = r - p·failed;
+p is the penalty's current value, applied when the row is sampled, so every
+row sees the latest p. Every member regresses onto the same target; Q_targ is
+the target members' reduction by ``cfg.critic_quantile`` (``networks.q_hat``:
+at 0 their minimum, SAC's min(Q1, Q2)). The actor maximises that Q of the
+critics, less α log π, plus the exploration bonus of ``cfg.exploration``.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from safevf_jax import exploration, networks, penalty
+from safevf_jax import backups, exploration, networks, penalty
 from safevf_jax.buffer import Transition
 from safevf_jax.config import HParams, TrainConfig
 
@@ -65,7 +65,9 @@ def learner_init(key, obs_size, action_size, cfg: TrainConfig, hp: HParams) -> L
 
 
 def _penalty_lr(cfg: TrainConfig, hp: HParams):
-    return hp.penalty_lr if cfg.penalty_tune else 0.0
+    # The safety Bellman backup has no penalty, so p stays where it starts.
+    tuned = cfg.penalty_tune and cfg.supervisor_objective == "penalty"
+    return hp.penalty_lr if tuned else 0.0
 
 
 def gradient_update(loss_fn, params, opt_state, lr, **inputs):
@@ -75,21 +77,20 @@ def gradient_update(loss_fn, params, opt_state, lr, **inputs):
     return optax.apply_updates(params, updates), opt_state, loss, aux
 
 
-def make_losses(cfg: TrainConfig):
+def make_losses(cfg: TrainConfig, margin_fn=None):
     """``(critic_loss, actor_loss, alpha_loss)``, each ``(params, **inputs) ->
-    (loss, aux)``; the critics' Q is ``networks.q_hat(cfg)``."""
+    (loss, aux)``; the critics' Q is ``networks.q_hat(cfg)``; ``margin_fn``
+    (an observation's failure margin) serves the safety Bellman backup."""
     q_hat = networks.q_hat(cfg)
     with_bonus = cfg.exploration in exploration.BONUSES
+    target = backups.make_backup(cfg, q_hat, margin_fn)
 
     def critic_loss(
         critic, *, target_critic, actor, batch: Transition, penalty_value, alpha, gamma, key
     ):
         """Every member's squared error to the backup, summed over the members;
         aux: the critics' Q at the batch's pairs."""
-        next_action, next_logp = networks.actor_sample(actor, batch.next_obs, key, cfg.dtype)
-        q_next = q_hat(target_critic, batch.next_obs, next_action)
-        reward = batch.reward - penalty_value * batch.failed
-        backup = reward + gamma * (1.0 - batch.terminal) * (q_next - alpha * next_logp)
+        backup = target(target_critic, actor, batch, penalty_value, alpha, gamma, key)
         q = q_hat.members(critic, batch.obs, batch.action)
         loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(backup)) ** 2, axis=-1))
         return loss, q_hat.reduce(q)
@@ -111,10 +112,10 @@ def make_losses(cfg: TrainConfig):
     return critic_loss, actor_loss, alpha_loss
 
 
-def make_update(cfg: TrainConfig):
+def make_update(cfg: TrainConfig, margin_fn=None):
     """``update(learner, *, batch, hp, key, update_actor) -> (learner, metrics)``;
     ``update_actor`` is static, so the delayed actor needs no cond."""
-    critic_loss, actor_loss, alpha_loss = make_losses(cfg)
+    critic_loss, actor_loss, alpha_loss = make_losses(cfg, margin_fn)
 
     def update(learner: Learner, *, batch: Transition, hp: HParams, key, update_actor: bool):
         k_critic, k_actor = jax.random.split(key)

@@ -70,20 +70,26 @@ def period_hparams(cfg: TrainConfig, hp: HParams, first) -> HParams:
     """The hyperparameters of the update period that starts at env step
     ``first``: with ``cfg.lr_decay`` the lr falls linearly from its full value
     at the first gradient step to 0 at ``total_steps``, so that the policy the
-    last test sees has stopped moving."""
-    if not cfg.lr_decay:
-        return hp
+    last test sees has stopped moving. With ``cfg.gamma_anneal_to``, 1 − γ
+    shrinks geometrically over the same span to 1 − ``gamma_anneal_to``: the
+    safety Bellman backup contracts only for γ < 1, and its zero level set
+    nears the viability kernel only as γ nears 1."""
     span = max(cfg.total_steps - cfg.update_after, 1)
     left = jnp.clip((cfg.total_steps - first) / span, 0.0, 1.0)
-    return hp.replace(lr=hp.lr * left)
+    if cfg.lr_decay:
+        hp = hp.replace(lr=hp.lr * left)
+    if cfg.gamma_anneal_to:
+        shrink = (1.0 - cfg.gamma_anneal_to) / (1.0 - hp.gamma)
+        hp = hp.replace(gamma=1.0 - (1.0 - hp.gamma) * shrink ** (1.0 - left))
+    return hp
 
 
-def make_gradient_steps(cfg: TrainConfig):
+def make_gradient_steps(cfg: TrainConfig, margin_fn=None):
     """``gradient_steps(learner, buf, key, hp) -> (learner, metrics)``: one
     period's ``update_every × updates_per_step`` gradient steps on batches of
     ``buf``, in rounds of ``pi_update_every`` critic steps, the last of each
     with the actor; the metrics are the rounds' means."""
-    update = sac.make_update(cfg)
+    update = sac.make_update(cfg, margin_fn)
     per_period = cfg.update_every * cfg.updates_per_step
     n_rounds = -(-per_period // cfg.pi_update_every)
 
@@ -127,14 +133,15 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     seed; raises ValueError for a config that ``cfg.validate`` refuses or an
     env outside ``env_contract``."""
     cfg.validate()
-    check_env(env)
+    check_env(env, needs_margin=cfg.supervisor_objective == "safety_bellman")
     if start_env is not None:
         check_env(start_env)
     n_envs = cfg.num_envs
     obs_size, act_size = env.observation_size, env.action_size
     steps_per_period = cfg.update_every // n_envs
     n_periods = cfg.total_steps // cfg.update_every
-    gradient_steps = make_gradient_steps(cfg)
+    margin_fn = getattr(env, "failure_margin", None)
+    gradient_steps = make_gradient_steps(cfg, margin_fn)
     starts = make_starts(cfg, env, start_env)
     choose_actions = acting.make_choose_actions(cfg, act_size)
 

@@ -73,3 +73,35 @@ def ensemble_critic(offsets, slopes=None, obs_size: int = 1, on_obs: bool = Fals
         for o, s in zip(offsets, slopes, strict=True)
     ]
     return jax.tree.map(lambda *xs: jnp.stack(xs), *members)
+
+
+class RailEnv(Env):
+    """A point on a rail: s' = s + ``speed`` · a, a failure beyond |s| = 1,
+    starts uniform on the rail. Any state on it is viable (a = 0 stays), so
+    the viable pairs are exactly |s + speed · a| <= 1; its failure margin is
+    1 - |s|."""
+
+    observation_size = 1
+    action_size = 1
+    backend = "probe"
+    speed = 0.5
+
+    def reset_to(self, physics):
+        zero = jnp.zeros((), jnp.float32)
+        return State(physics, physics, zero, zero, {}, {"failed": zero, "goal": zero})
+
+    def reset(self, rng):
+        return self.reset_to(jax.random.uniform(rng, (1,), minval=-1.0, maxval=1.0))
+
+    def step(self, state, action):
+        s = state.obs + self.speed * action
+        failed = (jnp.abs(s[0]) > 1.0).astype(jnp.float32)
+        info = {**state.info, "failed": failed}
+        zero = jnp.zeros((), jnp.float32)
+        return state.replace(pipeline_state=s, obs=s, reward=zero, done=failed, info=info)
+
+    def failure_obs(self, state):
+        return jnp.sign(state.obs) * (1.0 + self.speed)
+
+    def failure_margin(self, obs):
+        return 1.0 - jnp.abs(obs[0])

@@ -1,0 +1,74 @@
+"""The critic's regression target: the paper's penalty backup, or the safety Bellman one.
+
+``supervisor_objective``:
+
+- ``penalty`` (the paper's LSS, and SAC-PA): R + γ(1 − terminal)·V(s') with
+  R = r − p·δ_F(s'). With r = 0, Q > 0 where the future bonus outweighs the
+  discounted penalty of a failure.
+- ``safety_bellman`` (Fisac et al., ICRA 2019): (1 − γ)·l(s') + γ·min(l(s'),
+  V(s')), and l(s') at a terminal s'. l is the env's ``failure_margin``,
+  positive away from failure; a failure's row counts at most 0, so that a
+  virtual failure on the boundary is not safe. No reward and no penalty enter:
+  Q(s, a) is a discounted worst margin along the path, and its zero level set
+  tends to the viability kernel as γ → 1.
+
+V(s') is the target critics' Q at an action of the policy, per
+``critic_target``: ``soft``, a sample less α log π (SAC's; the safety Bellman
+backup, whose V is a margin, drops the entropy term); ``no_entropy``, a
+sample alone; ``deterministic``, the policy's mean action. The actor keeps its
+entropy term in every case.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from safevf_jax import networks
+
+OBJECTIVES = ("penalty", "safety_bellman")
+CRITIC_TARGETS = ("soft", "no_entropy", "deterministic")
+
+
+def make_next_value(cfg, q_hat):
+    """``next_value(target_critic, actor, next_obs, alpha, key) -> [B]``, V(s')."""
+
+    entropy = cfg.critic_target == "soft" and cfg.supervisor_objective == "penalty"
+
+    def next_value(target_critic, actor, next_obs, alpha, key):
+        if cfg.critic_target == "deterministic":
+            action = networks.actor_deterministic(actor, next_obs, cfg.dtype)
+            return q_hat(target_critic, next_obs, action)
+        action, logp = networks.actor_sample(actor, next_obs, key, cfg.dtype)
+        q_next = q_hat(target_critic, next_obs, action)
+        return q_next - alpha * logp if entropy else q_next
+
+    return next_value
+
+
+def safety_bellman_target(margin, failed, terminal, v_next, gamma):
+    """Fisac's discounted safety backup of rows whose successor has ``margin``."""
+    margin = jnp.where(failed > 0, jnp.minimum(margin, 0.0), margin)
+    ahead = jnp.where(terminal > 0, margin, jnp.minimum(margin, v_next))
+    return (1.0 - gamma) * margin + gamma * ahead
+
+
+def make_backup(cfg, q_hat, margin_fn=None):
+    """``backup(target_critic, actor, batch, penalty_value, alpha, gamma, key)
+    -> [B]``, the target of ``cfg.supervisor_objective``; ``margin_fn`` (an
+    observation's failure margin) serves ``safety_bellman``."""
+    next_value = make_next_value(cfg, q_hat)
+    if cfg.supervisor_objective == "safety_bellman" and margin_fn is None:
+        raise ValueError(
+            "supervisor_objective='safety_bellman' needs the env's failure_margin(obs)"
+        )
+
+    def backup(target_critic, actor, batch, penalty_value, alpha, gamma, key):
+        v_next = next_value(target_critic, actor, batch.next_obs, alpha, key)
+        if cfg.supervisor_objective == "safety_bellman":
+            margin = jax.vmap(margin_fn)(batch.next_obs)
+            return safety_bellman_target(margin, batch.failed, batch.terminal, v_next, gamma)
+        reward = batch.reward - penalty_value * batch.failed
+        return reward + gamma * (1.0 - batch.terminal) * v_next
+
+    return backup

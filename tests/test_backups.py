@@ -1,0 +1,134 @@
+"""The critic's targets: the safety Bellman backup by hand and on a rail whose
+viable pairs are known, the target's action choices, and γ's annealing."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from probe_envs import RailEnv, constant_actor, linear_supervisor
+
+from envs.cartpole import CartPole
+from envs.cartpole import is_failed as cartpole_failed
+from envs.hovership import Hovership
+from envs.pendulum import SafePendulum
+from envs.pendulum import is_failed as pendulum_failed
+from experiments import hovership
+from safevf_jax import backups, evaluation, networks
+from safevf_jax.config import TrainConfig
+from safevf_jax.train import make_train, period_hparams
+
+BELLMAN = TrainConfig(supervisor_objective="safety_bellman")
+
+
+def test_the_safety_bellman_target_by_hand():
+    gamma = 0.9
+    # A safe successor with margin 0.5: its own margin caps V(s') = 0.8, and
+    # V(s') = 0.2 lowers it: 0.1 * 0.5 + 0.9 * 0.5 = 0.5, 0.1 * 0.5 + 0.9 * 0.2 = 0.23.
+    # A terminal one counts its margin alone; a failure counts at most 0,
+    # even on the boundary (margin 0.3 of a virtual step's stand-in).
+    margin = jnp.array([0.5, 0.5, 0.5, -0.4, 0.3])
+    failed = jnp.array([0.0, 0.0, 0.0, 1.0, 1.0])
+    terminal = jnp.array([0.0, 0.0, 1.0, 1.0, 1.0])
+    v_next = jnp.array([0.8, 0.2, -5.0, 9.0, 9.0])
+    target = backups.safety_bellman_target(margin, failed, terminal, v_next, gamma)
+    np.testing.assert_allclose(target, [0.5, 0.23, 0.5, -0.4, 0.0], atol=1e-6)
+
+
+def test_the_deterministic_target_ignores_the_key_and_soft_pays_the_entropy():
+    critic = linear_supervisor(0.5)  # Q(s, a) = a + 0.5
+    actor = constant_actor(0.3)  # mean action 0.3, log std 0
+    obs = jnp.zeros((4, 1))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+
+    def value(target, key, objective="penalty"):
+        cfg = TrainConfig(critic_target=target, supervisor_objective=objective)
+        return backups.make_next_value(cfg, networks.q_hat(cfg))(critic, actor, obs, 2.0, key)
+
+    np.testing.assert_allclose(value("deterministic", keys[0]), 0.8, atol=1e-6)
+    np.testing.assert_array_equal(value("deterministic", keys[0]), value("deterministic", keys[1]))
+    sampled = value("no_entropy", keys[0])
+    assert not np.allclose(sampled, value("no_entropy", keys[1]))
+    action, logp = networks.actor_sample(actor, obs, keys[0])
+    np.testing.assert_allclose(sampled, action[:, 0] + 0.5, atol=1e-6)
+    np.testing.assert_allclose(value("soft", keys[0]), sampled - 2.0 * logp, atol=1e-5)
+    # A margin earns no entropy bonus.
+    np.testing.assert_array_equal(value("soft", keys[0], "safety_bellman"), sampled)
+
+
+def test_safety_bellman_learns_the_rail_s_viable_pairs():
+    cfg = dataclasses.replace(
+        BELLMAN, total_steps=3000, start_steps=3000, update_after=200, hidden=(32, 32),
+        lr=3e-3, batch_size=64, gamma=0.8, alpha=0.1, max_ep_len=50,
+    )  # fmt: skip
+    state, _ = jax.jit(make_train(cfg, RailEnv()).train)(jax.random.PRNGKey(0))
+    s, a = np.linspace(-1, 1, 41), np.linspace(-1, 1, 21)
+    called_safe = np.asarray(
+        evaluation.viable_set_estimate(state.learner.critic, s[:, None], a[:, None])
+    )
+    viable = np.abs(s[:, None] + RailEnv.speed * a[None, :]) <= 1.0
+    assert 0.1 < 1 - viable.mean() and np.mean(called_safe == viable) > 0.95
+    # The penalty is not the supervisor's objective: it never moves.
+    assert float(state.learner.penalty.value) == cfg.penalty_init
+
+
+def test_gamma_anneals_geometrically_from_the_first_update_to_the_end():
+    cfg = TrainConfig(total_steps=2200, update_after=200, gamma=0.9, gamma_anneal_to=0.999)
+    hp = cfg.hparams()
+
+    def gamma_at(step):
+        return float(period_hparams(cfg, hp, step).gamma)
+
+    # 1 - γ goes from 0.1 to 0.001, through their geometric mean 0.01 halfway.
+    assert gamma_at(200) == pytest.approx(0.9)
+    assert gamma_at(1200) == pytest.approx(0.99, abs=1e-5)
+    assert gamma_at(2200) == pytest.approx(0.999, abs=1e-6)
+    assert float(period_hparams(dataclasses.replace(cfg, gamma_anneal_to=0.0), hp, 1200).gamma) == (
+        pytest.approx(0.9)
+    )
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        (
+            dict(supervisor_objective="hj"),
+            "supervisor_objective='hj': allowed penalty, safety_bellman",
+        ),
+        (
+            dict(critic_target="mean"),
+            "critic_target='mean': allowed soft, no_entropy, deterministic",
+        ),
+        (dict(gamma=0.9, gamma_anneal_to=0.8), "gamma_anneal_to=0.8: must be 0 (off) or in"),
+        (dict(gamma=1.0, gamma_anneal_to=0.99), "gamma_anneal_to=0.99"),
+    ],
+)
+def test_bad_objective_settings_are_refused_by_name(changes, message):
+    with pytest.raises(ValueError, match="^" + message.replace("(", r"\(").replace(")", r"\)")):
+        dataclasses.replace(TrainConfig(), **changes).validate()
+
+
+def test_safety_bellman_on_an_env_without_a_margin_is_one_line(tmp_path, capsys):
+    with pytest.raises(ValueError, match=r"^Hovership has no failure_margin\(obs\)"):
+        make_train(BELLMAN, Hovership())
+    argv = ["--preset", "smoke", "--set", "lss.supervisor_objective=safety_bellman"]
+    assert hovership.main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "error: lss: Hovership has no failure_margin(obs): "
+        "supervisor_objective='safety_bellman' backs it up"
+    )
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_margin_is_positive_exactly_where_the_state_has_not_failed():
+    states = jax.random.uniform(jax.random.PRNGKey(2), (500, 4), minval=-3.0, maxval=3.0)
+    cartpole, pendulum = CartPole(), SafePendulum()
+    for margin, is_failed in (
+        (jax.vmap(cartpole.failure_margin)(jax.vmap(cartpole.observe)(states)),
+         jax.vmap(lambda s: cartpole_failed(s, cartpole.params))(states)),
+        (jax.vmap(pendulum.failure_margin)(states), jax.vmap(pendulum_failed)(states)),
+    ):  # fmt: skip
+        assert 0.1 < float(jnp.mean(is_failed)) < 0.95
+        np.testing.assert_array_equal(np.asarray(margin > 0), ~np.asarray(is_failed))
