@@ -178,6 +178,42 @@ def viable_set_table(results: dict) -> list[str]:
     return rows
 
 
+BRACKET_STRATA = {
+    "uniform": "uniform over the box",
+    "kernel": "inside the kernel",
+    "shell": "in the kernel's shell",
+    "visited": "visited by random steps",
+}
+BRACKET_BOUNDS = ("false_unsafe_lo", "false_unsafe_hi", "false_safe_lo", "false_safe_hi")
+
+
+def bracket_table(results: dict) -> list[str]:
+    """Q̂_V's certified bracket on the fixed stratified sample
+    (``safevf_jax.truth.bracket``), where the run has been scored on one."""
+    if "bracket" not in results:
+        return []
+    about = results["bracket"]
+    rows = [
+        "| Q̂_V's certified bracket | false-unsafe ≥ | false-unsafe ≤ | false-safe ≥ "
+        "| false-safe ≤ | pairs uncertain |",
+        "|---|---|---|---|---|---|",
+    ]
+    for _, label, seeds in _columns(results, ("lss",)):
+        for stratum, words in BRACKET_STRATA.items():
+            cells = [_cell(results, "lss", f"bracket_{stratum}_{b}", seeds) for b in BRACKET_BOUNDS]
+            uncertain = f"{about['uncertain'][stratum]:.4f}"
+            rows.append(f"| {label}, {words} | " + " | ".join(cells) + f" | {uncertain} |")
+    rows += [
+        "",
+        f"{about['per_stratum']:,} states a stratum, drawn with the {about['points']}-point "
+        f"kernel, each with {about['actions']} actions; labelled by the "
+        f"{about['label_points']}-point kernel: a pair is certified viable where LQR or a "
+        "controller of a kernel keeps its successor alive for 10 s, probably non-viable where "
+        "none does and the kernel calls it non-viable.",
+    ]
+    return rows
+
+
 def task_table(results: dict) -> list[str]:
     """The task phases' per-seed figures, one column per algorithm and sweep group."""
     columns = _columns(results, ("tlss", "sacpa"))
@@ -334,7 +370,7 @@ def table(results: dict) -> str:
     if results.get("reference") and all(p in results for p in ("lss", "tlss", "sacpa")):
         rows += ["", *paper_table(results)]
         rows += ["", results.get("reference", {}).get("units_note", PAPER_NOTE[0])]
-    for section in (viable_set_table(results), task_table(results)):
+    for section in (viable_set_table(results), bracket_table(results), task_table(results)):
         if section:
             rows += ["", *section]
     for key, seeds in excluded_seeds(results).items():

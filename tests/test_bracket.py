@@ -1,0 +1,80 @@
+"""Q̂_V's certified bracket: its bounds by hand, its labels on the cart-pole,
+and the command that scores a run folder on it."""
+
+import dataclasses
+import json
+import shutil
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments import bracket as bracket_cli
+from experiments import cartpole
+from safevf_jax.study import report
+from safevf_jax.truth import bracket
+
+
+def _sample(certified, nonviable, strata):
+    certified, nonviable = np.asarray(certified, bool), np.asarray(nonviable, bool)
+    n = len(strata)
+    return bracket.Bracket(np.zeros((n, 4)), np.asarray(strata), certified, nonviable,
+                           jnp.zeros((n, 5)), jnp.zeros((certified.shape[1], 1)))  # fmt: skip
+
+
+def test_the_bounds_by_hand():
+    # Two uniform states of two pairs each: certified, uncertain; probably
+    # non-viable, certified. Q̂_V accepts the first and the third pair.
+    sample = _sample([[1, 0], [0, 1]], [[0, 0], [1, 0]], [0, 0])
+    accepted = jnp.asarray([[True, False], [True, False]])
+    got = {k: float(v) for k, v in bracket.scores(accepted, sample).items()}
+    # Refused: the uncertain pair and a certified one; accepted: a certified
+    # pair and a probably non-viable one.
+    assert got["uniform_false_unsafe_lo"] == 0.25 and got["uniform_false_unsafe_hi"] == 0.5
+    assert got["uniform_false_safe_lo"] == 0.25 and got["uniform_false_safe_hi"] == 0.25
+    assert np.isnan(got["kernel_false_unsafe_lo"])  # a stratum with no state
+
+
+def test_a_relabelling_moves_no_bound_further_than_the_pairs_it_relabels():
+    a = _sample([[1, 0], [0, 1]], [[0, 0], [1, 0]], [0, 1])
+    b = _sample([[1, 1], [0, 1]], [[0, 0], [1, 0]], [0, 1])
+    assert bracket.label_change(a, b) == {"uniform": 0.5, "kernel": 0.0}
+    with pytest.raises(ValueError, match="different samples"):
+        bracket.label_change(a, dataclasses.replace(a, states=a.states + 1.0))
+
+
+@pytest.fixture(scope="module")
+def coarse():
+    return bracket.bracket(cartpole.truth(), 11, 2.0, per_stratum=40)
+
+
+def test_labels_certify_only_pairs_that_survive_and_never_both(coarse):
+    assert not (coarse.certified & coarse.nonviable).any()
+    in_kernel, uniform = coarse.strata == 1, coarse.strata == 0
+    # Inside the kernel nearly every pair is kept alive; uniform over the box
+    # (most of it beyond rescue) few are.
+    assert coarse.certified[in_kernel].mean() > 0.8
+    assert coarse.certified[uniform].mean() < 0.5 < coarse.nonviable[uniform].mean()
+    # The sample is drawn by its own kernel: labelled by a finer one, it stays.
+    finer = bracket.bracket(cartpole.truth(), 11, 2.0, label_points=13, per_stratum=40)
+    np.testing.assert_array_equal(finer.states, coarse.states)
+
+
+def test_the_command_writes_each_seed_s_bounds_into_the_run(cartpole_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(cartpole_run, run)
+    assert bracket_cli.main([str(run), "--per-stratum", "40"]) == 0
+    results = json.loads((run / "results.json").read_text())
+    lss = results["lss"]
+    for stratum in bracket.STRATA:
+        lo, hi = (np.asarray(lss[f"bracket_{stratum}_false_unsafe_{b}"]) for b in ("lo", "hi"))
+        assert len(lo) == results["config"]["run"]["seeds"] and (lo <= hi).all()
+    assert (run / "table.md").read_text() == report.table(results)
+    assert "| LSS, uniform over the box |" in capsys.readouterr().out
+
+
+def test_a_run_without_a_kernel_truth_is_one_line_exit_2(hovership_runs, capsys):
+    study, _ = hovership_runs
+    assert bracket_cli.main([str(study)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "no kernel ground truth" in err
