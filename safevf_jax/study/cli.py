@@ -16,7 +16,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from safevf_jax import sharding
+from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import SWEEPABLE, TrainConfig
+from safevf_jax.env_contract import check_env
 from safevf_jax.study import run_dir
 from safevf_jax.study.config import PHASES, TARGETS, StudyConfig, flag, with_setting, with_sweep
 
@@ -249,3 +251,29 @@ def cli(main: Callable, argv=None) -> int:
         if joined:
             sharding.stop_job(err)
         raise
+
+
+def check_envs(spec, config: StudyConfig) -> None:
+    """A UsageError, before any run folder exists, for a phase that asks its
+    env for what it lacks: an action grid too large for it (only an explicit
+    grid can be: "auto" samples beyond one actuator), or a failure margin for
+    the safety Bellman backup."""
+
+    def asks(phase: str) -> bool:
+        cfg = config.phase(phase)
+        return cfg.action_search == "grid" or cfg.supervisor_objective == "safety_bellman"
+
+    phases = [p for p in config.phases_to_run if asks(p)]
+    if not phases:
+        return
+    envs = spec.make_envs(config)
+    for phase in phases:
+        cfg = config.phase(phase)
+        env = envs.safety if phase == "lss" else envs.task
+        try:
+            if cfg.action_search == "grid":
+                ActionSearch.of(cfg, env.action_size)
+            if cfg.supervisor_objective == "safety_bellman":
+                check_env(env, needs_margin=True)
+        except ValueError as err:
+            raise UsageError(f"{phase}: {err}") from None

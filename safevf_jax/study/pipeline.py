@@ -20,9 +20,7 @@ import jax
 import numpy as np
 
 from safevf_jax import checkpoint, loading, provenance, sharding
-from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
-from safevf_jax.env_contract import check_env
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
 from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig, supervisor_mismatch
@@ -106,7 +104,7 @@ def main(spec: StudySpec, argv=None) -> int:
         cli.print_config(config)
         return 0
     prefix = "--resume: " if options.resume is not None else ""
-    _check_envs(spec, config)
+    cli.check_envs(spec, config)
     try:
         folder, supervisor = _open(spec, config, options)
     except KeyboardInterrupt:
@@ -123,32 +121,6 @@ def main(spec: StudySpec, argv=None) -> int:
     except (checkpoint.CheckpointError, run_dir.RunDirError) as err:
         raise UsageError(f"{prefix}{err}") from err
     return 0
-
-
-def _check_envs(spec: StudySpec, config: StudyConfig) -> None:
-    """A UsageError, before any run folder exists, for a phase that asks its
-    env for what it lacks: an action grid too large for it (only an explicit
-    grid can be: "auto" samples beyond one actuator), or a failure margin for
-    the safety Bellman backup."""
-
-    def asks(phase: str) -> bool:
-        cfg = config.phase(phase)
-        return cfg.action_search == "grid" or cfg.supervisor_objective == "safety_bellman"
-
-    phases = [p for p in config.phases_to_run if asks(p)]
-    if not phases:
-        return
-    envs = spec.make_envs(config)
-    for phase in phases:
-        cfg = config.phase(phase)
-        env = envs.safety if phase == "lss" else envs.task
-        try:
-            if cfg.action_search == "grid":
-                ActionSearch.of(cfg, env.action_size)
-            if cfg.supervisor_objective == "safety_bellman":
-                check_env(env, needs_margin=True)
-        except ValueError as err:
-            raise UsageError(f"{phase}: {err}") from None
 
 
 def _open(spec: StudySpec, config: StudyConfig, options: Options):
