@@ -2,6 +2,9 @@
 viable pairs are known, the target's action choices, and γ's annealing."""
 
 import dataclasses
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -118,6 +121,24 @@ def test_safety_bellman_on_an_env_without_a_margin_is_one_line(tmp_path, capsys)
     assert err == (
         "error: lss: Hovership has no failure_margin(obs): "
         "supervisor_objective='safety_bellman' backs it up"
+    )
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_env_check_comes_after_the_devices_are_set(tmp_path):
+    # Checking the cart-pole's margin starts jax: before --cpu-devices took
+    # effect, that flag would be refused instead of the missing checkpoint.
+    argv = ["--preset", "smoke", "--phase", "transfer", "--cpu-devices", "2",
+            "--safety-checkpoint", str(tmp_path / "none"), "--out", str(tmp_path),
+            "--set", "task.supervisor_objective=safety_bellman"]  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments.cartpole", *argv],
+        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert (
+        proc.stderr.strip()
+        == f"error: --safety-checkpoint: checkpoint '{tmp_path / 'none'}' does not exist"
     )
     assert not any(tmp_path.iterdir())
 

@@ -104,7 +104,6 @@ def main(spec: StudySpec, argv=None) -> int:
         cli.print_config(config)
         return 0
     prefix = "--resume: " if options.resume is not None else ""
-    cli.check_envs(spec, config)
     try:
         folder, supervisor = _open(spec, config, options)
     except KeyboardInterrupt:
@@ -130,6 +129,8 @@ def _open(spec: StudySpec, config: StudyConfig, options: Options):
         sharding.use_cpu_devices(config.run.cpu_devices)
     except ValueError as err:
         raise UsageError(str(err)) from err
+    # The envs are built once jax has its devices, and before any run folder exists.
+    cli.check_envs(spec, config)
     padded = sharding.padded_count(config.run.seeds)
     if padded != config.run.seeds:
         say(
