@@ -285,3 +285,28 @@ def test_compare_against_a_base_gives_per_seed_differences(tmp_path, capsys):
     assert compare_cli.main(["--against", str(base), str(elsewhere)]) == 2
     err = capsys.readouterr().err
     assert "paired differences need the same seeds" in err and len(err.strip().splitlines()) == 1
+
+
+def test_compare_gives_the_bracket_of_runs_that_have_one(tmp_path, capsys):
+    bounds = {f"bracket_{s}_{b}": [0.1, 0.3] for s, b in compare.BRACKET}
+    base = fake_run(tmp_path / "base", hovership.PAPER, ("lss",), bracket={})
+    results = json.loads((base / "results.json").read_text())
+    results["lss"] |= bounds
+    (base / "results.json").write_text(json.dumps(results))
+    wider = hovership.PAPER.replace(lss=dataclasses.replace(hovership.PAPER.lss, alpha=3.0))
+    arm = fake_run(tmp_path / "arm", wider, ("lss",), bracket={})
+    results = json.loads((arm / "results.json").read_text())
+    results["lss"] |= bounds | {"bracket_uniform_false_unsafe_lo": [0.0, 0.1]}
+    (arm / "results.json").write_text(json.dumps(results))
+    plain = fake_run(tmp_path / "plain", wider, ("lss",))
+    assert compare_cli.main([str(base), str(arm), str(plain)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    brackets = printed[printed.index(compare.BRACKET_HEAD.format(variant="variant")) :]
+    # Only the two bracketed runs get a row: the base, then the arm.
+    assert [r.split(" | ")[0] for r in brackets[2:4]] == ["| preset", "| lss.alpha=3.0"]
+    assert brackets[4] == ""
+    assert brackets[3].split(" | ")[2].startswith("0.0500 ")
+    assert compare_cli.main(["--against", str(base), str(arm)]) == 0
+    paired = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| lss.alpha")]
+    # The arm's uniform false-unsafe bound is 0.1 and 0.2 below the base's.
+    assert len(paired) == 2 and paired[1].split(" | ")[2].startswith("-0.1500 ")

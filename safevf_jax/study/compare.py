@@ -100,6 +100,44 @@ def lss_row(results: dict, label: str) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+# The bracket's bounds a table shows, per stratum (``safevf_jax.truth.bracket``).
+BRACKET = (("uniform", "false_unsafe_lo"), ("uniform", "false_safe_hi"),
+           ("kernel", "false_unsafe_lo"), ("shell", "false_unsafe_lo"),
+           ("visited", "false_unsafe_lo"))  # fmt: skip
+BRACKET_HEAD = (
+    "| {variant} | phase | uniform: false-unsafe ≥ | uniform: false-safe ≤ "
+    "| kernel: false-unsafe ≥ | shell: false-unsafe ≥ | visited: false-unsafe ≥ |"
+)
+
+
+def bracket_row(results: dict, label: str, base: dict | None = None) -> str:
+    """LSS's certified bracket (``BRACKET``), or with ``base`` its per-seed
+    differences from it; blank cells where a run has not been bracketed."""
+    seeds = (
+        _kept(results, "lss")
+        if base is None
+        else sorted(set(_kept(base, "lss")) & set(_kept(results, "lss")))
+    )
+    cells = [label, "LSS"]
+    for stratum, bound in BRACKET:
+        name = f"bracket_{stratum}_{bound}"
+        if name not in results["lss"] or (base is not None and name not in base["lss"]):
+            cells.append("")
+            continue
+        values = np.asarray([results["lss"][name][i] for i in seeds])
+        if base is not None:
+            values = values - [base["lss"][name][i] for i in seeds]
+        cells.append(fmt_ci(values))
+    return "| " + " | ".join(cells) + " |"
+
+
+def _bracket_table(found: list[str], variant: str) -> list[str]:
+    if not found:
+        return []
+    head = BRACKET_HEAD.format(variant=variant)
+    return ["", head, "|---" * head.count("| ") + "|", *found]
+
+
 def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
     """The markdown rows of every run folder in ``paths``: an LSS table, then a
     task table. ``spec_for(env_name)`` is the ``StudySpec`` of a run's study.
@@ -109,15 +147,18 @@ def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
     runs = [run_dir.read_results(path) for path in paths]
     if last < 1:
         raise ValueError(f"--last {last}: must be a positive integer")
-    lss, task = [], []
+    lss, task, brackets = [], [], []
     for results in runs:
         label = changes(results, spec_for(results["config"]["env"]))
         if "lss" in results:
             lss.append(lss_row(results, label))
+            if "bracket" in results:
+                brackets.append(bracket_row(results, label))
         task += [task_row(results, p, label, last) for p in ("tlss", "sacpa") if p in results]
     out = []
     if lss:
-        out += [LSS_HEAD, "|---" * LSS_HEAD.count("| ") + "|", *lss, ""]
+        out += [LSS_HEAD, "|---" * LSS_HEAD.count("| ") + "|", *lss]
+        out += [*_bracket_table(brackets, "variant"), ""]
     if task:
         head = TASK_HEAD.format(last=last)
         out += [head, "|---" * head.count("| ") + "|", *task]
@@ -173,6 +214,7 @@ def paired_rows(base_path, paths, spec_for: Callable[[str], object]) -> list[str
     base = run_dir.read_results(base_path)
     seeds = run_dir.seeds_of(base)
     by_phase = {p: [] for p in PAIRED}
+    brackets = []
     for path in paths:
         results = run_dir.read_results(path)
         if run_dir.seeds_of(results) != seeds:
@@ -190,9 +232,12 @@ def paired_rows(base_path, paths, spec_for: Callable[[str], object]) -> list[str
         label = changes(results, spec_for(results["config"]["env"]))
         for phase in common:
             by_phase[phase].append(paired_row(base, results, phase, label))
+        if "lss" in common and "bracket" in results and "bracket" in base:
+            brackets.append(bracket_row(results, label, base))
     out = []
     for phase, found in by_phase.items():
         if found:
             head = PAIRED_HEAD[phase]
-            out += [head, "|---" * head.count("| ") + "|", *found, ""]
+            out += [head, "|---" * head.count("| ") + "|", *found]
+            out += [*_bracket_table(brackets if phase == "lss" else [], "variant − base"), ""]
     return out[:-1]
