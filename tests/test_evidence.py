@@ -1,5 +1,6 @@
 """The evidence the docs cite. Every result table of the README and of
-docs/results.md names where its rows come from: a committed run folder
+docs/results.md names where its rows come from (a table of
+docs/method-choices.md may): a committed run folder
 (``docs/runs/<name>/``), whose ``table.md`` must hold each row, or a command of
 the study tools over committed folders, which the test runs and whose output
 must hold each row. Each folder's ``table.md`` is what the report makes of its
@@ -21,6 +22,8 @@ from safevf_jax.study import report
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "docs" / "runs"
 DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
+# Docs whose tables are checked where they cite a source; the others are method notes.
+CITING = (ROOT / "docs" / "method-choices.md",)
 RUN_FOLDER = re.compile(r"Run folder: `(docs/runs/[^`/]+)`")
 ROWS_FROM = re.compile(r"Rows from `python -m experiments\.(compare|break_even) ([^`]+)`")
 TOOLS = {"compare": compare_cli.main, "break_even": break_even_cli.main}
@@ -66,8 +69,8 @@ def result_tables(doc: Path) -> list[tuple[str | None, list[str]]]:
 def cited() -> list[tuple[str, str, list[str]]]:
     return [
         (doc.name, found, rows)
-        for doc in DOCS
-        for found, rows in result_tables(doc)
+        for doc in (*DOCS, *CITING)
+        for found, rows in (result_tables(doc) if doc in DOCS else tables(doc.read_text()))
         if found is not None
     ]
 
