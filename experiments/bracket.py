@@ -34,7 +34,10 @@ from safevf_jax.truth import bracket
 
 def _truth_of(results: dict, path: Path):
     env = results["config"]["env"]
-    module = importlib.import_module(f"experiments.{env}")
+    try:
+        module = importlib.import_module(f"experiments.{env}")
+    except ImportError:
+        raise ValueError(f"{str(path)!r}: {env!r} is not one of the built-in studies") from None
     points = results["config"]["task"].get("truth_points", 0)
     if not hasattr(module, "truth") or not points:
         raise ValueError(f"{str(path)!r}: the {env} run has no kernel ground truth to bracket")
@@ -72,7 +75,7 @@ def score_run(path: Path, per_stratum: int = bracket.PER_STRATUM) -> list[str]:
         "actions": int(sample.actions.shape[0]),
         "uncertain": {
             s: float(uncertain[sample.strata == i].mean()) for i, s in enumerate(bracket.STRATA)
-        },  # fmt: skip
+        },
         "provenance": provenance.record(),
     }
     run_dir.write_json(path / run_dir.RESULTS_FILE, results)
