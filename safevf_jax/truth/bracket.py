@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
-import os
 
 import jax
 import jax.numpy as jnp
@@ -114,23 +112,18 @@ def bracket(truth, points: int, horizon: float, label_points: int | None = None,
         "per_stratum": per_stratum,
         "scheme": SCHEME,
     }
-    path = hj.cache_dir() / f"{problem.name}-bracket-{hj.cache_key(description)}.npz"
-    if path.is_file():
-        with np.load(path, allow_pickle=False) as data:
-            states, strata = data["states"], data["strata"]
-            certified, nonviable = data["certified"], data["nonviable"]
-    else:
+
+    def compute():
         states, strata = draw_states(truth, truth.kernel(points, horizon), per_stratum)
         witnesses = [truth.kernel(witness_points, horizon)] if witness_points else []
         labeller = truth.kernel(label_points, horizon)
         certified, nonviable = label(truth, states, labeller, witnesses)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-        labels = {"certified": certified, "nonviable": nonviable}
-        with tmp.open("wb") as f:
-            np.savez_compressed(f, states=states, strata=strata, **labels,
-                                description=json.dumps(description))  # fmt: skip
-        os.replace(tmp, path)
+        return {"states": states, "strata": strata, "certified": certified,
+                "nonviable": nonviable}  # fmt: skip
+
+    arrays = hj.cached_arrays(f"{problem.name}-bracket", description, compute)
+    states, strata = arrays["states"], arrays["strata"]
+    certified, nonviable = arrays["certified"], arrays["nonviable"]
     obs = jax.vmap(truth.observe)(jnp.asarray(states))
     return Bracket(states, strata, certified, nonviable, obs, jnp.asarray(ACTIONS)[:, None])
 

@@ -184,17 +184,23 @@ def cache_key(description: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def cached(name: str, description: dict, solve: Callable[[], Kernel]) -> Kernel:
-    """The kernel ``solve()`` gives for ``description``, from the cache when a
-    file for it is there, else solved and saved (compressed) for next time."""
+def cached_arrays(name: str, description: dict, compute: Callable[[], dict]) -> dict:
+    """The arrays ``compute()`` gives for ``description``, from the cache when a
+    file for it is there, else computed and saved (compressed) for next time."""
     path = cache_dir() / f"{name}-{cache_key(description)}.npz"
     if path.is_file():
         with np.load(path, allow_pickle=False) as data:
-            return Kernel(**{f.name: data[f.name] for f in dataclasses.fields(Kernel)})
-    kernel = solve()
+            return {k: data[k] for k in data.files if k != "description"}
+    arrays = compute()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     with tmp.open("wb") as f:
-        np.savez_compressed(f, **dataclasses.asdict(kernel), description=json.dumps(description))
+        np.savez_compressed(f, **arrays, description=json.dumps(description))
     os.replace(tmp, path)
-    return kernel
+    return arrays
+
+
+def cached(name: str, description: dict, solve: Callable[[], Kernel]) -> Kernel:
+    """The kernel ``solve()`` gives for ``description``, through ``cached_arrays``."""
+    arrays = cached_arrays(name, description, lambda: dataclasses.asdict(solve()))
+    return Kernel(**{f.name: arrays[f.name] for f in dataclasses.fields(Kernel)})
