@@ -44,17 +44,21 @@ def _truth_of(results: dict, path: Path):
     return module.truth(), points, results["config"]["task"]["truth_horizon"]
 
 
-def seed_scores(path: Path, sample: bracket.Bracket, n_seeds: int) -> dict:
-    """Every seed's bounds (``bracket.scores``) for the LSS supervisors of run ``path``."""
+def seed_scores(path: Path, samples, n_seeds: int) -> list[dict]:
+    """Every seed's bounds (``bracket.scores``) on each of ``samples`` for the
+    LSS supervisors of run ``path``."""
     loaded = load_learner(path, "lss")
     q = networks.q_hat(loaded.cfg)
+    out = []
+    for sample in samples:
 
-    def one(critic):
-        accepted = evaluation.viable_set_estimate(critic, sample.obs, sample.actions, q)
-        return bracket.scores(accepted, sample)
+        def one(critic, sample=sample):
+            accepted = evaluation.viable_set_estimate(critic, sample.obs, sample.actions, q)
+            return bracket.scores(accepted, sample)
 
-    out = sharding.to_host(jax.jit(jax.vmap(one))(loaded.learner.critic))
-    return {k: np.asarray(v)[:n_seeds] for k, v in out.items()}
+        scores = sharding.to_host(jax.jit(jax.vmap(one))(loaded.learner.critic))
+        out.append({k: np.asarray(v)[:n_seeds] for k, v in scores.items()})
+    return out
 
 
 def score_run(path: Path, per_stratum: int = bracket.PER_STRATUM) -> list[str]:
@@ -65,7 +69,8 @@ def score_run(path: Path, per_stratum: int = bracket.PER_STRATUM) -> list[str]:
     truth, points, horizon = _truth_of(results, path)
     sample = bracket.bracket(truth, points, horizon, per_stratum=per_stratum)
     n_seeds = results["config"]["run"]["seeds"]
-    for name, values in seed_scores(path, sample, n_seeds).items():
+    (scores,) = seed_scores(path, [sample], n_seeds)
+    for name, values in scores.items():
         results["lss"][f"bracket_{name}"] = values.tolist()
     uncertain = ~sample.certified & ~sample.nonviable
     results["bracket"] = {
@@ -91,8 +96,7 @@ def check_run(path: Path, check_points: int, per_stratum: int = bracket.PER_STRA
     finer = bracket.bracket(truth, points, horizon, check_points, per_stratum=per_stratum)
     changed = bracket.label_change(own, finer)
     n_seeds = results["config"]["run"]["seeds"]
-    before = seed_scores(path, own, n_seeds)
-    after = seed_scores(path, finer, n_seeds)
+    before, after = seed_scores(path, [own, finer], n_seeds)
     rows = [
         f"| labels {points} → {check_points} points | pairs relabelled | largest change of a "
         "seed's bound |",
