@@ -40,6 +40,18 @@ class HParams:
 SWEEPABLE = tuple(f.name for f in dataclasses.fields(HParams))
 
 
+# The fields that name one of a few choices, and those choices.
+CHOICES = {
+    "penalty_optimizer": penalty.OPTIMIZERS,
+    "penalty_criterion": penalty.CRITERIA,
+    "exploration": exploration.EXPLORATIONS,
+    "action_search": action_search.KINDS,
+    "supervisor_objective": backups.OBJECTIVES,
+    "critic_target": backups.CRITIC_TARGETS,
+    "compute_dtype": ("float32", "bfloat16"),
+}
+
+
 # Frozen, not a pytree: a run closes over its config, so no field is ever traced.
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -213,26 +225,15 @@ class TrainConfig:
                 f"pi_update_every={self.pi_update_every}: must divide the "
                 f"{self.update_every * self.updates_per_step} gradient steps of an update round"
             )
-        if self.penalty_optimizer not in penalty.OPTIMIZERS:
-            raise ValueError(
-                f"penalty_optimizer={self.penalty_optimizer!r}: allowed "
-                f"{', '.join(penalty.OPTIMIZERS)}"
-            )
-        if self.penalty_criterion not in penalty.CRITERIA:
-            raise ValueError(
-                f"penalty_criterion={self.penalty_criterion!r}: allowed "
-                f"{', '.join(penalty.CRITERIA)}"
-            )
+        for name, allowed in CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}={getattr(self, name)!r}: allowed {', '.join(allowed)}")
         if self.critic_ensemble < 2:
             raise ValueError(
                 f"critic_ensemble={self.critic_ensemble}: must be >= 2 (the twin pair or more)"
             )
         if not 0 <= self.critic_quantile < 1:
             raise ValueError(f"critic_quantile={self.critic_quantile!r}: must be in [0, 1)")
-        if self.exploration not in exploration.EXPLORATIONS:
-            raise ValueError(
-                f"exploration={self.exploration!r}: allowed {', '.join(exploration.EXPLORATIONS)}"
-            )
         if self.exploration_bonus < 0:
             raise ValueError(f"exploration_bonus={self.exploration_bonus!r}: must be >= 0")
         if self.boundary_scale <= 0:
@@ -245,10 +246,6 @@ class TrainConfig:
                 "exploration='uncertain_starts' and viable_start both choose the starts; "
                 "allowed one of them"
             )
-        if self.action_search not in action_search.KINDS:
-            raise ValueError(
-                f"action_search={self.action_search!r}: allowed {', '.join(action_search.KINDS)}"
-            )
         if not isinstance(self.search_steps, int) or self.search_steps < 0:
             raise ValueError(f"search_steps={self.search_steps!r}: must be an integer >= 0")
         ascent = action_search.ASCENT_STARTS * self.search_steps
@@ -257,22 +254,11 @@ class TrainConfig:
                 f"search_candidates={self.search_candidates}: must be > the {ascent} that "
                 f"search_steps={self.search_steps} climbs ({action_search.ASCENT_STARTS} a step)"
             )
-        if self.supervisor_objective not in backups.OBJECTIVES:
-            raise ValueError(
-                f"supervisor_objective={self.supervisor_objective!r}: allowed "
-                f"{', '.join(backups.OBJECTIVES)}"
-            )
-        if self.critic_target not in backups.CRITIC_TARGETS:
-            raise ValueError(
-                f"critic_target={self.critic_target!r}: allowed {', '.join(backups.CRITIC_TARGETS)}"
-            )
         anneal = self.gamma_anneal_to
         if not isinstance(anneal, int | float) or not (anneal == 0 or self.gamma < anneal < 1):
             raise ValueError(
                 f"gamma_anneal_to={anneal!r}: must be 0 (off) or in (gamma={self.gamma}, 1)"
             )
-        if self.compute_dtype not in ("float32", "bfloat16"):
-            raise ValueError(f"compute_dtype={self.compute_dtype!r}: allowed float32, bfloat16")
         return self
 
     def to_dict(self) -> dict:
