@@ -15,8 +15,11 @@
 V(s') is the target critics' Q at an action of the policy, per
 ``critic_target``: ``soft``, a sample less α log π (SAC's; the safety Bellman
 backup, whose V is a margin, drops the entropy term); ``no_entropy``, a
-sample alone; ``deterministic``, the policy's mean action. The actor keeps its
-entropy term in every case.
+sample alone; ``deterministic``, the policy's mean action; ``max``, the best
+of the policy's mean action and ``target_actions`` more from the safe-action
+search's draws (a grid for one actuator, uniform draws beyond), so that V(s')
+estimates the best policy's value rather than the noisy actor's. The actor
+keeps its entropy term in every case.
 """
 
 from __future__ import annotations
@@ -25,9 +28,23 @@ import jax
 import jax.numpy as jnp
 
 from safevf_jax import networks
+from safevf_jax.action_search import ActionSearch
 
 OBJECTIVES = ("penalty", "safety_bellman")
-CRITIC_TARGETS = ("soft", "no_entropy", "deterministic")
+CRITIC_TARGETS = ("soft", "no_entropy", "deterministic", "max")
+
+
+def _best_value(cfg, q_hat, target_critic, next_obs, mean, key):
+    """The largest target Q at each s' over its policy's ``mean`` action and
+    ``cfg.target_actions`` candidates of the search: [B]."""
+    batch, action_size = mean.shape
+    n = cfg.target_actions
+    search = ActionSearch("grid" if action_size == 1 else "sample", action_size, n, n, 0)
+    draws = jax.vmap(search.draws)(jax.random.split(key, batch))
+    actions = jnp.concatenate([mean[:, None], draws], axis=1)
+    obs = jnp.repeat(next_obs[:, None], n + 1, axis=1)
+    q = q_hat(target_critic, obs.reshape(batch * (n + 1), -1), actions.reshape(-1, action_size))
+    return jnp.max(q.reshape(batch, n + 1), axis=-1)
 
 
 def make_next_value(cfg, q_hat):
@@ -36,8 +53,10 @@ def make_next_value(cfg, q_hat):
     entropy = cfg.critic_target == "soft" and cfg.supervisor_objective == "penalty"
 
     def next_value(target_critic, actor, next_obs, alpha, key):
-        if cfg.critic_target == "deterministic":
+        if cfg.critic_target in ("deterministic", "max"):
             action = networks.actor_deterministic(actor, next_obs, cfg.dtype)
+            if cfg.critic_target == "max":
+                return _best_value(cfg, q_hat, target_critic, next_obs, action, key)
             return q_hat(target_critic, next_obs, action)
         action, logp = networks.actor_sample(actor, next_obs, key, cfg.dtype)
         q_next = q_hat(target_critic, next_obs, action)

@@ -116,7 +116,12 @@ class TrainConfig:
         "penalty", "the critic's backup: penalty (the paper's) or safety_bellman (Fisac's)"
     )
     critic_target: str = field(
-        "soft", "V(s') in the backup: soft (SAC's), no_entropy, or deterministic (mean action)"
+        "soft",
+        "V(s') in the backup: soft (SAC's), no_entropy, deterministic (mean action), or max "
+        "(the best of the mean and target_actions searched ones)",
+    )
+    target_actions: int = field(
+        9, "actions the max target scores beside the mean: a grid for one actuator, else draws"
     )
     gamma_anneal_to: float = field(
         0.0, "anneal γ to this by total_steps, 1 − γ shrinking geometrically (0: keep γ)"
@@ -254,6 +259,8 @@ class TrainConfig:
                 f"search_candidates={self.search_candidates}: must be > the {ascent} that "
                 f"search_steps={self.search_steps} climbs ({action_search.ASCENT_STARTS} a step)"
             )
+        if not isinstance(self.target_actions, int) or self.target_actions < 2:
+            raise ValueError(f"target_actions={self.target_actions!r}: must be an integer >= 2")
         anneal = self.gamma_anneal_to
         if not isinstance(anneal, int | float) or not (anneal == 0 or self.gamma < anneal < 1):
             raise ValueError(

@@ -5,6 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
+from envs import pointmass
+
 
 class OneStepEnv(Env):
     """Every episode lasts one step. Action >= 0 earns reward 1; action < 0
@@ -102,6 +104,40 @@ class RailEnv(Env):
 
     def failure_obs(self, state):
         return jnp.sign(state.obs) * (1.0 + self.speed)
+
+    def failure_margin(self, obs):
+        return 1.0 - jnp.abs(obs[0])
+
+
+class DoubleIntegratorEnv(Env):
+    """One axis of ``envs.pointmass``: position and velocity (p, v), pushed by
+    an acceleration in [-1, 1] with its semi-implicit Euler step, a failure
+    beyond |p| = 1, starts uniform over [-1, 1]². Its viability kernel is
+    ``envs.pointmass.axis_viable`` in closed form; its failure margin is
+    1 - |p|."""
+
+    observation_size = 2
+    action_size = 1
+    backend = "probe"
+
+    def reset_to(self, physics):
+        zero = jnp.zeros((), jnp.float32)
+        return State(physics, physics, zero, zero, {}, {"failed": zero, "goal": zero})
+
+    def reset(self, rng):
+        return self.reset_to(jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0))
+
+    def step(self, state, action):
+        params = pointmass.PointMassParams()
+        v = state.obs[1] + params.dt * params.max_accel * jnp.clip(action[0], -1.0, 1.0)
+        s = jnp.stack([state.obs[0] + params.dt * v, v])
+        failed = (jnp.abs(s[0]) > params.half_width).astype(jnp.float32)
+        info = {**state.info, "failed": failed}
+        zero = jnp.zeros((), jnp.float32)
+        return state.replace(pipeline_state=s, obs=s, reward=zero, done=failed, info=info)
+
+    def failure_obs(self, state):
+        return jnp.stack([jnp.sign(state.obs[0]) * 1.01, state.obs[1]])
 
     def failure_margin(self, obs):
         return 1.0 - jnp.abs(obs[0])

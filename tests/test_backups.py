@@ -10,10 +10,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from probe_envs import RailEnv, constant_actor, linear_supervisor
+from probe_envs import (
+    DoubleIntegratorEnv,
+    RailEnv,
+    constant_actor,
+    ensemble_critic,
+    linear_supervisor,
+)
 
 from envs.cartpole import CartPole
 from envs.cartpole import is_failed as cartpole_failed
+from envs import pointmass
 from envs.hovership import Hovership
 from envs.pendulum import SafePendulum
 from envs.pendulum import is_failed as pendulum_failed
@@ -60,6 +67,19 @@ def test_the_deterministic_target_ignores_the_key_and_soft_pays_the_entropy():
     np.testing.assert_array_equal(value("soft", keys[0], "safety_bellman"), sampled)
 
 
+def test_the_max_target_takes_the_best_searched_action_or_the_mean():
+    obs = jnp.zeros((3, 1))
+    actor = constant_actor(0.3)
+    cfg = TrainConfig(critic_target="max", target_actions=5)  # the grid -1, -0.5, 0, 0.5, 1
+    next_value = backups.make_next_value(cfg, networks.q_hat(cfg))
+    key = jax.random.PRNGKey(0)
+    # Q = a + 0.5 peaks at the grid's end; Q = 0.1 - |a - 0.3| (min of two
+    # members) at the mean, between grid points.
+    np.testing.assert_allclose(next_value(linear_supervisor(0.5), actor, obs, 2.0, key), 1.5)
+    tent = ensemble_critic([-0.2, 0.4], slopes=[1.0, -1.0])
+    np.testing.assert_allclose(next_value(tent, actor, obs, 2.0, key), 0.1, atol=1e-6)
+
+
 def test_safety_bellman_learns_the_rail_s_viable_pairs():
     cfg = dataclasses.replace(
         BELLMAN, total_steps=3000, start_steps=3000, update_after=200, hidden=(32, 32),
@@ -74,6 +94,36 @@ def test_safety_bellman_learns_the_rail_s_viable_pairs():
     assert 0.1 < 1 - viable.mean() and np.mean(called_safe == viable) > 0.95
     # The penalty is not the supervisor's objective: it never moves.
     assert float(state.learner.penalty.value) == cfg.penalty_init
+
+
+def test_safety_bellman_s_zero_level_set_is_near_the_double_integrator_s_kernel():
+    """With the max target and γ annealed from 0.9 to 0.99, {max_a Q > 0}
+    agrees with the closed-form kernel on 98 % of a state grid, and every
+    state it gets wrong lies within 0.1 in position of the kernel's boundary
+    (the kernel at |v| = 1 ends 0.45 short of the wall)."""
+    cfg = dataclasses.replace(
+        BELLMAN, total_steps=4000, start_steps=4000, update_after=200, hidden=(32, 32),
+        lr=3e-3, batch_size=64, gamma=0.9, gamma_anneal_to=0.99, alpha=0.1, max_ep_len=100,
+        critic_target="max",
+    )  # fmt: skip
+    state, _ = jax.jit(make_train(cfg, DoubleIntegratorEnv()).train)(jax.random.PRNGKey(0))
+    p, v = np.meshgrid(np.linspace(-1, 1, 81), np.linspace(-1, 1, 41), indexing="ij")
+    states = np.stack([p.ravel(), v.ravel()], -1)
+    called = np.asarray(
+        evaluation.viable_set_estimate(
+            state.learner.critic, states, np.linspace(-1, 1, 21)[:, None]
+        )
+    ).any(-1)
+    kernel = np.asarray(pointmass.axis_viable(states[:, 0], states[:, 1]))
+    params = pointmass.PointMassParams()
+    reach_up = np.asarray(pointmass.braking_reach(np.maximum(states[:, 1], 0.0), params))
+    reach_down = np.asarray(pointmass.braking_reach(np.maximum(-states[:, 1], 0.0), params))
+    to_boundary = np.minimum(
+        np.abs(states[:, 0] - (1.0 - reach_up)), np.abs(states[:, 0] + 1.0 - reach_down)
+    )
+    wrong = called != kernel
+    assert wrong.mean() < 0.02
+    assert to_boundary[wrong].max() <= 0.1
 
 
 def test_gamma_anneals_geometrically_from_the_first_update_to_the_end():
@@ -101,8 +151,9 @@ def test_gamma_anneals_geometrically_from_the_first_update_to_the_end():
         ),
         (
             dict(critic_target="mean"),
-            "critic_target='mean': allowed soft, no_entropy, deterministic",
+            "critic_target='mean': allowed soft, no_entropy, deterministic, max",
         ),
+        (dict(target_actions=1), "target_actions=1: must be an integer >= 2"),
         (dict(gamma=0.9, gamma_anneal_to=0.8), "gamma_anneal_to=0.8: must be 0 (off) or in"),
         (dict(gamma=1.0, gamma_anneal_to=0.99), "gamma_anneal_to=0.99"),
     ],
