@@ -18,9 +18,9 @@ from probe_envs import (
     linear_supervisor,
 )
 
+from envs import pointmass
 from envs.cartpole import CartPole
 from envs.cartpole import is_failed as cartpole_failed
-from envs import pointmass
 from envs.hovership import Hovership
 from envs.pendulum import SafePendulum
 from envs.pendulum import is_failed as pendulum_failed
