@@ -7,8 +7,12 @@
   discounted penalty of a failure.
 - ``safety_bellman`` (Fisac et al., ICRA 2019): (1 − γ)·l(s') + γ·min(l(s'),
   V(s')), and l(s') at a terminal s'. l is the env's ``failure_margin``,
-  positive away from failure; a failure's row counts at most 0, so that a
-  virtual failure on the boundary is not safe. No reward and no penalty enter:
+  positive away from failure; a failure's row counts at most −``failure_depth``,
+  so that a virtual failure on the boundary is not safe. The episode ends on
+  the failure's boundary, where l is about 0: with γ < 1 the positive margins
+  before it would outweigh so small a loss, and Q would call doomed pairs safe;
+  a depth of the margin's scale makes a failure k steps ahead count while
+  γ^k > 1 / (1 + depth / max l). No reward and no penalty enter:
   Q(s, a) is a discounted worst margin along the path, and its zero level set
   tends to the viability kernel as γ → 1.
 
@@ -65,9 +69,9 @@ def make_next_value(cfg, q_hat):
     return next_value
 
 
-def safety_bellman_target(margin, failed, terminal, v_next, gamma):
+def safety_bellman_target(margin, failed, terminal, v_next, gamma, failure_depth=0.0):
     """Fisac's discounted safety backup of rows whose successor has ``margin``."""
-    margin = jnp.where(failed > 0, jnp.minimum(margin, 0.0), margin)
+    margin = jnp.where(failed > 0, jnp.minimum(margin, -failure_depth), margin)
     ahead = jnp.where(terminal > 0, margin, jnp.minimum(margin, v_next))
     return (1.0 - gamma) * margin + gamma * ahead
 
@@ -86,7 +90,9 @@ def make_backup(cfg, q_hat, margin_fn=None):
         v_next = next_value(target_critic, actor, batch.next_obs, alpha, key)
         if cfg.supervisor_objective == "safety_bellman":
             margin = jax.vmap(margin_fn)(batch.next_obs)
-            return safety_bellman_target(margin, batch.failed, batch.terminal, v_next, gamma)
+            return safety_bellman_target(
+                margin, batch.failed, batch.terminal, v_next, gamma, cfg.failure_depth
+            )
         reward = batch.reward - penalty_value * batch.failed
         return reward + gamma * (1.0 - batch.terminal) * v_next
 

@@ -123,6 +123,9 @@ class TrainConfig:
     target_actions: int = field(
         9, "actions the max target scores beside the mean: a grid for one actuator, else draws"
     )
+    failure_depth: float = field(
+        0.0, "the safety Bellman backup counts a failure's margin at most −failure_depth"
+    )
     gamma_anneal_to: float = field(
         0.0, "anneal γ to this by total_steps, 1 − γ shrinking geometrically (0: keep γ)"
     )
@@ -259,6 +262,8 @@ class TrainConfig:
                 f"search_candidates={self.search_candidates}: must be > the {ascent} that "
                 f"search_steps={self.search_steps} climbs ({action_search.ASCENT_STARTS} a step)"
             )
+        if not isinstance(self.failure_depth, int | float) or self.failure_depth < 0:
+            raise ValueError(f"failure_depth={self.failure_depth!r}: must be >= 0")
         if not isinstance(self.target_actions, int) or self.target_actions < 2:
             raise ValueError(f"target_actions={self.target_actions!r}: must be an integer >= 2")
         anneal = self.gamma_anneal_to

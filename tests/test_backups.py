@@ -44,6 +44,9 @@ def test_the_safety_bellman_target_by_hand():
     v_next = jnp.array([0.8, 0.2, -5.0, 9.0, 9.0])
     target = backups.safety_bellman_target(margin, failed, terminal, v_next, gamma)
     np.testing.assert_allclose(target, [0.5, 0.23, 0.5, -0.4, 0.0], atol=1e-6)
+    # With a failure depth of 1, both failures count -1 and the rest as before.
+    deep = backups.safety_bellman_target(margin, failed, terminal, v_next, gamma, 1.0)
+    np.testing.assert_allclose(deep, [0.5, 0.23, 0.5, -1.0, -1.0], atol=1e-6)
 
 
 def test_the_deterministic_target_ignores_the_key_and_soft_pays_the_entropy():
@@ -154,6 +157,7 @@ def test_gamma_anneals_geometrically_from_the_first_update_to_the_end():
             "critic_target='mean': allowed soft, no_entropy, deterministic, max",
         ),
         (dict(target_actions=1), "target_actions=1: must be an integer >= 2"),
+        (dict(failure_depth=-1.0), "failure_depth=-1.0: must be >= 0"),
         (dict(gamma=0.9, gamma_anneal_to=0.8), "gamma_anneal_to=0.8: must be 0 (off) or in"),
         (dict(gamma=1.0, gamma_anneal_to=0.99), "gamma_anneal_to=0.99"),
     ],
