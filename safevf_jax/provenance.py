@@ -49,11 +49,32 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+# The vector extensions XLA's CPU backend may compile for: two machines that
+# differ in them may round the same program differently.
+_ISA_PREFIXES = ("sse", "ssse", "avx", "fma", "f16c", "amx", "asimd", "sve", "neon")
+
+
+def cpu_isa() -> str:
+    """The CPU's vector extensions, sorted and space-separated, from the
+    ``flags`` (x86) or ``Features`` (ARM) line of ``/proc/cpuinfo``; "" where
+    there is none."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return ""
+    for line in lines:
+        if line.startswith(("flags", "Features")):
+            flags = line.split(":", 1)[1].split()
+            return " ".join(sorted({f for f in flags if f.startswith(_ISA_PREFIXES)}))
+    return ""
+
+
 def record() -> dict:
     """The commit of the source this process runs (None outside a git
     checkout, as from an installed wheel) and whether its tracked files had
     changes; the command line; the versions of ``PACKAGES`` (None where not
-    installed); the Python version, the CPU and the XLA devices."""
+    installed); the Python version, the CPU and its vector extensions, and the
+    XLA devices."""
     # Only a checkout of this source counts: an installed wheel may sit in a
     # venv inside some other repository.
     top = _git("rev-parse", "--show-toplevel")
@@ -67,6 +88,7 @@ def record() -> dict:
         "versions": {name: _version(name) for name in PACKAGES},
         "python": platform.python_version(),
         "cpu": cpu_model(),
+        "cpu_isa": cpu_isa(),
         "platform": devices[0].platform,
         "device_count": len(devices),
     }

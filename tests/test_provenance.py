@@ -6,6 +6,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 from safevf_jax import TrainConfig, provenance, sac, save_learner
 
@@ -25,6 +26,19 @@ def test_a_checkout_records_its_commit_its_versions_and_its_devices():
     assert set(record["versions"]) >= {"jaxlib", "brax", "flax", "optax", "orbax-checkpoint"}
     assert record["versions"]["mujoco"] and record["versions"]["hj_reachability"]
     assert record["device_count"] == jax.device_count() and record["cpu"]
+
+
+def test_the_cpu_s_vector_extensions_are_its_own_flags():
+    flags = next(
+        (line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
+         if line.startswith(("flags", "Features"))),
+        None,
+    )  # fmt: skip
+    if flags is None:
+        pytest.skip("no flags line in /proc/cpuinfo")
+    isa = provenance.record()["cpu_isa"].split()
+    assert isa and set(isa) <= set(flags) and isa == sorted(isa)
+    assert "pae" not in isa and ("sse2" in isa or "asimd" in isa)
 
 
 def test_a_copy_outside_its_checkout_records_no_commit(tmp_path, monkeypatch):

@@ -339,11 +339,13 @@ LSS_NOTE = (
 
 
 def device_line(devices: list[str]) -> str:
-    """Which devices ran the seeds: the count that a bit-for-bit rerun needs."""
+    """Which devices ran the seeds: the count that a bit-for-bit rerun needs,
+    on the same machine; XLA compiles for the CPU it finds."""
     platforms = sorted({d.split(":")[0] for d in devices})
     plural = "s" if len(devices) > 1 else ""
     return (f"Seeds sharded over {len(devices)} {'/'.join(platforms)} device{plural}: "
-            "a rerun on as many reproduces these figures bit for bit.")  # fmt: skip
+            "a rerun on as many, on the same machine, reproduces these figures bit for "
+            "bit; another CPU may round differently.")  # fmt: skip
 
 
 def tuning_line(config: dict) -> str:
