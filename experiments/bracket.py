@@ -26,7 +26,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from safevf_jax import evaluation, load_learner, networks, provenance, sharding
+from safevf_jax import load_learner, networks, provenance, sharding
 from safevf_jax.checkpoint import CheckpointError
 from safevf_jax.study import report, run_dir
 from safevf_jax.truth import bracket
@@ -51,17 +51,13 @@ def seed_scores(path: Path, samples, n_seeds: int) -> list[dict]:
     q = networks.q_hat(loaded.cfg)
     out = []
     for sample in samples:
-
-        def one(critic, sample=sample):
-            accepted = evaluation.viable_set_estimate(critic, sample.obs, sample.actions, q)
-            return bracket.scores(accepted, sample)
-
+        one = bracket.scorer(sample, q)
         scores = sharding.to_host(jax.jit(jax.vmap(one))(loaded.learner.critic))
         out.append({k: np.asarray(v)[:n_seeds] for k, v in scores.items()})
     return out
 
 
-def score_run(path: Path, per_stratum: int = bracket.PER_STRATUM) -> list[str]:
+def score_run(path: Path, per_stratum: int = bracket.BRACKET_STATES) -> list[str]:
     """Scores run ``path`` on its bracket and writes the bounds into it; its table rows."""
     results = run_dir.read_results(path)
     if "lss" not in results:
@@ -72,23 +68,15 @@ def score_run(path: Path, per_stratum: int = bracket.PER_STRATUM) -> list[str]:
     (scores,) = seed_scores(path, [sample], n_seeds)
     for name, values in scores.items():
         results["lss"][f"bracket_{name}"] = values.tolist()
-    uncertain = ~sample.certified & ~sample.nonviable
-    results["bracket"] = {
-        "points": points,
-        "label_points": points,
-        "per_stratum": int(np.sum(sample.strata == 0)),
-        "actions": int(sample.actions.shape[0]),
-        "uncertain": {
-            s: float(uncertain[sample.strata == i].mean()) for i, s in enumerate(bracket.STRATA)
-        },
-        "provenance": provenance.record(),
-    }
+    results["bracket"] = sample.about() | {"provenance": provenance.record()}
     run_dir.write_json(path / run_dir.RESULTS_FILE, results)
     (path / "table.md").write_text(report.table(results))
     return report.bracket_table(results)
 
 
-def check_run(path: Path, check_points: int, per_stratum: int = bracket.PER_STRATUM) -> list[str]:
+def check_run(
+    path: Path, check_points: int, per_stratum: int = bracket.BRACKET_STATES
+) -> list[str]:
     """The convergence check of run ``path``'s bracket at ``check_points``."""
     results = run_dir.read_results(path)
     truth, points, horizon = _truth_of(results, path)
@@ -123,7 +111,7 @@ def main(argv=None) -> int:
         help="also label by this grid and print how far the bounds move (0: no)",
     )  # fmt: skip
     parser.add_argument(
-        "--per-stratum", type=int, default=bracket.PER_STRATUM, help="states in each stratum"
+        "--per-stratum", type=int, default=bracket.BRACKET_STATES, help="states in each stratum"
     )
     args = parser.parse_args(argv)
     if args.check_points and args.check_points < 5:

@@ -19,6 +19,7 @@ import numpy as np
 from envs import cartpole
 from envs.cartpole import CartPole, CartPoleParams
 from safevf_jax import (
+    BRACKET_STATES,
     BoxProblem,
     EvalSettings,
     KernelTruth,
@@ -32,6 +33,8 @@ from safevf_jax import (
     run_study,
     sample_ground_truth,
     setting,
+    study_bracket,
+    validate_bracket_states,
     validate_truth_settings,
     viable_set_slices,
 )
@@ -66,6 +69,9 @@ class CartPoleTask:
     truth_horizon: float = setting(
         TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
     )
+    bracket_states: int = setting(
+        BRACKET_STATES, "states per stratum of Q̂_V's certified bracket (0: none)"
+    )
 
     def validate(self) -> None:
         if not 0.0 < self.goal <= 1.9:
@@ -73,6 +79,7 @@ class CartPoleTask:
                 f"--goal {self.goal!r}: must be in (0, 1.9], so that the reward ends on the rail"
             )
         validate_truth_settings(self.truth_points, self.truth_horizon)
+        validate_bracket_states(self.bracket_states)
 
 
 PAPER = StudyConfig(
@@ -132,7 +139,7 @@ SMOKE = _shrunk(
     sacpa=dict(total_steps=2_000, start_steps=500, update_after=500),
     eval=EvalSettings(eval_every=1_000, eval_steps=500, test_len=200),
     run=RunSettings(seeds=4),
-    task=CartPoleTask(truth_points=11, truth_horizon=2.0),
+    task=CartPoleTask(truth_points=11, truth_horizon=2.0, bracket_states=8),
 )
 
 
@@ -169,6 +176,14 @@ def ground_truth(config: StudyConfig):
     if config.task.truth_points == 0:
         return None
     return sample_ground_truth(truth(), config.task.truth_points, config.task.truth_horizon)
+
+
+def bracket_sample(config: StudyConfig):
+    """The certified bracket's fixed sample for the study's kernel; None
+    without a ground truth or with ``--bracket-states 0``."""
+    if config.task.truth_points == 0:
+        return None
+    return study_bracket(truth(), config.task)
 
 
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
@@ -240,6 +255,7 @@ SPEC = StudySpec(
     reward_title=lambda config: f"cart-pole, move to x = {config.task.goal:g} with the pole up",
     lss_arrays=lss_slices,
     ground_truth=ground_truth,
+    bracket=bracket_sample,
     reference=REFERENCE,
 )
 

@@ -25,6 +25,7 @@ import numpy as np
 from envs import pendulum
 from envs.pendulum import RAIL, THETA_LIMIT, PendulumParams, SafePendulum
 from safevf_jax import (
+    BRACKET_STATES,
     BoxProblem,
     EvalSettings,
     KernelTruth,
@@ -37,6 +38,8 @@ from safevf_jax import (
     run_study,
     sample_ground_truth,
     setting,
+    study_bracket,
+    validate_bracket_states,
     validate_truth_settings,
     viable_set_slices,
 )
@@ -69,6 +72,9 @@ class PendulumTask:
     truth_horizon: float = setting(
         TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
     )
+    bracket_states: int = setting(
+        BRACKET_STATES, "states per stratum of Q̂_V's certified bracket (0: none)"
+    )
 
     def validate(self) -> None:
         if not 0.0 < self.goal <= RAIL - 0.5:
@@ -79,6 +85,7 @@ class PendulumTask:
         if self.backend not in BACKENDS:
             raise ValueError(f"--backend {self.backend!r}: allowed {', '.join(BACKENDS)}")
         validate_truth_settings(self.truth_points, self.truth_horizon)
+        validate_bracket_states(self.bracket_states)
 
 
 PAPER = StudyConfig(
@@ -119,7 +126,7 @@ SMOKE = PAPER.replace(
     sacpa=_smoke(PAPER.sacpa, start_steps=300),
     eval=EvalSettings(eval_every=500, eval_steps=200, test_len=100),
     run=RunSettings(seeds=4),
-    task=PendulumTask(truth_points=11, truth_horizon=2.0),
+    task=PendulumTask(truth_points=11, truth_horizon=2.0, bracket_states=8),
 )
 
 
@@ -194,6 +201,14 @@ def ground_truth(config: StudyConfig):
     return sample_ground_truth(truth(), config.task.truth_points, config.task.truth_horizon)
 
 
+def bracket_sample(config: StudyConfig):
+    """The certified bracket's fixed sample for the study's kernel; None
+    without a ground truth or with ``--bracket-states 0``."""
+    if not has_truth(config):
+        return None
+    return study_bracket(truth(), config.task)
+
+
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
 # (ẋ = 0) at these cart positions.
 SLICE_X = (0.0, 0.4)
@@ -235,6 +250,7 @@ SPEC = StudySpec(
     reward_title=lambda config: f"Brax pendulum, move to x = {config.task.goal:g} with the pole up",
     lss_arrays=lss_slices,
     ground_truth=ground_truth,
+    bracket=bracket_sample,
 )
 
 

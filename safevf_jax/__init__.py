@@ -35,7 +35,9 @@ The public API:
   and the kernel on them, ``check_command`` the command line that checks the
   kernel by simulation in the env, and ``lqr_controller`` the checks' witness
   controller, which knows nothing of V; ``validate_truth_settings`` refuses a
-  bad grid or horizon.
+  bad grid or horizon; ``study_bracket`` is a study's certified bracket
+  (``BRACKET_STATES`` states a stratum by default), and
+  ``validate_bracket_states`` refuses a bad size.
 """
 
 from safevf_jax._version import __version__ as __version__
@@ -68,6 +70,9 @@ _LAZY_NAMES = {
     "sample_ground_truth": "safevf_jax.truth.sampling",
     "slice_kernel": "safevf_jax.truth.sampling",
     "validate_truth_settings": "safevf_jax.truth.sampling",
+    "BRACKET_STATES": "safevf_jax.truth.bracket",
+    "study_bracket": "safevf_jax.truth.bracket",
+    "validate_bracket_states": "safevf_jax.truth.bracket",
     "lqr_controller": "safevf_jax.truth.controllers",
     "check_command": "safevf_jax.truth.cli",
 }
@@ -82,6 +87,7 @@ def __getattr__(name):
 
 
 __all__ = [
+    "BRACKET_STATES",
     "BoxProblem",
     "CheckpointError",
     "EvalSettings",
@@ -112,6 +118,8 @@ __all__ = [
     "save_learner",
     "setting",
     "slice_kernel",
+    "study_bracket",
+    "validate_bracket_states",
     "validate_truth_settings",
     "viable_set_estimate",
     "viable_set_slices",

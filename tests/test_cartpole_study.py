@@ -11,11 +11,13 @@ from probe_envs import linear_supervisor
 
 from envs.cartpole import CartPole
 from envs.hovership import Hovership
+from experiments import bracket as bracket_cli
 from experiments import cartpole
 from safevf_jax import TrainConfig, evaluation, load_learner
 from safevf_jax.study import phases
 from safevf_jax.study import run_dir as run_dirs
 from safevf_jax.study.config import StudyConfig
+from safevf_jax.truth import bracket
 
 
 @pytest.mark.slow
@@ -55,6 +57,17 @@ def test_tiny_cartpole_study(cartpole_run):
         not (run_dir / "viable_set.png").exists() and not (run_dir / "goal_fraction.png").exists()
     )
     assert "Q̂_V against the ground truth" in (run_dir / "table.md").read_text()
+    # The certified bracket of the preset's 8 states a stratum, per seed, as
+    # experiments.bracket scores the saved supervisors on the same sample.
+    assert results["bracket"]["per_stratum"] == 8 and results["bracket"]["points"] == 11
+    sample = bracket.bracket(cartpole.truth(), 11, 2.0, per_stratum=8)
+    (again,) = bracket_cli.seed_scores(run_dir, [sample], 2)
+    for stratum in bracket.STRATA:
+        lo, hi = (np.asarray(lss[f"bracket_{stratum}_false_unsafe_{b}"]) for b in ("lo", "hi"))
+        assert lo.shape == (2,) and np.all(lo <= hi)
+        for name in bracket.BOUNDS:
+            np.testing.assert_allclose(lss[f"bracket_{stratum}_{name}"], again[f"{stratum}_{name}"])
+    assert "LSS, uniform over the box" in (run_dir / "table.md").read_text()
     with np.load(run_dir / "metrics.npz") as m:
         # The fraction of seeds viable on each (θ, dθ/dt) slice, and S_V there.
         assert m["lss/slices"].shape == (2, 61, 61)
@@ -138,7 +151,8 @@ def test_unknown_preset_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize(
     "flag, value, message",
     [("--truth-points", "3", "--truth-points 3: must be 0 (none) or an integer >= 5"),
-     ("--truth-horizon", "0.5", "--truth-horizon 0.5: must be >= 1 second")],
+     ("--truth-horizon", "0.5", "--truth-horizon 0.5: must be >= 1 second"),
+     ("--bracket-states", "-1", "--bracket-states -1: must be 0 (none) or a positive integer")],
 )  # fmt: skip
 def test_a_ground_truth_too_coarse_to_mean_anything_is_refused(
     tmp_path, capsys, flag, value, message

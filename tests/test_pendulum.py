@@ -243,6 +243,12 @@ def test_smoke_study_writes_every_output(smoke_run):
     for name in (*figures, "table.md"):
         assert (smoke_run / name).is_file(), name
     assert "Q̂_V against the ground truth" in (smoke_run / "table.md").read_text()
+    # The certified bracket, per seed and stratum, on the preset's 8 states a stratum.
+    assert results["bracket"]["per_stratum"] == 8
+    for stratum in ("uniform", "kernel", "shell", "visited"):
+        lo, hi = (np.asarray(lss[f"bracket_{stratum}_false_safe_{b}"]) for b in ("lo", "hi"))
+        assert lo.shape == (seeds,) and np.all((0 <= lo) & (lo <= hi) & (hi <= 1))
+    assert "LSS, uniform over the box" in (smoke_run / "table.md").read_text()
     with np.load(smoke_run / "metrics.npz") as m:
         assert m["lss/slices"].shape == (2, 51, 51)
         assert m["lss/slice_truth"].shape == (2, 51, 51) and m["lss/slice_truth"].any()

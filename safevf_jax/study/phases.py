@@ -25,6 +25,8 @@ from safevf_jax.runner import SeedRunner
 from safevf_jax.study import metric_names
 from safevf_jax.train import make_train
 from safevf_jax.trees import diverged
+from safevf_jax.truth import bracket as truth_bracket
+from safevf_jax.truth.bracket import Bracket
 from safevf_jax.truth.sampling import GroundTruth
 
 
@@ -94,6 +96,7 @@ def train_lss(
     eval_steps: int,
     extra_eval_envs: Mapping[str, object] | None = None,
     truth: GroundTruth | None = None,
+    bracket: Bracket | None = None,
     progress: bool = True,
     checkpoints=None,
     on_log=None,
@@ -101,7 +104,8 @@ def train_lss(
     """Trains LSS for every seed, then measures each supervisor's empty-set and
     misjudgment rates over ``eval_steps`` steps of ``eval_env``, and again on
     each of ``extra_eval_envs`` (results ``empty_set_rate_NAME``, ...). With
-    ``truth``, Q̂_V is scored against it after every chunk."""
+    ``truth``, Q̂_V is scored against it after every chunk; with ``bracket``,
+    the final Q̂_V gets its certified bounds (``bracket_STRATUM_BOUND``)."""
     runner = SeedRunner(len(keys.train))
     q = networks.q_hat(cfg)
     on_chunk = None
@@ -141,6 +145,10 @@ def train_lss(
         suffix = f"_{name}" if name else ""
         results[f"empty_set_rate{suffix}"] = rates.empty_set.tolist()
         results[f"misjudgment_rate{suffix}"] = rates.misjudgment.tolist()
+    if bracket is not None:
+        score = runner.map(truth_bracket.scorer(bracket, q))
+        bounds = sharding.to_host(score(run.states.learner.critic))
+        results |= {f"bracket_{k}": np.asarray(v).tolist() for k, v in bounds.items()}
     results |= {
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         **failure_counts(cfg, run.metrics),

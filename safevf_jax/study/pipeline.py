@@ -28,6 +28,7 @@ from safevf_jax.study.live_log import LiveLog
 from safevf_jax.study.memory import release_freed_memory
 from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
 from safevf_jax.trees import all_finite
+from safevf_jax.truth.bracket import Bracket
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +62,8 @@ class StudySpec:
     reward_title: Callable[[StudyConfig], str]
     # Q_V to score Q̂_V against, for a config; None: the study has none.
     ground_truth: Callable[[StudyConfig], GroundTruth] | None = None
+    # The certified bracket's labelled sample for a config (None: none).
+    bracket: Callable[[StudyConfig], Bracket | None] | None = None
     # Whether the task has an episode-ending goal (goal_fraction.png).
     task_has_goal: bool = False
     # Arrays for metrics.npz made from every seed's trained LSS critic (Q̂_V maps).
@@ -244,7 +247,8 @@ class _Phases:
         log = LiveLog(self.path, key, tensorboard=config.run.tensorboard, first_step=first_step)
         return checkpoints, log
 
-    def lss(self) -> PhaseRun:
+    def lss(self, bracket: Bracket | None = None) -> PhaseRun:
+        """LSS, its Q̂_V scored on the ground truth and on ``bracket``."""
         spec, config, envs = self.spec, self.config, self.envs
         truth = spec.ground_truth(config) if spec.ground_truth is not None else None
         checkpoints, log = self._progress("lss")
@@ -259,6 +263,7 @@ class _Phases:
                 eval_steps=config.eval.eval_steps,
                 extra_eval_envs=envs.lss_eval_extra,
                 truth=truth,
+                bracket=bracket,
                 progress=self.options.progress,
                 checkpoints=checkpoints,
                 on_log=log,
@@ -296,6 +301,7 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFold
     """Trains every phase still to do, writing the outputs after each."""
     phases = _Phases(spec, config, spec.make_envs(config), folder.path, options)
     records, runs = dict(folder.done), config.phases_to_run
+    header = dict(folder.header)
     t_start = time.perf_counter()
 
     def finished(key: str, run: PhaseRun) -> dict:
@@ -307,11 +313,14 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFold
                 "values or penalty); they are left out of the means"
             )
         done = {**records, key: dataclasses.replace(run, learner=None)}
-        _write(folder.path, folder.header, done)
+        _write(folder.path, header, done)
         return done
 
     if "lss" in runs and "lss" not in records:
-        run = phases.lss()
+        bracket = spec.bracket(config) if spec.bracket is not None else None
+        if bracket is not None:
+            header["bracket"] = bracket.about()
+        run = phases.lss(bracket)
         records, learner = finished("lss", run), run.learner
     if "tlss" in runs and "tlss" not in records:
         if learner is None:
@@ -333,7 +342,7 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFold
         "resumed": options.resume is not None,
         "devices": [str(d) for d in jax.devices()],
     }
-    results = _write(folder.path, folder.header, records, finish)
+    results = _write(folder.path, header, records, finish)
     say(report.table(results))
     say(f"results saved in {folder.path}")
 

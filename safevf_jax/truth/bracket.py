@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from safevf_jax import evaluation
 from safevf_jax.truth import hj
 from safevf_jax.truth.checks import survival
 from safevf_jax.truth.controllers import ACTIONS
@@ -38,7 +39,7 @@ from safevf_jax.truth.kernel import Kernel
 from safevf_jax.truth.sampling import kernel_states, visited_states
 
 STRATA = ("uniform", "kernel", "shell", "visited")
-PER_STRATUM = 250
+BRACKET_STATES = 250
 # The bounds of ``scores``, per stratum.
 BOUNDS = ("false_unsafe_lo", "false_unsafe_hi", "false_safe_lo", "false_safe_hi")
 # What defines a labelled sample beyond its kernels: a change must change every cache key.
@@ -50,7 +51,8 @@ class Bracket:
     """A labelled fixed sample: ``states`` [N, d] (physical) in ``strata``
     [N] (indices into ``STRATA``), each with the ``ACTIONS``; ``certified``
     and ``nonviable`` (probably non-viable) [N, M]; ``obs`` [N, obs] and
-    ``actions`` [M, 1] as the env's critic reads them."""
+    ``actions`` [M, 1] as the env's critic reads them; the grids that drew
+    (``points``) and labelled (``label_points``) it."""
 
     states: np.ndarray
     strata: np.ndarray
@@ -58,6 +60,22 @@ class Bracket:
     nonviable: np.ndarray
     obs: jax.Array
     actions: jax.Array
+    points: int = 0
+    label_points: int = 0
+
+    def about(self) -> dict:
+        """What ``results.json`` records of the sample beside the bounds: its
+        grids, its size and each stratum's share of uncertain pairs."""
+        uncertain = ~self.certified & ~self.nonviable
+        return {
+            "points": self.points,
+            "label_points": self.label_points,
+            "per_stratum": int(np.sum(self.strata == 0)),
+            "actions": int(self.actions.shape[0]),
+            "uncertain": {
+                s: float(uncertain[self.strata == i].mean()) for i, s in enumerate(STRATA)
+            },
+        }
 
 
 def draw_states(truth, kernel: Kernel, per_stratum: int) -> tuple[np.ndarray, np.ndarray]:
@@ -99,7 +117,7 @@ def label(truth, states, kernel: Kernel, witnesses=()) -> tuple[np.ndarray, np.n
 
 
 def bracket(truth, points: int, horizon: float, label_points: int | None = None,
-            witness_points: int = 0, per_stratum: int = PER_STRATUM) -> Bracket:  # fmt: skip
+            witness_points: int = 0, per_stratum: int = BRACKET_STATES) -> Bracket:  # fmt: skip
     """The fixed sample drawn with ``truth``'s kernel at ``points``, labelled
     by its kernel at ``label_points`` (default ``points``), with the
     controllers of the kernel at ``witness_points`` too where given; cached."""
@@ -125,7 +143,35 @@ def bracket(truth, points: int, horizon: float, label_points: int | None = None,
     states, strata = arrays["states"], arrays["strata"]
     certified, nonviable = arrays["certified"], arrays["nonviable"]
     obs = jax.vmap(truth.observe)(jnp.asarray(states))
-    return Bracket(states, strata, certified, nonviable, obs, jnp.asarray(ACTIONS)[:, None])
+    actions = jnp.asarray(ACTIONS)[:, None]
+    return Bracket(states, strata, certified, nonviable, obs, actions, points, label_points)
+
+
+def validate_bracket_states(states) -> None:
+    """A ValueError naming ``--bracket-states`` unless it is 0 (no bracket)
+    or a positive integer."""
+    if isinstance(states, bool) or not isinstance(states, int) or states < 0:
+        raise ValueError(f"--bracket-states {states!r}: must be 0 (none) or a positive integer")
+
+
+def study_bracket(truth, task) -> Bracket | None:
+    """A study's sample, from its task settings ``truth_points``,
+    ``truth_horizon`` and ``bracket_states``; None where either is 0."""
+    if not task.truth_points or not task.bracket_states:
+        return None
+    return bracket(truth, task.truth_points, task.truth_horizon, per_stratum=task.bracket_states)
+
+
+def scorer(sample: Bracket, q_hat):
+    """``score(critic) -> scores``: one critic's bounds on ``sample``, with
+    Q̂ = ``q_hat``; map it over the seeds."""
+
+    def score(critic):
+        return scores(
+            evaluation.viable_set_estimate(critic, sample.obs, sample.actions, q_hat), sample
+        )
+
+    return score
 
 
 def scores(accepted, sample: Bracket) -> dict:
