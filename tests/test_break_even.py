@@ -310,3 +310,32 @@ def test_compare_gives_the_bracket_of_runs_that_have_one(tmp_path, capsys):
     paired = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| lss.alpha")]
     # The arm's uniform false-unsafe bound is 0.1 and 0.2 below the base's.
     assert len(paired) == 2 and paired[1].split(" | ")[2].startswith("-0.1500 ")
+
+
+def test_compare_names_the_supervisor_where_tl_ss_runs_reuse_different_ones(tmp_path, capsys):
+    study = fake_run(tmp_path / "study", hovership.PAPER, ("lss", "tlss", "sacpa"))
+    again = fake_run(
+        tmp_path / "again", hovership.PAPER, ("tlss",), safety_checkpoint=str(study)
+    )  # fmt: skip
+    other = fake_run(
+        tmp_path / "other", hovership.PAPER, ("tlss",), safety_checkpoint=str(tmp_path / "sv")
+    )  # fmt: skip
+    results = json.loads((other / "results.json").read_text())
+    results["tlss"] |= {"failures": [3, 5]}
+    (other / "results.json").write_text(json.dumps(results))
+
+    def tlss_labels(argv):
+        assert compare_cli.main(argv) == 0
+        rows = [r.split(" | ") for r in capsys.readouterr().out.splitlines() if "| TL-SS |" in r]
+        return [r[0] for r in rows]
+
+    # The study's own TL-SS and a rerun from its supervisor: one supervisor, no names.
+    assert tlss_labels([str(study), str(again)]) == ["| preset", "| preset"]
+    assert tlss_labels([str(study), str(other)]) == ["| preset", "| supervisor sv"]
+    # Paired: TL-SS at the same settings from another supervisor gets its row,
+    # 3 − 2 and 5 − 0 failures; from the same one it differs by 0 and gets none.
+    assert compare_cli.main(["--against", str(study), str(other)]) == 0
+    (row,) = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| supervisor sv")]
+    assert row.split(" | ")[2].startswith("3.0 ")
+    assert compare_cli.main(["--against", str(study), str(again)]) == 0
+    assert "| TL-SS |" not in capsys.readouterr().out

@@ -19,6 +19,7 @@ name, so a study of one's own env compares as the built-in ones do.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -54,6 +55,21 @@ def changes(results: dict, spec) -> str:
     out += [f"--{k.replace('_', '-')} {v}" for k, v in config["task"].items()
             if preset["task"].get(k) != v]  # fmt: skip
     return ", ".join(out) or "preset"
+
+
+def supervisor(results: dict, path) -> str:
+    """The folder name of the LSS run whose supervisor the run at ``path``
+    trained its TL-SS with: its ``--safety-checkpoint``, else its own."""
+    return Path(results.get("safety_checkpoint") or path).name
+
+
+def _named(label: str, results: dict, path, supervisors: bool) -> str:
+    """A TL-SS row's label, with ``supervisors`` the supervisor it reused,
+    for tables whose TL-SS runs differ in it."""
+    if supervisors and "safety_checkpoint" in results:
+        named = f"supervisor {supervisor(results, path)}"
+        return named if label == "preset" else f"{label}, {named}"
+    return label
 
 
 def _kept(results: dict, phase: str) -> list[int]:
@@ -144,17 +160,24 @@ def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
 
     Raises ``RunDirError`` for a folder that is not a run folder, and
     ValueError for a ``last`` below 1."""
+    paths = list(paths)
     runs = [run_dir.read_results(path) for path in paths]
     if last < 1:
         raise ValueError(f"--last {last}: must be a positive integer")
     lss, task, brackets = [], [], []
-    for results in runs:
+    pairs = list(zip(runs, paths, strict=True))
+    supervisors = len({supervisor(r, p) for r, p in pairs if "tlss" in r}) > 1
+    for results, path in pairs:
         label = changes(results, spec_for(results["config"]["env"]))
         if "lss" in results:
             lss.append(lss_row(results, label))
             if "bracket" in results:
                 brackets.append(bracket_row(results, label))
-        task += [task_row(results, p, label, last) for p in ("tlss", "sacpa") if p in results]
+        if "tlss" in results:
+            named = _named(label, results, path, supervisors)
+            task.append(task_row(results, "tlss", named, last))
+        if "sacpa" in results:
+            task.append(task_row(results, "sacpa", label, last))
     out = []
     if lss:
         out += [LSS_HEAD, "|---" * LSS_HEAD.count("| ") + "|", *lss]
@@ -227,11 +250,17 @@ def paired_rows(base_path, paths, spec_for: Callable[[str], object]) -> list[str
         common = [p for p in PAIRED if p in results and p in base]
         if not common:
             raise ValueError(f"{str(path)!r} has no phase in common with {str(base_path)!r}")
-        # A phase at the base's own settings (SAC-PA beside a changed LSS) differs by 0.
-        common = [p for p in common if results["config"][p] != base["config"][p]]
+        # A phase at the base's own settings (SAC-PA beside a changed LSS) differs
+        # by 0; TL-SS from another supervisor does not.
+        other = supervisor(results, path) != supervisor(base, base_path)
+        common = [
+            p for p in common
+            if results["config"][p] != base["config"][p] or (p == "tlss" and other)
+        ]  # fmt: skip
         label = changes(results, spec_for(results["config"]["env"]))
         for phase in common:
-            by_phase[phase].append(paired_row(base, results, phase, label))
+            named = _named(label, results, path, other) if phase == "tlss" else label
+            by_phase[phase].append(paired_row(base, results, phase, named))
         if "lss" in common and "bracket" in results and "bracket" in base:
             brackets.append(bracket_row(results, label, base))
     out = []
