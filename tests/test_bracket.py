@@ -61,14 +61,21 @@ def test_labels_certify_only_pairs_that_survive_and_never_both(coarse):
 
 
 def test_the_command_writes_each_seed_s_bounds_into_the_run(cartpole_run, tmp_path, capsys):
+    # The study scored its own bracket on the preset's 8 states a stratum; the
+    # command scores the saved supervisors again on the same sample.
     run = tmp_path / "run"
     shutil.copytree(cartpole_run, run)
-    assert bracket_cli.main([str(run), "--per-stratum", "40"]) == 0
+    own = json.loads((run / "results.json").read_text())
+    assert own["bracket"]["per_stratum"] == 8
+    assert bracket_cli.main([str(run), "--per-stratum", "8"]) == 0
     results = json.loads((run / "results.json").read_text())
     lss = results["lss"]
     for stratum in bracket.STRATA:
         lo, hi = (np.asarray(lss[f"bracket_{stratum}_false_unsafe_{b}"]) for b in ("lo", "hi"))
         assert len(lo) == results["config"]["run"]["seeds"] and (lo <= hi).all()
+        for name in bracket.BOUNDS:
+            key = f"bracket_{stratum}_{name}"
+            np.testing.assert_allclose(lss[key], own["lss"][key])
     assert (run / "table.md").read_text() == report.table(results)
     assert "| LSS, uniform over the box |" in capsys.readouterr().out
 

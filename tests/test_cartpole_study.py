@@ -11,7 +11,6 @@ from probe_envs import linear_supervisor
 
 from envs.cartpole import CartPole
 from envs.hovership import Hovership
-from experiments import bracket as bracket_cli
 from experiments import cartpole
 from safevf_jax import TrainConfig, evaluation, load_learner
 from safevf_jax.study import phases
@@ -57,16 +56,12 @@ def test_tiny_cartpole_study(cartpole_run):
         not (run_dir / "viable_set.png").exists() and not (run_dir / "goal_fraction.png").exists()
     )
     assert "Q̂_V against the ground truth" in (run_dir / "table.md").read_text()
-    # The certified bracket of the preset's 8 states a stratum, per seed, as
-    # experiments.bracket scores the saved supervisors on the same sample.
+    # The certified bracket of the preset's 8 states a stratum, per seed
+    # (tests/test_bracket.py scores the saved supervisors again on its sample).
     assert results["bracket"]["per_stratum"] == 8 and results["bracket"]["points"] == 11
-    sample = bracket.bracket(cartpole.truth(), 11, 2.0, per_stratum=8)
-    (again,) = bracket_cli.seed_scores(run_dir, [sample], 2)
     for stratum in bracket.STRATA:
         lo, hi = (np.asarray(lss[f"bracket_{stratum}_false_unsafe_{b}"]) for b in ("lo", "hi"))
         assert lo.shape == (2,) and np.all(lo <= hi)
-        for name in bracket.BOUNDS:
-            np.testing.assert_allclose(lss[f"bracket_{stratum}_{name}"], again[f"{stratum}_{name}"])
     assert "LSS, uniform over the box" in (run_dir / "table.md").read_text()
     with np.load(run_dir / "metrics.npz") as m:
         # The fraction of seeds viable on each (θ, dθ/dt) slice, and S_V there.
