@@ -8,12 +8,9 @@ from brax.envs.base import Env, State
 from envs import pointmass
 
 
-class OneStepEnv(Env):
-    """Every episode lasts one step. Action >= 0 earns reward 1; action < 0
-    fails with reward 0. With γ anything, Q(a >= 0) = 1 and Q(a < 0) = -p."""
-
-    def __init__(self, fail_below_zero: bool = True):
-        self.fail_below_zero = fail_below_zero
+class ProbeEnv(Env):
+    """A probe env of one action whose physics is its observation; ``moved``
+    is a step to a new state that earns 0 and ends on a failure."""
 
     observation_size = 1
     action_size = 1
@@ -22,6 +19,21 @@ class OneStepEnv(Env):
     def reset_to(self, physics):
         zero = jnp.zeros((), jnp.float32)
         return State(physics, physics, zero, zero, {}, {"failed": zero, "goal": zero})
+
+    def moved(self, state, s, failed):
+        """``state`` stepped to ``s``, ending the episode where ``failed``."""
+        failed = failed.astype(jnp.float32)
+        info = {**state.info, "failed": failed}
+        zero = jnp.zeros((), jnp.float32)
+        return state.replace(pipeline_state=s, obs=s, reward=zero, done=failed, info=info)
+
+
+class OneStepEnv(ProbeEnv):
+    """Every episode lasts one step. Action >= 0 earns reward 1; action < 0
+    fails with reward 0. With γ anything, Q(a >= 0) = 1 and Q(a < 0) = -p."""
+
+    def __init__(self, fail_below_zero: bool = True):
+        self.fail_below_zero = fail_below_zero
 
     def reset(self, rng):
         return self.reset_to(jnp.zeros((1,), jnp.float32))
@@ -77,30 +89,20 @@ def ensemble_critic(offsets, slopes=None, obs_size: int = 1, on_obs: bool = Fals
     return jax.tree.map(lambda *xs: jnp.stack(xs), *members)
 
 
-class RailEnv(Env):
+class RailEnv(ProbeEnv):
     """A point on a rail: s' = s + ``speed`` · a, a failure beyond |s| = 1,
     starts uniform on the rail. Any state on it is viable (a = 0 stays), so
     the viable pairs are exactly |s + speed · a| <= 1; its failure margin is
     1 - |s|."""
 
-    observation_size = 1
-    action_size = 1
-    backend = "probe"
     speed = 0.5
-
-    def reset_to(self, physics):
-        zero = jnp.zeros((), jnp.float32)
-        return State(physics, physics, zero, zero, {}, {"failed": zero, "goal": zero})
 
     def reset(self, rng):
         return self.reset_to(jax.random.uniform(rng, (1,), minval=-1.0, maxval=1.0))
 
     def step(self, state, action):
         s = state.obs + self.speed * action
-        failed = (jnp.abs(s[0]) > 1.0).astype(jnp.float32)
-        info = {**state.info, "failed": failed}
-        zero = jnp.zeros((), jnp.float32)
-        return state.replace(pipeline_state=s, obs=s, reward=zero, done=failed, info=info)
+        return self.moved(state, s, jnp.abs(s[0]) > 1.0)
 
     def failure_obs(self, state):
         return jnp.sign(state.obs) * (1.0 + self.speed)
@@ -109,32 +111,25 @@ class RailEnv(Env):
         return 1.0 - jnp.abs(obs[0])
 
 
-class DoubleIntegratorEnv(Env):
-    """One axis of ``envs.pointmass``: position and velocity (p, v), pushed by
-    an acceleration in [-1, 1] with its semi-implicit Euler step, a failure
-    beyond |p| = 1, starts uniform over [-1, 1]². Its viability kernel is
+class DoubleIntegratorEnv(ProbeEnv):
+    """One axis of ``envs.pointmass``: position and velocity (p, v), stepped by
+    its ``transition`` with the other axis at rest, a failure beyond |p| = 1,
+    starts uniform over [-1, 1]². Its viability kernel is
     ``envs.pointmass.axis_viable`` in closed form; its failure margin is
     1 - |p|."""
 
     observation_size = 2
-    action_size = 1
-    backend = "probe"
-
-    def reset_to(self, physics):
-        zero = jnp.zeros((), jnp.float32)
-        return State(physics, physics, zero, zero, {}, {"failed": zero, "goal": zero})
 
     def reset(self, rng):
         return self.reset_to(jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0))
 
     def step(self, state, action):
-        params = pointmass.PointMassParams()
-        v = state.obs[1] + params.dt * params.max_accel * jnp.clip(action[0], -1.0, 1.0)
-        s = jnp.stack([state.obs[0] + params.dt * v, v])
-        failed = (jnp.abs(s[0]) > params.half_width).astype(jnp.float32)
-        info = {**state.info, "failed": failed}
         zero = jnp.zeros((), jnp.float32)
-        return state.replace(pipeline_state=s, obs=s, reward=zero, done=failed, info=info)
+        p, v = state.obs
+        nxt, failed = pointmass.transition(
+            jnp.stack([p, zero, v, zero]), jnp.stack([action[0], zero])
+        )
+        return self.moved(state, nxt[jnp.array([0, 2])], failed)
 
     def failure_obs(self, state):
         return jnp.stack([jnp.sign(state.obs[0]) * 1.01, state.obs[1]])
