@@ -38,15 +38,20 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
+def _cpuinfo(*keys: str) -> str | None:
+    """The value of the first ``/proc/cpuinfo`` line that starts with one of
+    ``keys``; None off Linux or where there is none."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return None
+    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith(keys)), None)
+
+
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform``'s)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    model = _cpuinfo("model name")
+    return model if model is not None else platform.processor() or platform.machine()
 
 
 # The vector extensions XLA's CPU backend may compile for: two machines that
@@ -58,15 +63,8 @@ def cpu_isa() -> str:
     """The CPU's vector extensions, sorted and space-separated, from the
     ``flags`` (x86) or ``Features`` (ARM) line of ``/proc/cpuinfo``; "" where
     there is none."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return ""
-    for line in lines:
-        if line.startswith(("flags", "Features")):
-            flags = line.split(":", 1)[1].split()
-            return " ".join(sorted({f for f in flags if f.startswith(_ISA_PREFIXES)}))
-    return ""
+    flags = (_cpuinfo("flags", "Features") or "").split()
+    return " ".join(sorted({f for f in flags if f.startswith(_ISA_PREFIXES)}))
 
 
 def record() -> dict:
