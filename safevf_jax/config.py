@@ -129,6 +129,12 @@ class TrainConfig:
     gamma_anneal_to: float = field(
         0.0, "anneal γ to this by total_steps, 1 − γ shrinking geometrically (0: keep γ)"
     )
+    critic_obs_shift: tuple[float, ...] = field(
+        (), "subtracted from each observation component before the critics read it (): none"
+    )
+    critic_obs_scale: tuple[float, ...] = field(
+        (), "each shifted observation component is divided by this before the critics read it"
+    )
     compute_dtype: str = field("float32", "matmul dtype: float32 or bfloat16")
 
     lr: float = field(1e-3, "Adam learning rate of actor, critics and α")
@@ -266,12 +272,39 @@ class TrainConfig:
             raise ValueError(f"failure_depth={self.failure_depth!r}: must be >= 0")
         if not isinstance(self.target_actions, int) or self.target_actions < 2:
             raise ValueError(f"target_actions={self.target_actions!r}: must be an integer >= 2")
+        self._check_obs_normaliser()
         anneal = self.gamma_anneal_to
         if not isinstance(anneal, int | float) or not (anneal == 0 or self.gamma < anneal < 1):
             raise ValueError(
                 f"gamma_anneal_to={anneal!r}: must be 0 (off) or in (gamma={self.gamma}, 1)"
             )
         return self
+
+    def _check_obs_normaliser(self) -> None:
+        shift, scale = self.critic_obs_shift, self.critic_obs_scale
+        for name, values in (("critic_obs_shift", shift), ("critic_obs_scale", scale)):
+            if not isinstance(values, tuple) or not all(
+                isinstance(v, int | float) and math.isfinite(v) for v in values
+            ):
+                raise ValueError(f"{name}={values!r}: must be a tuple of finite numbers")
+        if any(v <= 0 for v in scale):
+            raise ValueError(f"critic_obs_scale={scale!r}: every entry must be > 0")
+        if shift and scale and len(shift) != len(scale):
+            raise ValueError(
+                f"critic_obs_shift has {len(shift)} entries and critic_obs_scale {len(scale)}: "
+                "they must have one each per observation component"
+            )
+
+    def check_observation_size(self, obs_size: int) -> None:
+        """Raises ValueError when the critics' normaliser does not have one
+        entry per component of an observation of ``obs_size``."""
+        for name in ("critic_obs_shift", "critic_obs_scale"):
+            values = getattr(self, name)
+            if values and len(values) != obs_size:
+                raise ValueError(
+                    f"{name}={values!r}: needs {obs_size} entries, one per observation "
+                    f"component, or none"
+                )
 
     def to_dict(self) -> dict:
         return {
@@ -282,5 +315,5 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
-        kwargs = {k: (tuple(v) if k == "hidden" else v) for k, v in d.items() if k in known}
+        kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in known}
         return cls(**kwargs)

@@ -130,15 +130,29 @@ def reduce_members(q, quantile: float = 0.0):
 class QHat:
     """The critics' one Q value, the Q that the backup, the actor and Q̂_V read:
     every member's Q (``critic_apply``) in ``compute_dtype``, reduced by
-    ``quantile`` (``reduce_members``). Frozen and hashable, so that a jitted
-    function may close over it or take it as a static argument."""
+    ``quantile`` (``reduce_members``). The critics read each observation
+    component less ``obs_shift``, over ``obs_scale`` (each () for none); the
+    normaliser lives here, not in the env, so that every reader of Q̂_V gets
+    it and the actor, the buffer and the env keep the raw observation. Frozen
+    and hashable, so that a jitted function may close over it or take it as a
+    static argument."""
 
     compute_dtype: Any = jnp.float32
     quantile: float = 0.0
+    obs_shift: tuple[float, ...] = ()
+    obs_scale: tuple[float, ...] = ()
+
+    def normalise(self, obs):
+        """``obs`` [..., obs] as the critics read it."""
+        if self.obs_shift:
+            obs = obs - jnp.asarray(self.obs_shift, obs.dtype)
+        if self.obs_scale:
+            obs = obs / jnp.asarray(self.obs_scale, obs.dtype)
+        return obs
 
     def members(self, params, obs, action):
         """Every member's Q value: [E, ...]."""
-        return critic_apply(params, obs, action, self.compute_dtype)
+        return critic_apply(params, self.normalise(obs), action, self.compute_dtype)
 
     def reduce(self, q):
         """The members' Q values [E, ...] as one: [...]."""
@@ -154,5 +168,6 @@ MIN_Q = QHat()
 
 
 def q_hat(cfg) -> QHat:
-    """The Q of a ``TrainConfig``: its ``dtype`` and its ``critic_quantile``."""
-    return QHat(cfg.dtype, cfg.critic_quantile)
+    """The Q of a ``TrainConfig``: its ``dtype``, its ``critic_quantile`` and
+    its critics' observation normaliser."""
+    return QHat(cfg.dtype, cfg.critic_quantile, cfg.critic_obs_shift, cfg.critic_obs_scale)

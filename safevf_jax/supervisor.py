@@ -55,6 +55,9 @@ class Supervisor:
     obs_size: int
     action_size: int
 
+    def __post_init__(self):
+        self.cfg.check_observation_size(self.obs_size)
+
     @property
     def n_seeds(self) -> int:
         return int(self.critic[0]["w"].shape[0])

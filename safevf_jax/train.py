@@ -138,6 +138,7 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         check_env(start_env)
     n_envs = cfg.num_envs
     obs_size, act_size = env.observation_size, env.action_size
+    cfg.check_observation_size(obs_size)
     steps_per_period = cfg.update_every // n_envs
     n_periods = cfg.total_steps // cfg.update_every
     margin_fn = getattr(env, "failure_margin", None)

@@ -8,7 +8,7 @@ from probe_envs import constant_actor, linear_supervisor
 
 import safevf_jax as sv
 from envs.hovership import Hovership
-from safevf_jax import checkpoint, loading, sac
+from safevf_jax import checkpoint, loading, networks, sac
 
 TINY = dict(total_steps=200, update_after=100, hidden=(8, 8), batch_size=16)
 
@@ -150,3 +150,27 @@ def test_policy_acts_for_every_seed(tiny_run):
     assert a1.shape == (3, 5, 1) and not np.allclose(a1, a2) and np.abs(a1).max() <= 1
     with pytest.raises(ValueError, match="needs a key"):
         sample(obs)
+
+
+def test_every_reader_of_q_hat_sees_the_critics_observation_normaliser():
+    # Q(s, a) = s' - 1 on the normalised s' = (s - 1) / 2: safe where s > 3.
+    # Read raw, the same critic calls every s > 1 safe.
+    critic = linear_supervisor(-1.0, on_obs=True)
+    normalised = sv.TrainConfig(
+        action_grid_size=5, critic_obs_shift=(1.0,), critic_obs_scale=(2.0,)
+    ).validate()
+    obs = jnp.array([[2.5], [3.5]])
+    actions = jnp.zeros((1, 1))
+    seeds = jax.tree.map(lambda x: x[None], critic)
+    for cfg, safe in ((normalised, [False, True]), (sv.TrainConfig(), [True, True])):
+        np.testing.assert_array_equal(sv.Supervisor(seeds, cfg, 1, 1).viable(obs), [safe])
+        estimate = sv.viable_set_estimate(critic, obs, actions, networks.q_hat(cfg))
+        np.testing.assert_array_equal(estimate[:, 0], safe)
+
+
+def test_a_normaliser_not_sized_to_the_observation_is_refused():
+    cfg = sv.TrainConfig(critic_obs_scale=(1.0, 2.0))
+    with pytest.raises(ValueError, match=r"critic_obs_scale=\(1.0, 2.0\): needs 1 entries"):
+        sv.make_train(cfg, Hovership())
+    with pytest.raises(ValueError, match="needs 1 entries"):
+        sv.Supervisor(linear([0.0]), cfg, 1, 1)

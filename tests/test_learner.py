@@ -8,7 +8,7 @@ import pytest
 from probe_envs import OneStepEnv, linear_supervisor
 
 from envs.hovership import Hovership
-from safevf_jax import action_search, buffer, networks, penalty, safety_filter
+from safevf_jax import action_search, buffer, networks, penalty, sac, safety_filter
 from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.train import make_train, period_hparams
@@ -344,3 +344,49 @@ def test_lr_decay_leaves_the_first_updates_and_stills_the_last_ones():
     constant, decayed = run(False), run(True)
     chex.assert_trees_all_equal(constant[0], decayed[0])
     assert moved(*decayed[1:]) < 0.4 * moved(*constant[1:])
+
+
+def _folded(critic, shift, scale):
+    """``critic`` whose first layer takes in the critics' observation
+    normaliser, so that it reads raw observations as ``critic`` reads the
+    normalised ones."""
+    obs_size = len(scale)
+    first = critic[0]
+    w_obs = first["w"][:, :obs_size] / scale[:, None]
+    b = first["b"] - jnp.einsum("o,eoh->eh", shift, w_obs)
+    return [{"w": first["w"].at[:, :obs_size].set(w_obs), "b": b}, *critic[1:]]
+
+
+def test_critic_normaliser_reaches_the_backup_and_the_actor():
+    shift, scale = jnp.array([0.5, -2.0, 1.0]), jnp.array([2.0, 4.0, 0.25])
+    plain = TrainConfig(alpha=0.3, **TINY).validate()
+    normalised = dataclasses.replace(
+        plain, critic_obs_shift=tuple(shift.tolist()), critic_obs_scale=tuple(scale.tolist())
+    ).validate()
+    k_actor, k_critic, k_target, k_batch, k_loss = jax.random.split(jax.random.PRNGKey(3), 5)
+    actor = networks.actor_init(k_actor, 3, 1, TINY["hidden"])
+    critic = networks.critic_init(k_critic, 3, 1, TINY["hidden"])
+    target = networks.critic_init(k_target, 3, 1, TINY["hidden"])
+    ko, ka, kn = jax.random.split(k_batch, 3)
+    batch = buffer.Transition(
+        obs=3.0 * jax.random.normal(ko, (16, 3)),
+        action=jax.random.uniform(ka, (16, 1), minval=-1.0, maxval=1.0),
+        reward=jnp.zeros(16),
+        next_obs=3.0 * jax.random.normal(kn, (16, 3)),
+        failed=jnp.zeros(16).at[:4].set(1.0),
+        terminal=jnp.zeros(16).at[:4].set(1.0),
+    )
+
+    def losses(cfg, critic, target):
+        critic_loss, actor_loss, _ = sac.make_losses(cfg)
+        inputs = dict(penalty_value=10.0, alpha=0.3)
+        q_loss, _ = critic_loss(
+            critic, target_critic=target, actor=actor, batch=batch, gamma=0.99, key=k_loss, **inputs
+        )
+        pi_loss, _ = actor_loss(actor, critic=critic, obs=batch.obs, key=k_loss, **inputs)
+        return float(q_loss), float(pi_loss)
+
+    read_normalised = losses(normalised, critic, target)
+    folded = losses(plain, _folded(critic, shift, scale), _folded(target, shift, scale))
+    np.testing.assert_allclose(read_normalised, folded, rtol=1e-4)
+    assert not np.allclose(read_normalised, losses(plain, critic, target), rtol=1e-2)

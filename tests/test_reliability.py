@@ -329,6 +329,16 @@ BAD_INPUT = [
         "batch_size=6000",
     ),
     (
+        "critic normaliser not sized to the observation",
+        lambda r, t: ["hovership", "--seeds", "2", "--set", "all.critic_obs_scale=[1.0, 2.0]"],
+        "critic_obs_scale=(1.0, 2.0): needs 1 entries",
+    ),
+    (
+        "critic normaliser scale of 0",
+        lambda r, t: ["hovership", "--set", "all.critic_obs_scale=[0.0]"],
+        "every entry must be > 0",
+    ),
+    (
         "sweep of the wrong length",
         lambda r, t: ["hovership", "--seeds", "3", "--sweep", "lss.lr=1e-3,2e-3"],
         "one per seed needs 3",

@@ -114,3 +114,8 @@ def test_a_tl_ss_config_that_cannot_start_from_its_supervisor_is_named_by_field(
     assert supervisor_mismatch(quantile, dataclasses.replace(quantile, critic_quantile=0.5)) == (
         "critic_quantile must match; lss 0.25, tlss 0.5"
     )
+    scaled = dataclasses.replace(lss, critic_obs_scale=(2.0, 1.0))
+    assert supervisor_mismatch(scaled, lss) == (
+        "critic_obs_scale must match; lss [2.0, 1.0], tlss []"
+    )
+    assert TrainConfig.from_dict(scaled.to_dict()) == scaled

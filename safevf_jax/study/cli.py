@@ -256,12 +256,17 @@ def cli(main: Callable, argv=None) -> int:
 def check_envs(spec, config: StudyConfig) -> None:
     """A UsageError, before any run folder exists, for a phase that asks its
     env for what it lacks: an action grid too large for it (only an explicit
-    grid can be: "auto" samples beyond one actuator), or a failure margin for
-    the safety Bellman backup."""
+    grid can be: "auto" samples beyond one actuator), a failure margin for
+    the safety Bellman backup, or the observation components that the
+    critics' normaliser has entries for."""
 
     def asks(phase: str) -> bool:
         cfg = config.phase(phase)
-        return cfg.action_search == "grid" or cfg.supervisor_objective == "safety_bellman"
+        return (
+            cfg.action_search == "grid"
+            or cfg.supervisor_objective == "safety_bellman"
+            or bool(cfg.critic_obs_shift or cfg.critic_obs_scale)
+        )
 
     phases = [p for p in config.phases_to_run if asks(p)]
     if not phases:
@@ -275,5 +280,6 @@ def check_envs(spec, config: StudyConfig) -> None:
                 ActionSearch.of(cfg, env.action_size)
             if cfg.supervisor_objective == "safety_bellman":
                 check_env(env, needs_margin=True)
+            cfg.check_observation_size(env.observation_size)
         except ValueError as err:
             raise UsageError(f"{phase}: {err}") from None

@@ -26,7 +26,13 @@ TARGETS = {
 }
 # The TrainConfig fields that shape LSS's networks and how Q̂_V reads its
 # critics: a TL-SS that starts from them must have the same.
-SUPERVISOR_FIELDS = ("hidden", "critic_ensemble", "critic_quantile")
+SUPERVISOR_FIELDS = (
+    "hidden",
+    "critic_ensemble",
+    "critic_quantile",
+    "critic_obs_shift",
+    "critic_obs_scale",
+)
 # What ``--phase`` accepts, and the phases each runs.
 RUNS = {
     "all": PHASES,
@@ -185,7 +191,7 @@ def supervisor_mismatch(lss: TrainConfig, tlss: TrainConfig) -> str | None:
     must match; lss A, tlss B"; None when they agree."""
     for name in SUPERVISOR_FIELDS:
         theirs, ours = getattr(lss, name), getattr(tlss, name)
-        if name == "hidden":
+        if isinstance(theirs, tuple):
             theirs, ours = list(theirs), list(ours)
         if theirs != ours:
             return f"{name} must match; lss {theirs}, tlss {ours}"
