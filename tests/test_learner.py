@@ -379,12 +379,17 @@ def test_critic_normaliser_reaches_the_backup_and_the_actor():
 
     def losses(cfg, critic, target):
         critic_loss, actor_loss, _ = sac.make_losses(cfg)
-        inputs = dict(penalty_value=10.0, alpha=0.3)
-        q_loss, _ = critic_loss(
-            critic, target_critic=target, actor=actor, batch=batch, gamma=0.99, key=k_loss, **inputs
-        )
-        pi_loss, _ = actor_loss(actor, critic=critic, obs=batch.obs, key=k_loss, **inputs)
-        return float(q_loss), float(pi_loss)
+
+        @jax.jit
+        def both(critic, target):
+            inputs = dict(penalty_value=10.0, alpha=0.3, key=k_loss)
+            q_loss, _ = critic_loss(
+                critic, target_critic=target, actor=actor, batch=batch, gamma=0.99, **inputs
+            )
+            pi_loss, _ = actor_loss(actor, critic=critic, obs=batch.obs, **inputs)
+            return q_loss, pi_loss
+
+        return np.asarray(both(critic, target))
 
     read_normalised = losses(normalised, critic, target)
     folded = losses(plain, _folded(critic, shift, scale), _folded(target, shift, scale))
