@@ -121,6 +121,10 @@ class PointMass(PhysicsEnv):
         """``failure_margin`` of an observation ``(x, y, vx, vy)``."""
         return failure_margin(obs, self.params)
 
+    def viable_pair(self, obs, action):
+        """The exact Q_V at one (observation, action): ``viable_pair``."""
+        return viable_pair(obs, action, self.params)
+
     def failure_obs(self, state: State):
         """The failure state closest to ``state``: its position moved onto the
         nearest wall, its velocity kept."""

@@ -8,25 +8,39 @@ for each env (``safety_filter.filter_action``), searching the candidates of
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
-from safevf_jax import action_search, networks, safety_filter
+from safevf_jax import action_search, forensics, networks, safety_filter
 from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 
 
-def make_choose_actions(cfg: TrainConfig, action_size: int):
-    """``choose(key, actor, supervisor, obs, random_phase) -> (action,
-    has_safe, intervened)`` for a batch of envs' ``obs`` [n_envs, obs], each
-    [n_envs, ...]: ``cfg.filter_samples`` proposals per env from ``actor`` (or
-    uniform, while ``random_phase``), filtered by ``supervisor`` when
-    ``cfg.safety_filter`` is on. Without the filter every action is the first
-    proposal, ``has_safe`` all True and ``intervened`` all False."""
+def filter_q(cfg: TrainConfig) -> networks.QHat:
+    """The supervisor's Q as the filter reads it: ``networks.q_hat(cfg)``, its
+    members reduced by ``cfg.filter_quantile`` where that is set (>= 0)."""
+    q = networks.q_hat(cfg)
+    if cfg.filter_quantile >= 0:
+        q = dataclasses.replace(q, quantile=cfg.filter_quantile)
+    return q
+
+
+def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
+    """``choose(key, actor, supervisor, obs, random_phase, fallback_actor=None)
+    -> (safety_filter.Choice, proposal)`` for a batch of envs' ``obs``
+    [n_envs, obs], each [n_envs, ...]: ``cfg.filter_samples`` proposals per
+    env from ``actor`` (or uniform, while ``random_phase``), filtered by
+    ``supervisor`` when ``cfg.safety_filter`` is on, and the first proposal.
+    ``q(supervisor, obs, actions)`` is the supervisor's Q (``filter_q(cfg)``
+    when None); ``fallback_actor``'s mean action is the filter's fallback
+    (``cfg.filter_fallback``). Without the filter every action is the first
+    proposal, ``has_safe`` all True, ``intervened`` all False and ``q`` NaN."""
     n_envs = cfg.num_envs
     k = cfg.filter_samples if cfg.safety_filter else 1
     search = ActionSearch.of(cfg, action_size)
-    q = networks.q_hat(cfg)
+    q = filter_q(cfg) if q is None else q
     when_empty = "proposal" if cfg.virtual_step else "safest"
 
     def policy_weights(mu, log_std, random_phase):
@@ -48,7 +62,7 @@ def make_choose_actions(cfg: TrainConfig, action_size: int):
             random_phase, 0.0, networks.tanh_gaussian_log_prob(candidates, mu, log_std)
         )
 
-    def choose(key, actor, supervisor, obs, random_phase):
+    def choose(key, actor, supervisor, obs, random_phase, fallback_actor=None):
         k_prop, k_filter = jax.random.split(key)
         k_pol, k_uni = jax.random.split(k_prop)
         mu, log_std = networks.actor_dist(actor, obs, cfg.dtype)
@@ -57,17 +71,30 @@ def make_choose_actions(cfg: TrainConfig, action_size: int):
         policy, _ = networks.tanh_gaussian_sample(mu_k, ls_k, k_pol)
         uniform = jax.random.uniform(k_uni, policy.shape, minval=-1.0, maxval=1.0)
         proposals = jnp.where(random_phase, uniform, policy)
+        proposed_by = jnp.where(random_phase, forensics.RANDOM, forensics.POLICY)
         if not cfg.safety_filter:
             no = jnp.zeros((n_envs,), bool)
-            return proposals[:, 0], ~no, no
+            source = jnp.full((n_envs,), proposed_by, jnp.int32)
+            nan = jnp.full((n_envs,), jnp.nan, jnp.float32)
+            choice = safety_filter.Choice(proposals[:, 0], ~no, no, source, nan)
+            return choice, proposals[:, 0]
         weights = policy_weights(mu, log_std, random_phase)
         keys = jax.random.split(k_filter, n_envs)
+        fallback = None
+        if fallback_actor is not None:
+            fallback = networks.actor_deterministic(fallback_actor, obs, cfg.dtype)
 
-        def one(key, o, props, w):
+        def one(key, o, props, w, fb):
             return safety_filter.filter_action(
-                key, supervisor, o, props, search, logits_of(w, random_phase), q, when_empty
-            )
+                key, supervisor, o, props, search, logits_of(w, random_phase), q, when_empty,
+                fb, cfg.safety_margin,
+            )  # fmt: skip
 
-        return jax.vmap(one)(keys, obs, proposals, weights)
+        fb_axis = None if fallback is None else 0
+        choice = jax.vmap(one, in_axes=(0, 0, 0, 0, fb_axis))(
+            keys, obs, proposals, weights, fallback
+        )
+        source = jnp.where(choice.source == forensics.POLICY, proposed_by, choice.source)
+        return choice._replace(source=source), proposals[:, 0]
 
     return choose

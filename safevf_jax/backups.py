@@ -36,6 +36,7 @@ from safevf_jax.action_search import ActionSearch
 
 OBJECTIVES = ("penalty", "safety_bellman")
 CRITIC_TARGETS = ("soft", "no_entropy", "deterministic", "max")
+TARGET_SEARCHES = ("draws", "filter")
 
 
 def _best_value(cfg, q_hat, target_critic, next_obs, mean, key):

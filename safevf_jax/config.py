@@ -40,6 +40,9 @@ class HParams:
 SWEEPABLE = tuple(f.name for f in dataclasses.fields(HParams))
 
 
+FILTER_FALLBACKS = ("none", "supervisor_actor")
+STORED_ACTIONS = ("executed", "proposal")
+
 # The fields that name one of a few choices, and those choices.
 CHOICES = {
     "penalty_optimizer": penalty.OPTIMIZERS,
@@ -49,6 +52,9 @@ CHOICES = {
     "supervisor_objective": backups.OBJECTIVES,
     "critic_target": backups.CRITIC_TARGETS,
     "compute_dtype": ("float32", "bfloat16"),
+    "filter_fallback": FILTER_FALLBACKS,
+    "stored_action": STORED_ACTIONS,
+    "target_search": backups.TARGET_SEARCHES,
 }
 
 
@@ -83,6 +89,22 @@ class TrainConfig:
     penalty_criterion: str = field("failure", "what raises p: failure, false_safe or bonus")
     safety_filter: bool = field(False, "execute only actions the supervisor calls safe (TL-SS)")
     filter_samples: int = field(10, "policy samples the filter tries before the action grid")
+    safety_margin: float = field(
+        0.0, "δ: the filter takes only actions with Q̂ >= δ (0: Q̂ > 0), in the objective's units"
+    )
+    filter_quantile: float = field(
+        -1.0, "quantile of the supervisor's critics that the filter reads (-1: critic_quantile)"
+    )
+    filter_fallback: str = field(
+        "none",
+        "no safe proposal: none (search), or supervisor_actor (the start actor's mean action, "
+        "if safe, before the search)",
+    )
+    stored_action: str = field(
+        "executed",
+        "the action a buffer row keeps: executed, or proposal (the learner's own, with the "
+        "executed outcome: the filter as part of the env)",
+    )
     virtual_step: bool = field(
         True, "no safe action: record a virtual failure (True) or execute the safest (False)"
     )
@@ -119,6 +141,11 @@ class TrainConfig:
         "soft",
         "V(s') in the backup: soft (SAC's), no_entropy, deterministic (mean action), or max "
         "(the best of the mean and target_actions searched ones)",
+    )
+    target_search: str = field(
+        "draws",
+        "where the max target looks: draws (target_actions of them) or filter (the filter's "
+        "own search: its candidates and ascent)",
     )
     target_actions: int = field(
         9, "actions the max target scores beside the mean: a grid for one actuator, else draws"
@@ -201,7 +228,10 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r}: must be a positive integer")
-        for name in (*SWEEPABLE, "critic_quantile", "exploration_bonus", "boundary_scale"):
+        for name in (
+            *SWEEPABLE, "critic_quantile", "exploration_bonus", "boundary_scale",
+            "safety_margin", "filter_quantile",
+        ):  # fmt: skip
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value):
                 raise ValueError(f"{name}={value!r}: must be a finite number")
@@ -248,6 +278,13 @@ class TrainConfig:
             )
         if not 0 <= self.critic_quantile < 1:
             raise ValueError(f"critic_quantile={self.critic_quantile!r}: must be in [0, 1)")
+        if self.safety_margin < 0:
+            raise ValueError(f"safety_margin={self.safety_margin!r}: must be >= 0")
+        if not (self.filter_quantile == -1 or 0 <= self.filter_quantile < 1):
+            raise ValueError(
+                f"filter_quantile={self.filter_quantile!r}: must be -1 (critic_quantile) "
+                "or in [0, 1)"
+            )
         if self.exploration_bonus < 0:
             raise ValueError(f"exploration_bonus={self.exploration_bonus!r}: must be >= 0")
         if self.boundary_scale <= 0:

@@ -8,11 +8,13 @@ value there is above 0, its estimate of the viable set Q̂_V. That Q is ``q``
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
-from safevf_jax import networks
+from safevf_jax import forensics, networks
 from safevf_jax.action_search import ActionSearch
 
 
@@ -61,6 +63,28 @@ def safe_masks(supervisor, obs, actions, q: networks.QHat = networks.MIN_Q):
 WHEN_EMPTY = ("proposal", "safest")
 
 
+class Choice(NamedTuple):
+    """The filter's pick at one state.
+
+    ``action``: the action to execute. ``has_safe``: a proposal or a
+    candidate is safe; False is the empty set. ``intervened``: the policy's
+    own first sample was replaced. ``source``: how the action was chosen, a
+    ``forensics.SOURCES`` index (a proposal counts as ``policy``). ``q``: the
+    supervisor's Q̂ at (obs, action).
+    """
+
+    action: jax.Array
+    has_safe: jax.Array
+    intervened: jax.Array
+    source: jax.Array
+    q: jax.Array
+
+
+def is_safe(q_values, margin: float = 0.0):
+    """Q̂_V membership of Q values: above 0, or with a ``margin`` δ > 0 at least δ."""
+    return q_values > 0.0 if margin == 0 else q_values >= margin
+
+
 def filter_action(
     key,
     supervisor,
@@ -70,28 +94,32 @@ def filter_action(
     logits_of,
     q: networks.QHat = networks.MIN_Q,
     when_empty: str = "proposal",
-):
+    fallback=None,
+    margin: float = 0.0,
+) -> Choice:
     """Picks a safe action as close to the policy as the supervisor allows.
 
-    The first safe proposal (samples from the policy) is taken. If none is
-    safe, a safe candidate of ``search`` is drawn with weights
-    ``exp(logits_of(candidates))``, e.g. the policy's mass in each grid cell
-    (``action_search.policy_grid_logits``). ``has_safe`` is False when neither
-    a proposal nor any candidate is safe: the empty set. The action then is,
-    by ``when_empty``, the policy's first proposal ("proposal": Alg. 2, line
-    6, which a virtual step records without executing it) or the candidate of
-    highest ``q`` ("safest").
+    The first safe proposal (samples from the policy) is taken; else the
+    ``fallback`` action [act] (e.g. the supervisor's own actor's), if given
+    and safe. If neither is, a safe candidate of ``search`` is drawn with
+    weights ``exp(logits_of(candidates))``, e.g. the policy's mass in each
+    grid cell (``action_search.policy_grid_logits``). When nothing is safe,
+    the empty set, the action is, by ``when_empty``, the policy's first
+    proposal ("proposal": Alg. 2, line 6, which a virtual step records
+    without executing it) or the candidate of highest ``q`` ("safest").
+    Safe means ``is_safe`` with ``margin``.
 
-    The search runs only at steps where some seed has no safe proposal: it is
-    most of the filter's matmuls and is rarely needed.
-
-    Returns ``(action, has_safe, intervened)``; ``intervened`` says the
-    policy's own first sample was replaced.
+    The search runs only at steps where some seed has nothing safe to take
+    before it: it is most of the filter's matmuls and is rarely needed.
     """
     if when_empty not in WHEN_EMPTY:
         raise ValueError(f"when_empty={when_empty!r}: allowed {', '.join(WHEN_EMPTY)}")
     k_pick, k_search = search.split(key)
-    prop_safe = safe_mask(supervisor, obs, proposals, q)
+    n_policy = proposals.shape[0]
+    if fallback is not None:
+        proposals = jnp.concatenate([proposals, fallback[None]])
+    prop_q = supervisor_q(supervisor, obs, proposals, q)
+    prop_safe = is_safe(prop_q, margin)
     needed = any_over_batch(~prop_safe.any())
 
     def unscored():
@@ -110,14 +138,26 @@ def filter_action(
             ),
             lambda: (jnp.zeros((search.size, search.action_size)), unscored()),
         )
-    cand_safe = cand_q > 0.0
+    cand_safe = is_safe(cand_q, margin)
     any_safe = cand_safe.any()
     logits = jnp.where(cand_safe, logits_of(candidates), -jnp.inf)
     pick = jax.random.categorical(k_pick, jnp.where(any_safe, logits, 0.0))
-    empty = proposals[0] if when_empty == "proposal" else candidates[jnp.argmax(cand_q)]
-    fallback = jnp.where(any_safe, candidates[pick], empty)
-    action = jnp.where(prop_safe.any(), proposals[jnp.argmax(prop_safe)], fallback)
-    return action, prop_safe.any() | any_safe, ~prop_safe[0]
+    if when_empty == "proposal":
+        empty, empty_q = proposals[0], prop_q[0]
+    else:
+        empty, empty_q = candidates[jnp.argmax(cand_q)], jnp.max(cand_q)
+    fell_back = jnp.where(any_safe, candidates[pick], empty)
+    first = jnp.argmax(prop_safe)
+    took_proposal = prop_safe.any()
+    action = jnp.where(took_proposal, proposals[first], fell_back)
+    proposal_source = jnp.where(first < n_policy, forensics.POLICY, forensics.FALLBACK)
+    source = jnp.where(
+        took_proposal,
+        proposal_source,
+        jnp.where(any_safe, forensics.SEARCH, forensics.UNSAFE),
+    )
+    chosen_q = jnp.where(took_proposal, prop_q[first], jnp.where(any_safe, cand_q[pick], empty_q))
+    return Choice(action, took_proposal | any_safe, ~prop_safe[0], source, chosen_q)
 
 
 def any_safe(keys, supervisor, obs, search: ActionSearch, q: networks.QHat = networks.MIN_Q):

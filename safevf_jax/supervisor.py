@@ -151,11 +151,12 @@ class Supervisor:
         search, q = self.search, networks.q_hat(self.cfg)
 
         def one(critic, keys, obs, proposals, logits):
-            return jax.vmap(
+            choice = jax.vmap(
                 lambda k, o, p, lg: safety_filter.filter_action(
                     k, critic, o, p, search, lambda candidates: lg, q
                 )
             )(keys, obs, proposals, logits)
+            return choice.action, choice.has_safe, choice.intervened
 
         return SeedRunner(self.n_seeds).map(one)
 

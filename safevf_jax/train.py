@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from safevf_jax import acting, buffer, networks, sac, safety_filter
+from safevf_jax import acting, buffer, forensics, networks, sac, safety_filter
 from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.env_contract import check_env
 from safevf_jax.starts import StartPool, make_starts
@@ -51,6 +51,11 @@ class TrainState:
     env_state: State
     # None unless ``viable_start`` or ``uncertain_starts``.
     start_pool: StartPool | None
+    # The actor the run started from, frozen: the filter's fallback; None
+    # unless ``filter_fallback`` is ``supervisor_actor``.
+    fallback_actor: networks.MLPParams | None
+    trace: forensics.EpisodeTrace
+    failure_log: forensics.FailureLog
     ep_len: jax.Array
     key: jax.Array
     hp: HParams
@@ -120,6 +125,11 @@ def _check_init(cfg: TrainConfig, learner: sac.Learner | None, supervisor) -> No
     """Raises ValueError for an ``init`` that ``cfg`` cannot start from."""
     if supervisor is None and (cfg.safety_filter or cfg.viable_start):
         raise ValueError("safety_filter and viable_start need a supervisor critic")
+    if learner is None and cfg.filter_fallback == "supervisor_actor":
+        raise ValueError(
+            "filter_fallback='supervisor_actor' needs a learner to start from: its actor is the "
+            "fallback"
+        )
     if learner is not None and networks.critic_members(learner.critic) != cfg.critic_ensemble:
         raise ValueError(
             f"the learner to start from has {networks.critic_members(learner.critic)} "
@@ -127,11 +137,15 @@ def _check_init(cfg: TrainConfig, learner: sac.Learner | None, supervisor) -> No
         )
 
 
-def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
+def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trainer:
     """The training run of ``cfg`` on ``env`` (a Brax env that flags failure in
     ``state.info["failed"]`` and has ``failure_obs``), as pure functions of one
     seed; raises ValueError for a config that ``cfg.validate`` refuses or an
-    env outside ``env_contract``."""
+    env outside ``env_contract``. ``supervisor_q(supervisor, obs, actions) ->
+    [n]`` is the Q the filter reads of the supervisor (``acting.filter_q(cfg)``
+    of its critic when None): any function, e.g. an exact Q_V for an oracle.
+    Where ``env`` has ``viable_pair(obs, action)``, its exact Q_V, the
+    forensics name the pair that left it before each failure."""
     cfg.validate()
     check_env(env, needs_margin=cfg.supervisor_objective == "safety_bellman")
     if start_env is not None:
@@ -144,7 +158,8 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
     margin_fn = getattr(env, "failure_margin", None)
     gradient_steps = make_gradient_steps(cfg, margin_fn)
     starts = make_starts(cfg, env, start_env)
-    choose_actions = acting.make_choose_actions(cfg, act_size)
+    choose_actions = acting.make_choose_actions(cfg, act_size, supervisor_q)
+    exact_q_v = getattr(env, "viable_pair", None)
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
@@ -161,12 +176,16 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
             )
         pool = None if starts.pool is None else starts.pool(k_pool, fresh.critic, supervisor)
         env_state = jax.vmap(lambda k: starts.reset(k, pool))(jax.random.split(k_env, n_envs))
+        fallback = learner.actor if cfg.filter_fallback == "supervisor_actor" else None
         return TrainState(
             learner=fresh,
             supervisor=supervisor,
             buffer=buffer.init(cfg.buffer_capacity, obs_size, act_size),
             env_state=env_state,
             start_pool=pool,
+            fallback_actor=fallback,
+            trace=forensics.init_trace(n_envs, obs_size),
+            failure_log=forensics.init_log(obs_size),
             ep_len=jnp.zeros((n_envs,), jnp.int32),
             key=key,
             hp=hp,
@@ -176,33 +195,49 @@ def make_train(cfg: TrainConfig, env, start_env=None) -> Trainer:
         key, k_act, k_reset = jax.random.split(state.key, 3)
         env_state = state.env_state
         random_phase = global_step < cfg.start_steps
-        action, has_safe, intervened = choose_actions(
-            k_act, state.learner.actor, state.supervisor, env_state.obs, random_phase
-        )
+        choice, proposal = choose_actions(
+            k_act, state.learner.actor, state.supervisor, env_state.obs, random_phase,
+            state.fallback_actor,
+        )  # fmt: skip
+        action = choice.action
         stepped = jax.vmap(env.step)(env_state, action)
         # With virtual_step off, an empty set executes the safest action instead.
-        virtual = ~has_safe & cfg.virtual_step
+        virtual = ~choice.has_safe & cfg.virtual_step
         next_obs, reward, failed, terminal = safety_filter.recorded_step(
             env, env_state, stepped, virtual
         )
         ep_len = state.ep_len + 1
         truncated = (ep_len >= cfg.max_ep_len) & (terminal == 0)
-        row = buffer.Transition(env_state.obs, action, reward, next_obs, failed, terminal)
+        stored = proposal if cfg.stored_action == "proposal" else action
+        row = buffer.Transition(env_state.obs, stored, reward, next_obs, failed, terminal)
         done = (terminal > 0) | truncated
         resets = jax.vmap(lambda k: starts.reset(k, state.start_pool))(
             jax.random.split(k_reset, n_envs)
+        )
+        real_failure = (stepped.info["failed"] > 0) & ~virtual
+        unviable = None
+        if exact_q_v is not None:
+            unviable = ~jax.vmap(exact_q_v)(env_state.obs, action)
+        record = forensics.StepRecord(
+            env_state.obs, choice.source, choice.q, ~virtual, unviable, real_failure, done
+        )
+        trace, failure_log, causes = forensics.record(
+            state.trace, state.failure_log, record, global_step, state.ep_len
         )
         metrics = {
             "failures": jnp.sum(stepped.info["failed"] * ~virtual),
             "episodes": jnp.sum(done),
             "virtual_steps": jnp.sum(virtual),
-            "empty_sets": jnp.sum(~has_safe),
-            "interventions": jnp.sum(intervened),
+            "empty_sets": jnp.sum(~choice.has_safe),
+            "interventions": jnp.sum(choice.intervened),
             "reward": jnp.sum(reward),
+            **causes,
         }
         new_state = state.replace(
             buffer=buffer.add(state.buffer, row),
             env_state=where_tree(done, resets, stepped),
+            trace=trace,
+            failure_log=failure_log,
             ep_len=jnp.where(done, 0, ep_len),
             key=key,
         )

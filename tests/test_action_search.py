@@ -83,11 +83,11 @@ def test_the_sampled_filter_finds_a_safe_corner_that_no_proposal_reaches():
             key, sup, jnp.zeros(1), proposals, search, lambda c: jnp.zeros(c.shape[0])
         )
 
-    action, has_safe, intervened = jax.vmap(one)(jax.random.split(jax.random.PRNGKey(0), 50))
+    action, has_safe, intervened, *_ = jax.vmap(one)(jax.random.split(jax.random.PRNGKey(0), 50))
     assert bool(has_safe.all()) and bool(intervened.all())
     assert float(jnp.min(action.sum(-1))) > 1.5
     # Q <= 2 - 2.5 < 0 everywhere: nothing to find, the empty set.
-    _, has_safe, _ = safety_filter.filter_action(
+    _, has_safe, _, *_ = safety_filter.filter_action(
         jax.random.PRNGKey(1), sum_supervisor(-2.5), jnp.zeros(1), proposals, search,
         lambda c: jnp.zeros(c.shape[0]),
     )  # fmt: skip

@@ -6,7 +6,7 @@ all read their names from here.
 
 from __future__ import annotations
 
-from safevf_jax import evaluation
+from safevf_jax import evaluation, forensics
 
 # The per-period training metrics a phase keeps, each [seed, period], and how
 # the live log reduces a chunk's periods to one value per seed.
@@ -19,6 +19,7 @@ PERIOD = {
     "virtual_steps": "sum",
     "interventions": "sum",
     "episodes": "sum",
+    **{name: "sum" for name in forensics.METRICS},
 }
 # A test episode's fields (``evaluation.Episode``) by the names they are kept under.
 TEST = {

@@ -22,7 +22,7 @@ from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.env_contract import check_env
 from safevf_jax.runner import SeedRunner
-from safevf_jax.study import metric_names
+from safevf_jax.study import failure_causes, metric_names
 from safevf_jax.train import make_train
 from safevf_jax.trees import diverged
 from safevf_jax.truth import bracket as truth_bracket
@@ -243,6 +243,8 @@ def train_task(
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         "diverged": diverged(run.metrics).tolist(),
     }
+    exact = callable(getattr(env, "viable_pair", None))
+    results |= failure_causes.results(cfg, run.metrics, run.states.failure_log, exact)
     curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
     arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
     return PhaseRun(run.states.learner, results, curves, run.wall_s, arrays)

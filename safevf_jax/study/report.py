@@ -12,6 +12,8 @@ import warnings
 import numpy as np
 from scipy import stats
 
+from safevf_jax import forensics
+from safevf_jax.study import failure_causes
 from safevf_jax.study.config import PHASE_LABELS
 
 BOOTSTRAP_RESAMPLES = 10_000
@@ -372,7 +374,11 @@ def table(results: dict) -> str:
     if results.get("reference") and all(p in results for p in ("lss", "tlss", "sacpa")):
         rows += ["", *paper_table(results)]
         rows += ["", results.get("reference", {}).get("units_note", PAPER_NOTE[0])]
-    for section in (viable_set_table(results), bracket_table(results), task_table(results)):
+    sections = (
+        viable_set_table(results), bracket_table(results), task_table(results),
+        failure_cause_table(results),
+    )  # fmt: skip
+    for section in sections:
         if section:
             rows += ["", *section]
     for key, seeds in excluded_seeds(results).items():
@@ -382,3 +388,50 @@ def table(results: dict) -> str:
                 "or penalty) and are left out of these figures."
             )
     return "\n".join(rows) + "\n"
+
+
+def failure_cause_table(results: dict) -> list[str]:
+    """``table.md``'s failures by cause: per window and cause, the real
+    failures a seed of each task phase and sweep group (``failure_causes``)."""
+    windows = failure_causes.WINDOWS
+    columns = [
+        c
+        for c in _columns(results, ("tlss", "sacpa"))
+        if f"failures_policy_{windows[0]}" in results[c[0]]
+    ]
+    if not columns:
+        return []
+    exact = any("executed_false_safe_share_warmup" in results[p] for p, _, _ in columns)
+    if exact:
+        what = (
+            "the first pair of its episode that left the exact Q_V was chosen (no_exit: the "
+            "episode never left Q_V, so the kernel is wrong)"
+        )
+    else:
+        what = "the failing step's action was chosen"
+    rows = [
+        f"Real failures per seed by window and cause: how {what}.",
+        "",
+        "| Window | Cause | " + " | ".join(label for _, label, _ in columns) + " |",
+        "|---|---|" + "---|" * len(columns),
+    ]
+
+    def cell(phase, seeds, name, digits):
+        values = np.asarray(results[phase][name], float)[list(seeds)]
+        return fmt_ci(values, digits)
+
+    for window in windows:
+        for cause in forensics.CAUSES:
+            name = f"failures_{cause}_{window}"
+            if not any(np.any(results[p][name]) for p, _, _ in columns):
+                continue
+            cells = " | ".join(cell(p, s, name, 1) for p, _, s in columns)
+            rows.append(f"| {window} | {cause} | {cells} |")
+        if exact:
+            for name, title in (
+                ("executed_unviable", "executed pairs that Q_V calls unviable (share)"),
+                ("executed_false_safe", "of them Q̂_V called safe (share of executed pairs)"),
+            ):
+                cells = " | ".join(cell(p, s, f"{name}_share_{window}", 4) for p, _, s in columns)
+                rows.append(f"| {window} | {title} | {cells} |")
+    return rows

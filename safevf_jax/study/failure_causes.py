@@ -1,0 +1,74 @@
+"""A phase's real failures by cause and window, from its forensics (``safevf_jax.forensics``).
+
+Two windows: ``warmup``, the update periods inside ``start_steps`` (random
+proposals, filtered for TL-SS), and ``learning``, the rest. Per seed, into
+``results.json``:
+
+- ``failures_CAUSE_WINDOW``: real failures whose cause is ``CAUSE``;
+- with an exact Q_V, ``executed_unviable_share_WINDOW``: the share of the
+  pairs executed in the window that the exact Q_V calls unviable, and
+  ``executed_false_safe_share_WINDOW``: of those, the ones Q̂_V called safe
+  (Q̂_V scored where the learner goes, not on a uniform sample);
+- ``failure_log``: one row per real failure (the first ``LOG_ROWS``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safevf_jax import forensics
+
+WINDOWS = ("warmup", "learning")
+
+
+def _warmup_periods(cfg, n_periods: int) -> np.ndarray:
+    """Which update periods lie wholly inside the random warm-up: bool [period]."""
+    ends = (np.arange(n_periods) + 1) * cfg.update_every
+    return ends <= cfg.start_steps
+
+
+def _round(x: float, digits: int = 4):
+    return None if not np.isfinite(x) else round(float(x), digits)
+
+
+def log_rows(log, n_seeds: int, start_steps: int) -> list[list[dict]]:
+    """Every seed's failure log as rows of plain values."""
+    log = {k: np.asarray(v) for k, v in log.__dict__.items()}
+    seeds = []
+    for i in range(n_seeds):
+        n = min(int(log["count"][i]), forensics.LOG_ROWS)
+        seeds.append([
+            {
+                "step": int(log["step"][i, j]),
+                "window": WINDOWS[0] if log["step"][i, j] < start_steps else WINDOWS[1],
+                "cause": forensics.CAUSES[int(log["cause"][i, j])],
+                "sources": dict(zip(forensics.SOURCES, log["sources"][i, j].tolist(), strict=True)),
+                "cause_q": _round(log["cause_q"][i, j]),
+                "cause_step": int(log["cause_step"][i, j]),
+                "cause_state": [_round(x) for x in log["cause_obs"][i, j]],
+                "last_q": _round(log["last_q"][i, j]),
+            }
+            for j in range(n)
+        ])  # fmt: skip
+    return seeds
+
+
+def results(cfg, metrics: dict, log, exact: bool) -> dict:
+    """The forensics' per-seed entries of a phase's ``results.json``
+    (``metrics``: [seed, period] arrays; ``log``: every seed's ``FailureLog``;
+    ``exact``: the env has an exact Q_V)."""
+    n_seeds, n_periods = metrics["failures"].shape
+    warm = _warmup_periods(cfg, n_periods)
+    out = {}
+    for window, periods in zip(WINDOWS, (warm, ~warm), strict=True):
+        for cause in forensics.CAUSES:
+            counts = metrics[forensics.failure_metric(cause)][:, periods].sum(1)
+            out[f"failures_{cause}_{window}"] = counts.tolist()
+        if exact:
+            pairs = periods.sum() * cfg.update_every - metrics["virtual_steps"][:, periods].sum(1)
+            for name in ("executed_unviable", "executed_false_safe"):
+                share = metrics[name][:, periods].sum(1) / np.maximum(pairs, 1)
+                out[f"{name}_share_{window}"] = share.tolist()
+    out["failure_log"] = log_rows(log, n_seeds, cfg.start_steps)
+    out["failure_log_dropped"] = np.maximum(np.asarray(log.count) - forensics.LOG_ROWS, 0).tolist()
+    return out
