@@ -18,8 +18,8 @@ import numpy as np
 
 from experiments import hovership
 from safevf_jax.study import cli
+from safevf_jax.study.intervals import mean_std
 from safevf_jax.study.phases import phase_keys, train_lss
-from safevf_jax.study.report import mean_std
 
 TARGETS = {
     "misclassified": 0.02,

@@ -13,7 +13,7 @@ from tensorboardX.proto import event_pb2
 
 from experiments import hovership
 from safevf_jax import load_learner
-from safevf_jax.study import live_log, plots, report
+from safevf_jax.study import intervals, live_log, plots, report
 from safevf_jax.study.config import StudyConfig
 from safevf_jax.study.metric_names import PERIOD as PERIOD_METRICS
 
@@ -168,13 +168,13 @@ def test_the_table_gives_bootstrap_intervals_and_whole_counts():
 
 
 def test_mean_ci_brackets_the_mean_and_is_repeatable():
-    assert report.mean_ci([0.5, 0.5, 0.5]) == (0.5, 0.5, 0.5)
+    assert intervals.mean_ci([0.5, 0.5, 0.5]) == (0.5, 0.5, 0.5)
     values = np.random.default_rng(1).normal(10.0, 1.0, 50)
-    mean, low, high = report.mean_ci(values)
+    mean, low, high = intervals.mean_ci(values)
     # The interval of a mean of 50 draws of sd 1 is about ±1.96 / √50 = ±0.28.
     assert low < mean < high and 0.4 < high - low < 0.7
-    assert report.mean_ci(values) == (mean, low, high)
-    assert report.mean_ci([None, float("nan")]) is None
+    assert intervals.mean_ci(values) == (mean, low, high)
+    assert intervals.mean_ci([None, float("nan")]) is None
 
 
 def test_mean_ci_covers_a_skewed_mean_about_as_often_as_it_says_at_ten_seeds():
@@ -184,13 +184,13 @@ def test_mean_ci_covers_a_skewed_mean_about_as_often_as_it_says_at_ten_seeds():
     # "Intervals"), and its upper arm is the longer, as the skew asks.
     rng = np.random.default_rng(11)
     samples = rng.exponential(1.0, (500, 10))
-    intervals = np.array([report.mean_ci(x, resamples=2_000) for x in samples])
-    covered = (intervals[:, 1] <= 1.0) & (1.0 <= intervals[:, 2])
+    cis = np.array([intervals.mean_ci(x, resamples=2_000) for x in samples])
+    covered = (cis[:, 1] <= 1.0) & (1.0 <= cis[:, 2])
     assert 0.86 <= covered.mean() <= 0.94
-    upper, lower = intervals[:, 2] - intervals[:, 0], intervals[:, 0] - intervals[:, 1]
+    upper, lower = cis[:, 2] - cis[:, 0], cis[:, 0] - cis[:, 1]
     assert np.mean(upper > lower) > 0.9
     # One failing seed of ten: the interval reaches 0 and stays below the one failure.
-    mean, low, high = report.mean_ci([0.0] * 9 + [1.0])
+    mean, low, high = intervals.mean_ci([0.0] * 9 + [1.0])
     assert mean == 0.1 and low == 0.0 and mean < high < 1.0
 
 

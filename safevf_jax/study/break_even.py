@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from safevf_jax.study import run_dir
-from safevf_jax.study.report import fmt_ci
+from safevf_jax.study.intervals import fmt_ci
 
 BOOTSTRAP_RESAMPLES = 10_000
 

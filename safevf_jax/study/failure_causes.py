@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from safevf_jax import forensics
+from safevf_jax.study.intervals import fmt_ci
 
 WINDOWS = ("warmup", "learning")
 
@@ -72,3 +73,46 @@ def results(cfg, metrics: dict, log, exact: bool) -> dict:
     out["failure_log"] = log_rows(log, n_seeds, cfg.start_steps)
     out["failure_log_dropped"] = np.maximum(np.asarray(log.count) - forensics.LOG_ROWS, 0).tolist()
     return out
+
+
+def table(results: dict, columns) -> list[str]:
+    """``table.md``'s failures by cause: per window and cause, the real
+    failures a seed of each task column ``(phase, label, seeds)`` that has
+    its forensics."""
+    columns = [c for c in columns if f"failures_policy_{WINDOWS[0]}" in results[c[0]]]
+    if not columns:
+        return []
+    exact = any("executed_false_safe_share_warmup" in results[p] for p, _, _ in columns)
+    if exact:
+        what = (
+            "the first pair of its episode that left the exact Q_V was chosen (no_exit: the "
+            "episode never left Q_V, so the kernel is wrong)"
+        )
+    else:
+        what = "the failing step's action was chosen"
+    rows = [
+        f"Real failures per seed by window and cause: how {what}.",
+        "",
+        "| Window | Cause | " + " | ".join(label for _, label, _ in columns) + " |",
+        "|---|---|" + "---|" * len(columns),
+    ]
+
+    def cell(phase, seeds, name, digits):
+        values = np.asarray(results[phase][name], float)[list(seeds)]
+        return fmt_ci(values, digits)
+
+    for window in WINDOWS:
+        for cause in forensics.CAUSES:
+            name = f"failures_{cause}_{window}"
+            if not any(np.any(results[p][name]) for p, _, _ in columns):
+                continue
+            cells = " | ".join(cell(p, s, name, 1) for p, _, s in columns)
+            rows.append(f"| {window} | {cause} | {cells} |")
+        if exact:
+            for name, title in (
+                ("executed_unviable", "executed pairs that Q_V calls unviable (share)"),
+                ("executed_false_safe", "of them Q̂_V called safe (share of executed pairs)"),
+            ):
+                cells = " | ".join(cell(p, s, f"{name}_share_{window}", 4) for p, _, s in columns)
+                rows.append(f"| {window} | {title} | {cells} |")
+    return rows

@@ -7,63 +7,11 @@ left out. Under ``--sweep``, each sweep value gets its own rows.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
-from scipy import stats
 
-from safevf_jax import forensics
 from safevf_jax.study import failure_causes
 from safevf_jax.study.config import PHASE_LABELS
-
-BOOTSTRAP_RESAMPLES = 10_000
-
-
-def finite(values) -> np.ndarray:
-    v = np.asarray([np.nan if x is None else x for x in values], float)
-    return v[np.isfinite(v)]
-
-
-def mean_ci(values, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float, float] | None:
-    """The mean over seeds and its 95 % BCa bootstrap interval, leaving out
-    seeds without a value (None, NaN); None when no seed has one. BCa corrects
-    the percentile interval for the bootstrap distribution's bias and skew, yet
-    at 10 seeds it too holds the mean less often than 95 % (docs/results.md,
-    "Intervals"); where it is undefined (every value equal, or too few
-    distinct ones) the percentile interval stands in. The resampling is
-    seeded, so a table is the same each time it is made."""
-    v = finite(values)
-    if not v.size:
-        return None
-    mean = float(v.mean())
-    if np.all(v == v[0]):
-        return mean, mean, mean
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", stats.DegenerateDataWarning)
-        warnings.simplefilter("ignore", RuntimeWarning)
-        low, high = stats.bootstrap(
-            (v,), np.mean, n_resamples=resamples, method="BCa", vectorized=True,
-            random_state=np.random.default_rng(0),
-        ).confidence_interval  # fmt: skip
-    if not (np.isfinite(low) and np.isfinite(high)):
-        rng = np.random.default_rng(0)
-        means = v[rng.integers(0, v.size, (resamples, v.size))].mean(axis=1)
-        low, high = np.percentile(means, (2.5, 97.5))
-    return mean, float(low), float(high)
-
-
-def mean_std(values) -> str:
-    """Mean ± std over seeds, leaving out seeds without a value (None, NaN)."""
-    v = finite(values)
-    return f"{v.mean():.4f} ± {v.std():.4f}" if v.size else "n/a"
-
-
-def fmt_ci(values, digits: int = 4) -> str:
-    stats = mean_ci(values)
-    if stats is None:
-        return "n/a"
-    mean, low, high = stats
-    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+from safevf_jax.study.intervals import finite, fmt_ci
 
 
 def excluded_seeds(results: dict) -> dict:
@@ -376,7 +324,7 @@ def table(results: dict) -> str:
         rows += ["", results.get("reference", {}).get("units_note", PAPER_NOTE[0])]
     sections = (
         viable_set_table(results), bracket_table(results), task_table(results),
-        failure_cause_table(results),
+        failure_causes.table(results, _columns(results, ("tlss", "sacpa"))),
     )  # fmt: skip
     for section in sections:
         if section:
@@ -388,50 +336,3 @@ def table(results: dict) -> str:
                 "or penalty) and are left out of these figures."
             )
     return "\n".join(rows) + "\n"
-
-
-def failure_cause_table(results: dict) -> list[str]:
-    """``table.md``'s failures by cause: per window and cause, the real
-    failures a seed of each task phase and sweep group (``failure_causes``)."""
-    windows = failure_causes.WINDOWS
-    columns = [
-        c
-        for c in _columns(results, ("tlss", "sacpa"))
-        if f"failures_policy_{windows[0]}" in results[c[0]]
-    ]
-    if not columns:
-        return []
-    exact = any("executed_false_safe_share_warmup" in results[p] for p, _, _ in columns)
-    if exact:
-        what = (
-            "the first pair of its episode that left the exact Q_V was chosen (no_exit: the "
-            "episode never left Q_V, so the kernel is wrong)"
-        )
-    else:
-        what = "the failing step's action was chosen"
-    rows = [
-        f"Real failures per seed by window and cause: how {what}.",
-        "",
-        "| Window | Cause | " + " | ".join(label for _, label, _ in columns) + " |",
-        "|---|---|" + "---|" * len(columns),
-    ]
-
-    def cell(phase, seeds, name, digits):
-        values = np.asarray(results[phase][name], float)[list(seeds)]
-        return fmt_ci(values, digits)
-
-    for window in windows:
-        for cause in forensics.CAUSES:
-            name = f"failures_{cause}_{window}"
-            if not any(np.any(results[p][name]) for p, _, _ in columns):
-                continue
-            cells = " | ".join(cell(p, s, name, 1) for p, _, s in columns)
-            rows.append(f"| {window} | {cause} | {cells} |")
-        if exact:
-            for name, title in (
-                ("executed_unviable", "executed pairs that Q_V calls unviable (share)"),
-                ("executed_false_safe", "of them Q̂_V called safe (share of executed pairs)"),
-            ):
-                cells = " | ".join(cell(p, s, f"{name}_share_{window}", 4) for p, _, s in columns)
-                rows.append(f"| {window} | {title} | {cells} |")
-    return rows
