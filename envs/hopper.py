@@ -43,12 +43,27 @@ def unhealthy(pipeline_state) -> jax.Array:
     return (z <= MIN_HEIGHT) | (jnp.abs(pitch) >= MAX_PITCH) | out_of_range
 
 
+def failure_margin(obs):
+    """How far an observation is from Brax's fall rule, each limit's margin
+    relative to the standing start's: the torso height's (z − 0.7 m) / 0.55 m
+    and the pitch's (0.2 − |pitch|) / 0.2 rad, the smaller of the two. 1 at
+    the standing start, 0 on the rule, negative past it. The joint limits of
+    ±100 are left out: the observation clips the velocities to ±10."""
+    return jnp.minimum(*_margins(obs))
+
+
+def _margins(obs):
+    """The height's and the pitch's margins of ``failure_margin``."""
+    height_margin = (obs[0] - MIN_HEIGHT) / (START_HEIGHT - MIN_HEIGHT)
+    pitch_margin = (MAX_PITCH - jnp.abs(obs[1])) / MAX_PITCH
+    return height_margin, pitch_margin
+
+
 def closest_failure_obs(obs):
     """The observation of the failure state nearest to ``obs``: the height
     lowered to 0.7 m or the pitch pushed to ±0.2 rad, whichever is nearer
     relative to its distance from the standing start."""
-    height_margin = (obs[0] - MIN_HEIGHT) / (START_HEIGHT - MIN_HEIGHT)
-    pitch_margin = (MAX_PITCH - jnp.abs(obs[1])) / MAX_PITCH
+    height_margin, pitch_margin = _margins(obs)
     pitch_edge = jnp.where(obs[1] < 0, -MAX_PITCH, MAX_PITCH)
     return jnp.where(
         height_margin <= pitch_margin, obs.at[0].set(MIN_HEIGHT), obs.at[1].set(pitch_edge)
@@ -79,6 +94,10 @@ class SafeHopper(SafeEnv):
             reward_fn=self._reward,
             env_done=False,
         )
+
+    def failure_margin(self, obs):
+        """``failure_margin`` of an observation: the safety Bellman objective's l."""
+        return failure_margin(obs)
 
     def _reward(self, state: State):
         if not self.task_reward:

@@ -139,3 +139,14 @@ def test_the_smoke_study_saves_a_supervisor_that_samples_three_actuators(tmp_pat
     obs = jnp.asarray(np.stack([STANDING, STANDING]))
     safe = sup.viable(obs, key=jax.random.PRNGKey(0))
     assert safe.shape == (2, 2)
+
+
+def test_the_failure_margin_is_one_standing_zero_on_the_fall_rule_and_negative_past_it():
+    states = np.stack([STANDING] * 4)
+    states[1, 0] = 0.8  # lowered: 0.1 m of the 0.55 m to the rule left
+    states[2, 1] = 0.15  # pitched: 0.05 rad of the 0.2 rad left
+    states[3, 0] = 0.6  # below the rule
+    margin = np.asarray(jax.vmap(hopper.failure_margin)(jnp.asarray(states)))
+    np.testing.assert_allclose(margin, [1.0, 0.1 / 0.55, 0.25, -0.1 / 0.55], rtol=1e-5)
+    failures = jax.vmap(hopper.closest_failure_obs)(jnp.asarray(states[:3]))
+    np.testing.assert_allclose(jax.vmap(hopper.failure_margin)(failures), 0.0, atol=1e-6)
