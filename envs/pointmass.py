@@ -81,8 +81,8 @@ class PointMass(PhysicsEnv):
     Observation ``(x, y, vx, vy)``; action in [-1, 1]². Episodes start at
     positions uniform over ``start_width`` of the box and velocities uniform
     in ±``start_speed``. The task reward, with ``goal`` given, is
-    exp(-|p - goal|² / 0.1) a step: most near the goal, and nothing lost by
-    staying alive elsewhere.
+    exp(-|p - goal|² / ``reward_width``) a step: most near the goal, and
+    nothing lost by staying alive elsewhere.
     """
 
     def __init__(
@@ -91,6 +91,7 @@ class PointMass(PhysicsEnv):
         start_width: float = 1.0,
         start_speed: float = 1.0,
         goal: tuple[float, float] | None = None,
+        reward_width: float = 0.1,
         backend: str = "jax",
     ):
         super().__init__(backend)
@@ -98,6 +99,7 @@ class PointMass(PhysicsEnv):
         self.start_width = float(start_width)
         self.start_speed = float(start_speed)
         self.goal = None if goal is None else (float(goal[0]), float(goal[1]))
+        self.reward_width = float(reward_width)
 
     @property
     def observation_size(self) -> int:
@@ -141,4 +143,4 @@ class PointMass(PhysicsEnv):
         if self.goal is None:
             return jnp.zeros(()), jnp.bool_(False)
         d2 = jnp.sum((physics_next[:2] - jnp.asarray(self.goal)) ** 2)
-        return jnp.exp(-d2 / 0.1), jnp.bool_(False)
+        return jnp.exp(-d2 / self.reward_width), jnp.bool_(False)

@@ -49,9 +49,15 @@ class PointMassTask:
         0.8, "the task's goal sits at (goal, goal), reward exp(-|p - goal|² / 0.1); in (0, 1)"
     )
 
+    reward_width: float = setting(
+        0.1, "w of the task reward exp(-|p - goal|² / w): how far from the goal it still pays; > 0"
+    )
+
     def validate(self) -> None:
         if not 0.0 < self.goal < 1.0:
             raise ValueError(f"--goal {self.goal!r}: must be in (0, 1), inside the box")
+        if not self.reward_width > 0.0:
+            raise ValueError(f"--reward-width {self.reward_width!r}: must be > 0")
 
 
 # 60,000 steps: on the tuning seeds (base seed 1) misclassified fell from 0.074 at 30,000
@@ -123,9 +129,34 @@ def ground_truth(config: StudyConfig | None = None) -> GroundTruth:
     return GroundTruth(exact_q_v(states, actions), jnp.asarray(states), jnp.asarray(actions))
 
 
+def return_bounds(config: StudyConfig, params: PointMassParams | None = None):
+    """The test episode's best return from rest at the centre, bracketed:
+    ``(controller, bound)``. ``controller``: the return of a braking PD
+    controller to the goal, which some policy earns; ``bound``: no policy
+    earns more, since after t steps from rest each axis has moved at most
+    dt² · t(t+1)/2 · max_accel, and the reward falls with the distance."""
+    params = PointMassParams() if params is None else params
+    goal, width, steps = config.task.goal, config.task.reward_width, config.eval.test_len
+    t = np.arange(1, steps + 1)
+    reach = params.dt**2 * params.max_accel * t * (t + 1) / 2
+    bound = np.exp(-2.0 * np.maximum(goal - reach, 0.0) ** 2 / width).sum()
+    target = jnp.full((2,), goal, jnp.float32)
+
+    def step(state, _):
+        # Critically damped towards the goal: brakes in time from any speed it reaches.
+        action = jnp.clip(4.0 * (target - state[:2]) - 3.0 * state[2:], -1.0, 1.0)
+        nxt, _ = pointmass.transition(state, action, params)
+        return nxt, jnp.exp(-jnp.sum((nxt[:2] - target) ** 2) / width)
+
+    _, rewards = jax.lax.scan(step, jnp.zeros(4, jnp.float32), None, length=steps)
+    return float(rewards.sum()), float(bound)
+
+
 def make_envs(config: StudyConfig) -> StudyEnvs:
     goal = (config.task.goal, config.task.goal)
-    task = PointMass(start_width=0.0, start_speed=0.0, goal=goal)
+    task = PointMass(
+        start_width=0.0, start_speed=0.0, goal=goal, reward_width=config.task.reward_width
+    )
     safety = PointMass()
     return StudyEnvs(
         safety=safety,
@@ -142,7 +173,10 @@ SPEC = StudySpec(
     presets={"default": DEFAULT, "smoke": SMOKE},
     task_cls=PointMassTask,
     make_envs=make_envs,
-    reward_title=lambda config: f"point mass, goal ({config.task.goal}, {config.task.goal})",
+    reward_title=lambda config: (
+        f"point mass, goal ({config.task.goal}, {config.task.goal}), "
+        f"width {config.task.reward_width}"
+    ),
     ground_truth=ground_truth,
 )
 
