@@ -20,9 +20,11 @@ V(s') is the target critics' Q at an action of the policy, per
 ``critic_target``: ``soft``, a sample less α log π (SAC's; the safety Bellman
 backup, whose V is a margin, drops the entropy term); ``no_entropy``, a
 sample alone; ``deterministic``, the policy's mean action; ``max``, the best
-of the policy's mean action and ``target_actions`` more from the safe-action
-search's draws (a grid for one actuator, uniform draws beyond), so that V(s')
-estimates the best policy's value rather than the noisy actor's. The actor
+of the policy's mean action and more from the safe-action search, so that
+V(s') estimates the best policy's value rather than the noisy actor's: by
+``target_search``, ``target_actions`` of its draws (a grid for one actuator,
+uniform draws beyond), or the filter's own search, its candidates and ascent
+started from the mean as well. The actor
 keeps its entropy term in every case.
 """
 
@@ -41,8 +43,19 @@ TARGET_SEARCHES = ("draws", "filter")
 
 def _best_value(cfg, q_hat, target_critic, next_obs, mean, key):
     """The largest target Q at each s' over its policy's ``mean`` action and
-    ``cfg.target_actions`` candidates of the search: [B]."""
+    the candidates of ``cfg.target_search``: [B]."""
     batch, action_size = mean.shape
+    if cfg.target_search == "filter":
+        search = ActionSearch.of(cfg, action_size)
+
+        def best(k, o, m):
+            def q_of(a):
+                return q_hat(target_critic, jnp.broadcast_to(o, (a.shape[0], o.shape[-1])), a)
+
+            _, q_cand = search.scored(k, q_of, m[None])
+            return jnp.maximum(jnp.max(q_cand), q_of(m[None])[0])
+
+        return jax.vmap(best)(jax.random.split(key, batch), next_obs, mean)
     n = cfg.target_actions
     search = ActionSearch("grid" if action_size == 1 else "sample", action_size, n, n, 0)
     draws = jax.vmap(search.draws)(jax.random.split(key, batch))

@@ -23,9 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from safevf_jax.study import run_dir
+from safevf_jax import forensics
+from safevf_jax.study import failure_causes, run_dir
 from safevf_jax.study.config import PHASE_LABELS, PHASES
-from safevf_jax.study.report import excluded_seeds, fmt_ci
+from safevf_jax.study.intervals import fmt_ci
+from safevf_jax.study.report import excluded_seeds
 
 TASK_HEAD = (
     "| variant | phase | failures (seeds with any) | per env step | per episode | at the goal "
@@ -101,6 +103,31 @@ def task_row(results: dict, phase: str, label: str, last: int) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+WINDOW_HEAD = (
+    "| variant | phase | failures in the warm-up (seeds with any) | after it (seeds with any) "
+    "| executed pairs Q̂_V called safe and Q_V unviable, warm-up | after it "
+    "| final test return |"
+)
+
+
+def window_row(results: dict, phase: str, label: str) -> str:
+    """A task phase's real failures in and after the warm-up, from its
+    forensics (``safevf_jax.study.failure_causes``), and Q̂_V's false-safe
+    share of the pairs it executed where the env has an exact Q_V."""
+    r, seeds = results[phase], _kept(results, phase)
+    cells = [label, PHASE_LABELS[phase]]
+    for window in failure_causes.WINDOWS:
+        per_seed = np.sum(
+            [[r[f"failures_{c}_{window}"][i] for i in seeds] for c in forensics.CAUSES], axis=0
+        )
+        cells.append(f"{per_seed.sum():g} ({int((per_seed > 0).sum())} of {len(seeds)})")
+    for window in failure_causes.WINDOWS:
+        name = f"executed_false_safe_share_{window}"
+        cells.append(fmt_ci([r[name][i] for i in seeds]) if name in r else "")
+    cells.append(fmt_ci([r["final_return"][i] for i in seeds], 1))
+    return "| " + " | ".join(cells) + " |"
+
+
 def lss_row(results: dict, label: str) -> str:
     r, seeds = results["lss"], _kept(results, "lss")
 
@@ -164,7 +191,7 @@ def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
     runs = [run_dir.read_results(path) for path in paths]
     if last < 1:
         raise ValueError(f"--last {last}: must be a positive integer")
-    lss, task, brackets = [], [], []
+    lss, task, brackets, windows = [], [], [], []
     pairs = list(zip(runs, paths, strict=True))
     supervisors = len({supervisor(r, p) for r, p in pairs if "tlss" in r}) > 1
     for results, path in pairs:
@@ -176,8 +203,12 @@ def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
         if "tlss" in results:
             named = _named(label, results, path, supervisors)
             task.append(task_row(results, "tlss", named, last))
+            if "failures_policy_warmup" in results["tlss"]:
+                windows.append(window_row(results, "tlss", named))
         if "sacpa" in results:
             task.append(task_row(results, "sacpa", label, last))
+            if "failures_policy_warmup" in results["sacpa"]:
+                windows.append(window_row(results, "sacpa", label))
     out = []
     if lss:
         out += [LSS_HEAD, "|---" * LSS_HEAD.count("| ") + "|", *lss]
@@ -185,6 +216,8 @@ def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
     if task:
         head = TASK_HEAD.format(last=last)
         out += [head, "|---" * head.count("| ") + "|", *task]
+    if windows:
+        out += ["", WINDOW_HEAD, "|---" * WINDOW_HEAD.count("| ") + "|", *windows]
     return out
 
 

@@ -1,0 +1,272 @@
+"""The shield beyond one actuator: failure forensics on cases whose cause is known, an exact
+supervisor that never fails, a supervisor that stays frozen, and each filter option."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from probe_envs import OneStepEnv, ensemble_critic, linear_supervisor
+
+from envs import pointmass
+from envs.pointmass import PointMass
+from experiments import pointmass as study
+from safevf_jax import acting, backups, forensics, sac, safety_filter
+from safevf_jax.action_search import ActionSearch
+from safevf_jax.config import TrainConfig
+from safevf_jax.study import failure_causes
+from safevf_jax.train import make_train
+
+
+def narrow_actor(action: float):
+    """An actor of one observation whose every sample is within 0.01 of ``action``."""
+    return [{"w": jnp.zeros((1, 2)), "b": jnp.array([np.arctanh(action), -20.0])}]
+
+
+def exact_or_wrong(supervisor, obs, actions):
+    """The exact Q_V as ±1, except that every pair at x > ``supervisor`` is
+    called safe: a supervisor wrong by construction in one region (none for
+    +inf, the oracle)."""
+    viable = jax.vmap(pointmass.viable_pair)(obs, actions)
+    return jnp.where(viable | (obs[:, 0] > supervisor), 1.0, -1.0)
+
+
+# Random actions filtered over 4,000 steps from starts spread over the box; no
+# gradient step, so the case costs one compile.
+WARMUP_ONLY = TrainConfig(
+    total_steps=4_000, start_steps=4_000, update_after=4_000, update_every=50, batch_size=50,
+    hidden=(16, 16), max_ep_len=100, safety_filter=True,
+)  # fmt: skip
+
+
+def run_filtered(cfg, env, supervisor, n_seeds=4, seed=0):
+    trainer = make_train(cfg, env, supervisor_q=exact_or_wrong)
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_seeds)
+    sup = jnp.full((n_seeds,), supervisor, jnp.float32)
+    state = jax.vmap(lambda k, s: trainer.init(k, supervisor=s))(keys, sup)
+    run = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
+    state, metrics = run(state, jnp.arange(trainer.n_periods))
+    return state, jax.tree.map(np.asarray, metrics)
+
+
+def test_failures_are_traced_to_the_region_where_the_supervisor_is_wrong():
+    wrong_above = 0.5
+    state, metrics = run_filtered(WARMUP_ONLY, PointMass(), wrong_above)
+    failures = metrics["failures"].sum()
+    assert failures > 10
+    # Every failure left the exact Q_V by a random draw the filter let through.
+    assert metrics["failures_random"].sum() == failures
+    assert metrics["failures_no_exit"].sum() == 0
+    assert metrics["executed_false_safe"].sum() == metrics["executed_unviable"].sum() > 0
+    rows = failure_causes.log_rows(state.failure_log, 4, WARMUP_ONLY.start_steps)
+    rows = [r for seed in rows for r in seed]
+    assert len(rows) == failures
+    # The pair that left Q_V lies in the wrong region, though many failures
+    # happen at a wall of the other axis; each row's episode is its own.
+    assert all(r["cause_state"][0] > wrong_above for r in rows)
+    assert any(abs(r["cause_state"][1]) > 0.9 for r in rows)
+    assert all(r["cause"] == "random" and r["cause_q"] == 1.0 for r in rows)
+    for r in rows:
+        executed = sum(r["sources"].values())
+        assert r["cause_step"] < executed <= WARMUP_ONLY.max_ep_len
+
+
+def test_without_an_exact_kernel_the_failing_action_is_named():
+    class NoKernel(PointMass):
+        viable_pair = None
+
+    state, metrics = run_filtered(WARMUP_ONLY, NoKernel(), 0.5)
+    assert metrics["failures_random"].sum() == metrics["failures"].sum() > 0
+    assert metrics["executed_unviable"].sum() == 0
+    rows = failure_causes.log_rows(state.failure_log, 4, WARMUP_ONLY.start_steps)
+    # The failing step's own state: at a wall.
+    states = np.array([r["cause_state"] for seed in rows for r in seed])
+    assert (np.abs(states[:, :2]).max(axis=1) > 0.8).all()
+
+
+@pytest.mark.parametrize(
+    "cfg, n_seeds",
+    [
+        (WARMUP_ONLY, 4),
+        pytest.param(study.DEFAULT.tlss, 10, marks=pytest.mark.slow),
+    ],
+    ids=["warm-up", "task-budget"],
+)
+def test_the_exact_supervisor_never_fails(cfg, n_seeds):
+    env = PointMass() if cfg is WARMUP_ONLY else study.make_envs(study.DEFAULT).task
+    _, metrics = run_filtered(cfg, env, np.inf, n_seeds=n_seeds)
+    assert metrics["failures"].sum(1).tolist() == [0] * n_seeds
+    assert metrics["executed_unviable"].sum() == 0
+    assert metrics["episodes"].sum() > n_seeds
+
+
+def test_the_supervisor_and_the_fallback_actor_stay_frozen_while_tl_ss_learns():
+    cfg = TrainConfig(
+        total_steps=400, start_steps=100, update_after=100, update_every=50, batch_size=50,
+        hidden=(16, 16), max_ep_len=100, safety_filter=True, filter_fallback="supervisor_actor",
+    )  # fmt: skip
+    env = PointMass()
+    lss = sac.learner_init(jax.random.PRNGKey(1), 4, 2, cfg, cfg.hparams())
+    trainer = make_train(cfg, env)
+    state = trainer.init(jax.random.PRNGKey(2), learner=lss, supervisor=lss.critic)
+    state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
+    same = jax.tree.map(np.array_equal, state.supervisor, lss.critic)
+    assert all(jax.tree.leaves(same))
+    assert all(jax.tree.leaves(jax.tree.map(np.array_equal, state.fallback_actor, lss.actor)))
+    moved = jax.tree.map(np.array_equal, state.learner.critic, lss.critic)
+    assert not all(jax.tree.leaves(moved))
+    with pytest.raises(ValueError, match="filter_fallback='supervisor_actor' needs a learner"):
+        trainer.init(jax.random.PRNGKey(2), supervisor=lss.critic)
+
+
+GRID = ActionSearch("grid", 1, grid_size=11)
+
+
+def uniform(candidates):
+    return jnp.zeros(candidates.shape[0])
+
+
+def test_the_safety_margin_takes_only_actions_at_least_delta_deep():
+    sup = linear_supervisor(offset=0.0)  # Q = a
+    obs, key = jnp.zeros(1), jax.random.PRNGKey(0)
+    proposals = jnp.array([[0.2], [0.6]])
+    plain = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform)
+    deep = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform, margin=0.5)
+    assert float(plain.action[0]) == pytest.approx(0.2)
+    assert float(deep.action[0]) == pytest.approx(0.6) and float(deep.q) == pytest.approx(0.6)
+    # No proposal that deep: a grid action of Q >= 0.8.
+    deeper = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform, margin=0.8)
+    assert int(deeper.source) == forensics.SEARCH and float(deeper.action[0]) >= 0.8 - 1e-6
+    nothing = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform, margin=1.5)
+    assert not bool(nothing.has_safe)
+
+
+def test_the_fallback_comes_after_the_proposals_and_before_the_search():
+    sup = linear_supervisor(offset=0.0)  # Q = a
+    obs, key = jnp.zeros(1), jax.random.PRNGKey(0)
+    unsafe = -jnp.ones((3, 1))
+    took = safety_filter.filter_action(
+        key, sup, obs, unsafe, GRID, uniform, fallback=jnp.array([0.3])
+    )
+    assert float(took.action[0]) == pytest.approx(0.3) and int(took.source) == forensics.FALLBACK
+    assert bool(took.intervened)
+    searched = safety_filter.filter_action(
+        key, sup, obs, unsafe, GRID, uniform, fallback=jnp.array([-0.3])
+    )
+    assert int(searched.source) == forensics.SEARCH and float(searched.action[0]) > 0
+    first = safety_filter.filter_action(
+        key, sup, obs, jnp.array([[0.1]]), GRID, uniform, fallback=jnp.array([0.9])
+    )
+    assert float(first.action[0]) == pytest.approx(0.1) and int(first.source) == forensics.POLICY
+
+
+def test_the_filter_reads_its_own_quantile_of_an_ensemble():
+    # Q_i = a + o_i: at a = 0.5 the minimum says unsafe (-0.5), the median safe (1.5).
+    critic = ensemble_critic([-1.0, 1.0, 2.0])
+    base = TrainConfig(safety_filter=True, critic_ensemble=3, filter_samples=1, action_grid_size=11)
+    obs = jnp.zeros((1, 1))
+    proposal_actor = narrow_actor(0.5)
+
+    def chose(cfg):
+        choose = acting.make_choose_actions(cfg, 1)
+        choice, _ = choose(jax.random.PRNGKey(0), proposal_actor, critic, obs, False)
+        return choice
+
+    assert bool(chose(base).intervened[0])
+    median = chose(dataclasses.replace(base, filter_quantile=0.5))
+    assert not bool(median.intervened[0]) and float(median.q[0]) == pytest.approx(1.5, abs=0.3)
+
+
+def test_storing_the_proposal_keeps_the_learner_s_own_action_with_the_executed_outcome():
+    # Safe iff a > 0; the actor proposes near -0.5, so the filter always replaces it.
+    env = OneStepEnv()
+    cfg = TrainConfig(
+        total_steps=100, start_steps=0, update_after=100, update_every=50, batch_size=50,
+        hidden=(), safety_filter=True, filter_samples=1, action_grid_size=11,
+    )  # fmt: skip
+    actor = narrow_actor(-0.5)
+    lss = sac.learner_init(jax.random.PRNGKey(0), 1, 1, cfg, cfg.hparams()).replace(actor=actor)
+    sup = linear_supervisor(offset=0.0)
+
+    def stored(cfg):
+        trainer = make_train(cfg, env)
+        state = trainer.init(jax.random.PRNGKey(1), learner=lss, supervisor=sup)
+        state, metrics = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
+        assert int(metrics["failures"].sum()) == 0
+        return np.asarray(state.buffer.data.action[:100, 0]), np.asarray(
+            state.buffer.data.reward[:100]
+        )
+
+    executed, reward = stored(cfg)
+    proposed, reward_p = stored(dataclasses.replace(cfg, stored_action="proposal"))
+    assert (executed > 0).all() and (proposed < 0).all()
+    np.testing.assert_array_equal(reward, reward_p)
+    assert (reward_p == 1.0).all()
+
+
+def test_the_filter_target_search_finds_a_peak_the_draws_miss():
+    # Q(a) = 1 - 20 |a - 0.83| in two dimensions' first action: a narrow ridge
+    # that 9 uniform draws rarely come near, the ascent climbs.
+    def q_hat(critic, obs, actions):
+        return 1.0 - 20.0 * jnp.abs(actions[..., 0] - 0.83)
+
+    base = TrainConfig(critic_target="max", target_actions=9, search_candidates=64)
+    obs = jnp.zeros((200, 3))
+    mean = jnp.full((200, 2), -0.9)
+    key = jax.random.PRNGKey(0)
+    draws = backups._best_value(base, q_hat, None, obs, mean, key)
+    climbed = backups._best_value(
+        dataclasses.replace(base, target_search="filter"), q_hat, None, obs, mean, key
+    )
+    assert float(jnp.median(climbed)) > 0.6 > 0.2 > float(jnp.median(draws))
+    assert bool((climbed >= q_hat(None, obs, mean)).all())
+
+
+def test_without_a_random_warm_up_the_first_actions_are_the_start_actor_s():
+    cfg = dataclasses.replace(
+        WARMUP_ONLY, total_steps=500, start_steps=0, update_after=500, max_ep_len=1_000
+    )
+    env = PointMass(start_width=0.0, start_speed=0.0)
+    trainer = make_train(cfg, env, supervisor_q=exact_or_wrong)
+    lss = sac.learner_init(jax.random.PRNGKey(1), 4, 2, cfg, cfg.hparams())
+    state = trainer.init(jax.random.PRNGKey(0), learner=lss, supervisor=jnp.float32(np.inf))
+    state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
+    sources = np.asarray(state.trace.sources[0])
+    assert sources[forensics.RANDOM] == 0 and sources[forensics.POLICY] > 0
+    with_warmup = dataclasses.replace(cfg, start_steps=500)
+    trainer = make_train(with_warmup, env, supervisor_q=exact_or_wrong)
+    state = trainer.init(jax.random.PRNGKey(0), learner=lss, supervisor=jnp.float32(np.inf))
+    state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
+    sources = np.asarray(state.trace.sources[0])
+    assert sources[forensics.POLICY] == 0 and sources[forensics.RANDOM] > 0
+
+
+def test_filter_options_refuse_bad_values():
+    for change, match in (
+        ({"safety_margin": -0.1}, "safety_margin=-0.1: must be >= 0"),
+        ({"filter_quantile": 1.0}, "filter_quantile=1.0: must be -1"),
+        ({"filter_fallback": "lss"}, "filter_fallback='lss': allowed none, supervisor_actor"),
+        ({"stored_action": "both"}, "stored_action='both': allowed executed, proposal"),
+        ({"target_search": "grid"}, "target_search='grid': allowed draws, filter"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            TrainConfig(**change).validate()
+
+
+def test_a_task_phase_writes_its_failures_by_cause(tmp_path):
+    # One window of each kind; the counts by cause add up to the failures.
+    cfg = dataclasses.replace(WARMUP_ONLY, total_steps=400, start_steps=200, update_after=400)
+    state, metrics = run_filtered(cfg, PointMass(), 0.0, n_seeds=3)
+    out = failure_causes.results(cfg, metrics, state.failure_log, exact=True)
+    total = sum(
+        np.asarray(out[f"failures_{c}_{w}"])
+        for c in forensics.CAUSES
+        for w in failure_causes.WINDOWS
+    )
+    np.testing.assert_array_equal(total, metrics["failures"].sum(1))
+    warm = sum(np.asarray(out[f"failures_{c}_warmup"]) for c in forensics.CAUSES)
+    np.testing.assert_array_equal(warm, metrics["failures"][:, :4].sum(1))
+    rows = out["failure_log"]
+    assert [len(r) for r in rows] == metrics["failures"].sum(1).tolist()
+    assert all((r["window"] == "warmup") == (r["step"] < 200) for seed in rows for r in seed)
