@@ -115,3 +115,14 @@ def test_a_grid_too_large_for_two_actuators_is_one_line_exit_2(tmp_path, capsys)
 def test_a_study_without_a_paper_preset_starts_from_its_first(capsys):
     assert study.main(["--print-config"]) == 0
     assert json.loads(capsys.readouterr().out)["preset"] == "default"
+
+
+@pytest.mark.parametrize("width", [0.1, 1.0])
+def test_the_task_reward_has_its_width_and_the_best_return_is_bracketed(width):
+    env = PointMass(goal=(0.8, 0.8), reward_width=width)
+    reward, _ = env.task(jnp.array([0.5, 0.4, 0.0, 0.0]))
+    assert float(reward) == pytest.approx(np.exp(-(0.3**2 + 0.4**2) / width), rel=1e-5)
+    config = study.DEFAULT.replace(task=study.PointMassTask(reward_width=width))
+    controller, bound = study.return_bounds(config)
+    # A braking PD controller earns within 2 % of what no policy can beat.
+    assert 0.98 * bound < controller <= bound < config.eval.test_len
