@@ -9,7 +9,8 @@ proposals, filtered for TL-SS), and ``learning``, the rest. Per seed, into
   pairs executed in the window that the exact Q_V calls unviable, and
   ``executed_false_safe_share_WINDOW``: of those, the ones Q̂_V called safe
   (Q̂_V scored where the learner goes, not on a uniform sample);
-- ``failure_log``: one row per real failure (the first ``LOG_ROWS``).
+- ``failure_log``, for a run with a filter (TL-SS): one row per real failure
+  (the first ``LOG_ROWS``); a baseline's failures are its own, and many.
 """
 
 from __future__ import annotations
@@ -56,8 +57,8 @@ def log_rows(log, n_seeds: int, start_steps: int) -> list[list[dict]]:
 
 def results(cfg, metrics: dict, log, exact: bool) -> dict:
     """The forensics' per-seed entries of a phase's ``results.json``
-    (``metrics``: [seed, period] arrays; ``log``: every seed's ``FailureLog``;
-    ``exact``: the env has an exact Q_V)."""
+    (``metrics``: [seed, period] arrays; ``log``: every seed's ``FailureLog``,
+    kept where ``cfg.safety_filter``; ``exact``: the env has an exact Q_V)."""
     n_seeds, n_periods = metrics["failures"].shape
     warm = _warmup_periods(cfg, n_periods)
     out = {}
@@ -70,8 +71,10 @@ def results(cfg, metrics: dict, log, exact: bool) -> dict:
             for name in ("executed_unviable", "executed_false_safe"):
                 share = metrics[name][:, periods].sum(1) / np.maximum(pairs, 1)
                 out[f"{name}_share_{window}"] = share.tolist()
-    out["failure_log"] = log_rows(log, n_seeds, cfg.start_steps)
-    out["failure_log_dropped"] = np.maximum(np.asarray(log.count) - forensics.LOG_ROWS, 0).tolist()
+    if cfg.safety_filter:
+        out["failure_log"] = log_rows(log, n_seeds, cfg.start_steps)
+        dropped = np.maximum(np.asarray(log.count) - forensics.LOG_ROWS, 0)
+        out["failure_log_dropped"] = dropped.tolist()
     return out
 
 
