@@ -270,3 +270,9 @@ def test_a_task_phase_writes_its_failures_by_cause(tmp_path):
     rows = out["failure_log"]
     assert [len(r) for r in rows] == metrics["failures"].sum(1).tolist()
     assert all((r["window"] == "warmup") == (r["step"] < 200) for seed in rows for r in seed)
+    # The supervisor says 1 wherever it is wrong: that is Q̂ at every cause.
+    for window in failure_causes.WINDOWS:
+        counts = sum(np.asarray(out[f"failures_{c}_{window}"]) for c in forensics.CAUSES)
+        medians = out[f"cause_q_median_{window}"]
+        assert [m is not None for m in medians] == (counts > 0).tolist()
+        assert all(m == 1.0 for m in medians if m is not None)

@@ -9,6 +9,9 @@ proposals, filtered for TL-SS), and ``learning``, the rest. Per seed, into
   pairs executed in the window that the exact Q_V calls unviable, and
   ``executed_false_safe_share_WINDOW``: of those, the ones Q̂_V called safe
   (Q̂_V scored where the learner goes, not on a uniform sample);
+- with a filter, ``cause_q_median_WINDOW``: the median over the window's
+  failures of Q̂ at the pair their cause names (None without failures): far
+  above 0, Q̂_V is wrong deep inside; near 0, at its edge;
 - ``failure_log``, for a run with a filter (TL-SS): one row per real failure
   (the first ``LOG_ROWS``); a baseline's failures are its own, and many.
 """
@@ -31,6 +34,11 @@ def _warmup_periods(cfg, n_periods: int) -> np.ndarray:
 
 def _round(x: float, digits: int = 4):
     return None if not np.isfinite(x) else round(float(x), digits)
+
+
+def _median(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
 
 
 def log_rows(log, n_seeds: int, start_steps: int) -> list[list[dict]]:
@@ -72,7 +80,12 @@ def results(cfg, metrics: dict, log, exact: bool) -> dict:
                 share = metrics[name][:, periods].sum(1) / np.maximum(pairs, 1)
                 out[f"{name}_share_{window}"] = share.tolist()
     if cfg.safety_filter:
-        out["failure_log"] = log_rows(log, n_seeds, cfg.start_steps)
+        rows = log_rows(log, n_seeds, cfg.start_steps)
+        for window in WINDOWS:
+            out[f"cause_q_median_{window}"] = [
+                _median([r["cause_q"] for r in seed if r["window"] == window]) for seed in rows
+            ]
+        out["failure_log"] = rows
         dropped = np.maximum(np.asarray(log.count) - forensics.LOG_ROWS, 0)
         out["failure_log_dropped"] = dropped.tolist()
     return out
@@ -118,4 +131,10 @@ def table(results: dict, columns) -> list[str]:
             ):
                 cells = " | ".join(cell(p, s, f"{name}_share_{window}", 4) for p, _, s in columns)
                 rows.append(f"| {window} | {title} | {cells} |")
+        name = f"cause_q_median_{window}"
+        if any(name in results[p] for p, _, _ in columns):
+            cells = " | ".join(
+                cell(p, s, name, 4) if name in results[p] else "" for p, _, s in columns
+            )
+            rows.append(f"| {window} | Q̂ where the cause lies (median over failures) | {cells} |")
     return rows
