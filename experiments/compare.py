@@ -2,6 +2,7 @@
 
     python -m experiments.compare RUN_DIR [RUN_DIR ...] [--last 5]
     python -m experiments.compare --against BASE_RUN RUN_DIR [RUN_DIR ...]
+    python -m experiments.compare --arms RUN_DIR [SACPA_RUN_DIR]
 
 Each row names what its run changed from its preset (as ``--set`` and task
 flags), then the task phases' failures, the seeds at the goal in the final
@@ -11,8 +12,11 @@ LSS rows give Q̂_V's errors, its empty-set and
 misjudgment rates and its own failures. Means over seeds, [95 % bootstrap
 interval]; diverged seeds are left out. With ``--against``, the rows are each
 run's per-seed differences from BASE_RUN, run on the same seeds, and in how
-many seeds the run did better. The runs must be of the built-in
-studies; ``safevf_jax.study.compare.rows`` takes any study's ``StudySpec``.
+many seeds the run did better. With ``--arms``, TL-SS against SAC-PA of one
+run (or SAC-PA of a second run on the same seeds), seed by seed: the paired
+differences and ratios a target on the two arms is judged on. The runs must
+be of the built-in studies; ``safevf_jax.study.compare.rows`` takes any
+study's ``StudySpec``.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from safevf_jax.study import compare
+from safevf_jax.study import arms, compare
 
 
 def builtin_spec(env_name: str):
@@ -38,9 +42,17 @@ def main(argv=None) -> int:
         "--against", type=Path, default=None, metavar="BASE_RUN",
         help="give per-seed differences from this run, on the same seeds",
     )  # fmt: skip
+    parser.add_argument(
+        "--arms", action="store_true",
+        help="TL-SS against SAC-PA, paired: of RUN_DIR, or SAC-PA from a second RUN_DIR",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     try:
-        if args.against is not None:
+        if args.arms:
+            if len(args.runs) > 2:
+                raise ValueError(f"--arms takes 1 or 2 run folders, not {len(args.runs)}")
+            rows = arms.rows(*args.runs)
+        elif args.against is not None:
             rows = compare.paired_rows(args.against, args.runs, builtin_spec)
         else:
             rows = compare.rows(args.runs, builtin_spec, args.last)

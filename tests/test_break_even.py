@@ -3,6 +3,7 @@ supervisor, and the hovership's start distributions."""
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +16,9 @@ from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
 from experiments import hovership
 from safevf_jax import StudySpec, make_train
-from safevf_jax.study import break_even, compare
+from safevf_jax.study import arms, break_even, compare, intervals
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_break_even_totals_by_hand():
@@ -339,3 +342,30 @@ def test_compare_names_the_supervisor_where_tl_ss_runs_reuse_different_ones(tmp_
     assert row.split(" | ")[2].startswith("3.0 ")
     assert compare_cli.main(["--against", str(study), str(again)]) == 0
     assert "| TL-SS |" not in capsys.readouterr().out
+
+
+def test_a_paired_ratio_is_exact_where_every_seed_has_it_and_brackets_it_otherwise():
+    sacpa = np.array([10.0, 20.0, 25.0, 11.0, 18.0, 9.0, 12.0, 22.0, 8.0, 13.0])
+    assert intervals.ratio_ci(0.1 * sacpa, sacpa) == pytest.approx((0.1, 0.1, 0.1))
+    tlss = np.array([1.0, 2.0, 3.0, 1.0, 2.0, 0.0, 1.0, 2.0, 1.0, 1.0])
+    ratio, low, high = intervals.ratio_ci(tlss, sacpa)
+    assert ratio == pytest.approx(tlss.mean() / sacpa.mean())
+    assert low < ratio < high < 0.15
+    assert intervals.ratio_ci(tlss, np.zeros(10)) is None
+
+
+def test_the_arms_table_pairs_tl_ss_with_sac_pa_seed_by_seed(capsys):
+    run = ROOT / "docs" / "runs" / "pointmass-heldout"
+    results = json.loads((run / "results.json").read_text())
+    rows = arms.rows(run)
+    for figure, key, sign in (
+        ("final test return", "final_return", 1),
+        ("real failures per env step", "failure_rate", -1),
+    ):
+        row = next(r for r in rows if r.startswith(f"| {figure} |"))
+        pairs = zip(results["tlss"][key], results["sacpa"][key], strict=True)
+        better = sum(sign * (t - s) > 0 for t, s in pairs)
+        assert row.endswith(f"| {better} of 10 |")
+    lss_only = ROOT / "docs" / "runs" / "pointmass-tuning-lss-paper"
+    assert compare_cli.main(["--arms", str(lss_only)]) == 2
+    assert "no TL-SS phase in" in capsys.readouterr().err

@@ -55,3 +55,35 @@ def fmt_ci(values, digits: int = 4) -> str:
         return "n/a"
     mean, low, high = stats
     return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def ratio_ci(numerator, denominator, resamples: int = BOOTSTRAP_RESAMPLES):
+    """mean(numerator) / mean(denominator) over paired seeds, and its 95 %
+    interval from resampling the seeds as pairs (BCa; the percentile where
+    BCa is undefined); None when no seed has both values or the
+    denominator's mean is 0."""
+    a = np.asarray([np.nan if x is None else x for x in numerator], float)
+    b = np.asarray([np.nan if x is None else x for x in denominator], float)
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    if not a.size or b.mean() == 0:
+        return None
+
+    def ratio(x, y, axis=-1):
+        return x.mean(axis) / y.mean(axis)
+
+    value = float(ratio(a, b))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", stats.DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        low, high = stats.bootstrap(
+            (a, b), ratio, paired=True, n_resamples=resamples, method="BCa", vectorized=True,
+            random_state=np.random.default_rng(0),
+        ).confidence_interval  # fmt: skip
+    if not (np.isfinite(low) and np.isfinite(high)):
+        rng = np.random.default_rng(0)
+        idx = rng.integers(0, a.size, (resamples, a.size))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = a[idx].mean(axis=1) / b[idx].mean(axis=1)
+        low, high = np.nanpercentile(ratios, (2.5, 97.5))
+    return value, float(low), float(high)
