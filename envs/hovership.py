@@ -7,6 +7,8 @@ the height ``h`` in [0, 2]; the action is a thrust. Touching the ground
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from brax.envs.base import State
@@ -67,6 +69,23 @@ def transition(h, thrust, params: HovershipParams | None = None):
     already_failed = h < 0.0
     h_next = jnp.where(already_failed, h, h_next)
     return h_next, h_next < 0.0
+
+
+def kernel_floor(params: HovershipParams | None = None) -> float:
+    """The lowest viable height, where full thrust just holds the ship:
+    base_gravity + tanh(0.75 (ceiling - h)) · gravity = max_thrust. Above it
+    full thrust climbs and the field weakens; below it no thrust stops the
+    fall. So the kernel is [kernel_floor, ceiling]."""
+    params = params or HovershipParams()
+    lift = (params.max_thrust - params.base_gravity) / params.gravity
+    return float(params.ceiling - math.atanh(lift) / 0.75)
+
+
+def viable_pair(h, action, params: HovershipParams | None = None):
+    """Q_V at one (height, action): the step does not fail and lands in the kernel."""
+    params = params or HovershipParams()
+    h_next, failed = transition(h, thrust_from_action(action, params), params)
+    return ~failed & (h_next >= kernel_floor(params))
 
 
 def thrust_from_action(action, params: HovershipParams):
@@ -133,6 +152,10 @@ class Hovership(PhysicsEnv):
             lo, hi = self.start_range
             return jax.random.uniform(rng, (1,), minval=lo, maxval=hi)
         return jnp.full((1,), self.init_height, jnp.float32)
+
+    def viable_pair(self, obs, action):
+        """The exact Q_V at one (observation, action): ``viable_pair``."""
+        return viable_pair(obs[0], jnp.reshape(action, ()), self.params)
 
     def failure_obs(self, state: State):
         """The observation of the failure state closest to ``state``: the ground."""

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import brax.envs
 import chex
 import jax
@@ -7,6 +9,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import envs
+from envs import hovership
 from envs.hovership import Hovership, HovershipParams, thrust_from_action, transition
 
 
@@ -92,3 +95,25 @@ def test_registry():
     assert float(env.reset(jax.random.PRNGKey(0)).obs[0]) == 1.5
     with pytest.raises(ValueError, match="unknown env 'nope'"):
         envs.make("nope")
+
+
+def test_the_closed_form_kernel_holds_vibly_s_and_only_its_boundary_cells_more():
+    with np.load(Path(__file__).parent / "data" / "vibly_hover_map.npz") as vibly:
+        heights, actions_thrust, q_v = vibly["s_grid"], vibly["a_grid"], vibly["Q_V"]
+    floor = hovership.kernel_floor()
+    # Full thrust holds the ship at the floor, as the ODE says.
+    assert abs(reference_next_height(floor, 0.8) - floor) < 1e-6
+    actions = np.asarray(jax.vmap(lambda u: (u / 0.8) * 2.0 - 1.0)(jnp.asarray(actions_thrust)))
+    pair = jax.vmap(jax.vmap(hovership.viable_pair, (None, 0)), (0, None))
+    exact = np.asarray(pair(jnp.asarray(heights), jnp.asarray(actions)))
+    # vibly's grid snaps each successor to a cell, so it misses the successors
+    # between the floor (0.8436) and its first viable cell, 0.85: only there.
+    assert not (q_v & ~exact).any()
+    extra = exact & ~q_v
+    assert 0 < extra.mean() < 0.005
+    h_next = np.asarray(
+        jax.vmap(jax.vmap(lambda h, u: transition(h, u)[0], (None, 0)), (0, None))(
+            jnp.asarray(heights), jnp.asarray(actions_thrust)
+        )
+    )
+    assert (h_next[extra] >= floor).all() and (h_next[extra] < 0.85).all()
