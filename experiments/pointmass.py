@@ -2,9 +2,12 @@
 
     python -m experiments.pointmass --preset smoke
     python -m experiments.pointmass --seeds 10
+    python -m experiments.pointmass --preset shield --seeds 10
 
 LSS with r = 0 from starts spread over the box, then TL-SS and SAC-PA on a
-goal near a corner, from rest at the centre. Q̂_V is scored against the
+goal near a corner, from rest at the centre. ``--preset shield``: the safety
+Bellman supervisor, TL-SS behind a margin with the supervisor's actor as its
+fallback, and a reward SAC-PA learns. Q̂_V is scored against the
 exact Q_V (``envs.pointmass.viable_pair``, the product of two braking
 kernels in closed form) on a fixed sample of states and a grid of actions.
 The filter, the virtual step and the empty-set and misjudgment rates use the
@@ -85,6 +88,22 @@ DEFAULT = StudyConfig(
     eval=EvalSettings(eval_every=1_000, eval_steps=1_000, test_len=200),
     run=RunSettings(seeds=10),
     tuned_on=(1,),
+)
+
+
+# The safety Bellman supervisor with the cart-pole's tuned settings, and TL-SS
+# behind a margin with the supervisor's actor as its fallback, on a task SAC-PA
+# learns: each chosen on base seed 1 (docs/method-choices.md, "The shield beyond
+# one actuator").
+SAFETY_BELLMAN = dict(
+    supervisor_objective="safety_bellman", critic_target="max", gamma=0.9,
+    gamma_anneal_to=0.999, alpha=0.01, failure_depth=1.0,
+)  # fmt: skip
+SHIELD = DEFAULT.replace(
+    preset="shield",
+    lss=dataclasses.replace(LSS, **SAFETY_BELLMAN),
+    tlss=dataclasses.replace(DEFAULT.tlss, safety_margin=0.02, filter_fallback="supervisor_actor"),
+    task=PointMassTask(reward_width=1.0),
 )
 
 
@@ -170,7 +189,7 @@ def make_envs(config: StudyConfig) -> StudyEnvs:
 SPEC = StudySpec(
     env_name=ENV_NAME,
     description="Point mass with two thrusters: LSS, then TL-SS and SAC-PA, scored exactly.",
-    presets={"default": DEFAULT, "smoke": SMOKE},
+    presets={"default": DEFAULT, "shield": SHIELD, "smoke": SMOKE},
     task_cls=PointMassTask,
     make_envs=make_envs,
     reward_title=lambda config: (

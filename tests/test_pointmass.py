@@ -1,6 +1,7 @@
 """The two-thruster point mass: its exact kernel, checked two ways, and its study."""
 
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -126,3 +127,13 @@ def test_the_task_reward_has_its_width_and_the_best_return_is_bracketed(width):
     controller, bound = study.return_bounds(config)
     # A braking PD controller earns within 2 % of what no policy can beat.
     assert 0.98 * bound < controller <= bound < config.eval.test_len
+
+
+def test_the_shield_preset_is_the_committed_held_out_runs_config():
+    runs = Path(__file__).resolve().parents[1] / "docs" / "runs"
+    lss = json.loads((runs / "pointmass-heldout-lss-bellman" / "study.json").read_text())
+    task = json.loads((runs / "pointmass-heldout-shield" / "study.json").read_text())
+    preset = study.SHIELD.to_dict()
+    assert lss["lss"] == preset["lss"]
+    assert task["tlss"] == preset["tlss"] and task["sacpa"] == preset["sacpa"]
+    assert task["task"] == preset["task"]
