@@ -10,7 +10,9 @@ The contract (docs/own-env.md):
 - ``state.info["goal"]``, a scalar set the same way, where a task ends its
   episodes at a goal;
 - ``failure_margin(obs)``, a scalar, positive away from failure and at most 0
-  on it, where ``supervisor_objective`` is ``safety_bellman``.
+  on it, where ``supervisor_objective`` is ``safety_bellman``;
+- optionally ``viable_pair(obs, action)``, the exact Q_V as a bool, where the
+  env knows it: the forensics then trace each failure to the pair that left it.
 
 ``SafeEnv`` gives any Brax env all but the first two.
 """
