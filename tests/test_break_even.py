@@ -16,6 +16,7 @@ from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
 from experiments import hovership
 from safevf_jax import StudySpec, make_train
+from safevf_jax.forensics import CAUSES
 from safevf_jax.study import arms, break_even, compare, intervals
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -369,3 +370,16 @@ def test_the_arms_table_pairs_tl_ss_with_sac_pa_seed_by_seed(capsys):
     lss_only = ROOT / "docs" / "runs" / "pointmass-tuning-lss-paper"
     assert compare_cli.main(["--arms", str(lss_only)]) == 2
     assert "no TL-SS phase in" in capsys.readouterr().err
+
+
+def test_compare_splits_each_arm_s_failures_at_the_warm_up():
+    run = ROOT / "docs" / "runs" / "pointmass-tuning-transfer-paper"
+    results = json.loads((run / "results.json").read_text())
+    rows = compare.rows([run], spec_for=lambda name: compare_cli.builtin_spec(name))
+    head = rows.index(compare.WINDOW_HEAD)
+    for phase, label in (("tlss", "TL-SS"), ("sacpa", "SAC-PA")):
+        row = next(r for r in rows[head:] if f"| {label} |" in r)
+        warm = sum(results[phase][f"failures_{c}_warmup"][i] for c in CAUSES for i in range(10))
+        after = sum(results[phase][f"failures_{c}_learning"][i] for c in CAUSES for i in range(10))
+        assert warm + after == sum(results[phase]["failures"])
+        assert f"| {warm:g} (" in row and f"| {after:g} (" in row
