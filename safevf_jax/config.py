@@ -280,6 +280,11 @@ class TrainConfig:
             raise ValueError(f"critic_quantile={self.critic_quantile!r}: must be in [0, 1)")
         if self.safety_margin < 0:
             raise ValueError(f"safety_margin={self.safety_margin!r}: must be >= 0")
+        if self.filter_fallback != "none" and not self.safety_filter:
+            raise ValueError(
+                f"filter_fallback={self.filter_fallback!r}: needs safety_filter=True "
+                "(only the filter falls back); allowed none without it"
+            )
         if not (self.filter_quantile == -1 or 0 <= self.filter_quantile < 1):
             raise ValueError(
                 f"filter_quantile={self.filter_quantile!r}: must be -1 (critic_quantile) "

@@ -249,6 +249,7 @@ def test_filter_options_refuse_bad_values():
         ({"filter_fallback": "lss"}, "filter_fallback='lss': allowed none, supervisor_actor"),
         ({"stored_action": "both"}, "stored_action='both': allowed executed, proposal"),
         ({"target_search": "grid"}, "target_search='grid': allowed draws, filter"),
+        ({"filter_fallback": "supervisor_actor"}, "needs safety_filter=True"),
     ):
         with pytest.raises(ValueError, match=match):
             TrainConfig(**change).validate()
