@@ -3,6 +3,7 @@
     python -m experiments.hopper --preset smoke
     python -m experiments.hopper --preset quick --seeds 10
     python -m experiments.hopper --seeds 10
+    python -m experiments.hopper --preset shield --seeds 10 --base-seed 2
 
 LSS with r = 0 from wide starts (``envs.hopper.START_ANGLES``), failure being
 Brax's own fall rule; then TL-SS and SAC-PA on Brax's forward reward from
@@ -28,6 +29,7 @@ from safevf_jax import (
     run_study,
     setting,
 )
+from safevf_jax.study.config import SAFETY_BELLMAN
 
 ENV_NAME = "hopper"
 
@@ -98,6 +100,18 @@ SMOKE = _shrunk(
 )
 
 
+# The safety Bellman supervisor with the cart-pole's tuned settings, and TL-SS
+# behind a margin of 0.1 (in failure_margin's units) with the supervisor's actor
+# as its fallback: chosen on the quick preset's base seed 1 (docs/method-choices.md,
+# "The shield beyond one actuator").
+SHIELD = FULL.replace(
+    preset="shield",
+    lss=dataclasses.replace(LSS, **SAFETY_BELLMAN),
+    tlss=dataclasses.replace(FULL.tlss, safety_margin=0.1, filter_fallback="supervisor_actor"),
+    tuned_on=(1,),
+)
+
+
 def make_envs(config: StudyConfig) -> StudyEnvs:
     backend = config.task.backend
     task = SafeHopper(backend, task_reward=True)
@@ -114,7 +128,7 @@ def make_envs(config: StudyConfig) -> StudyEnvs:
 SPEC = StudySpec(
     env_name=ENV_NAME,
     description="Brax hopper study: LSS, then TL-SS and SAC-PA, all seeds at once.",
-    presets={"full": FULL, "quick": QUICK, "smoke": SMOKE},
+    presets={"full": FULL, "quick": QUICK, "shield": SHIELD, "smoke": SMOKE},
     task_cls=HopperTask,
     make_envs=make_envs,
     reward_title=lambda config: "Brax hopper, forward speed",

@@ -37,6 +37,7 @@ from safevf_jax import (
     run_study,
     setting,
 )
+from safevf_jax.study.config import SAFETY_BELLMAN
 
 ENV_NAME = "pointmass"
 # The ground truth's fixed sample: states uniform over the box's positions and
@@ -95,10 +96,6 @@ DEFAULT = StudyConfig(
 # behind a margin with the supervisor's actor as its fallback, on a task SAC-PA
 # learns: each chosen on base seed 1 (docs/method-choices.md, "The shield beyond
 # one actuator").
-SAFETY_BELLMAN = dict(
-    supervisor_objective="safety_bellman", critic_target="max", gamma=0.9,
-    gamma_anneal_to=0.999, alpha=0.01, failure_depth=1.0,
-)  # fmt: skip
 SHIELD = DEFAULT.replace(
     preset="shield",
     lss=dataclasses.replace(LSS, **SAFETY_BELLMAN),

@@ -3,6 +3,7 @@
 import json
 import types
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -150,3 +151,13 @@ def test_the_failure_margin_is_one_standing_zero_on_the_fall_rule_and_negative_p
     np.testing.assert_allclose(margin, [1.0, 0.1 / 0.55, 0.25, -0.1 / 0.55], rtol=1e-5)
     failures = jax.vmap(hopper.closest_failure_obs)(jnp.asarray(states[:3]))
     np.testing.assert_allclose(jax.vmap(hopper.failure_margin)(failures), 0.0, atol=1e-6)
+
+
+def test_the_shield_preset_is_the_committed_held_out_runs_config():
+    runs = Path(__file__).resolve().parents[1] / "docs" / "runs"
+    lss = json.loads((runs / "hopper-heldout-lss-bellman" / "study.json").read_text())
+    tlss = json.loads((runs / "hopper-heldout-shield" / "study.json").read_text())
+    sacpa = json.loads((runs / "hopper-heldout-sacpa" / "study.json").read_text())
+    preset = study.SHIELD.to_dict()
+    assert lss["lss"] == preset["lss"] and tlss["tlss"] == preset["tlss"]
+    assert sacpa["sacpa"] == preset["sacpa"] and tlss["task"] == preset["task"]

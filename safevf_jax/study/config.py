@@ -33,6 +33,17 @@ SUPERVISOR_FIELDS = (
     "critic_obs_shift",
     "critic_obs_scale",
 )
+# The safety Bellman supervisor's settings, tuned on the cart-pole's tuning seeds
+# (docs/method-choices.md) and reused unchanged by the point mass's and the hopper's
+# shield presets: ``dataclasses.replace(lss_config, **SAFETY_BELLMAN)``.
+SAFETY_BELLMAN = {
+    "supervisor_objective": "safety_bellman",
+    "critic_target": "max",
+    "gamma": 0.9,
+    "gamma_anneal_to": 0.999,
+    "alpha": 0.01,
+    "failure_depth": 1.0,
+}
 # What ``--phase`` accepts, and the phases each runs.
 RUNS = {
     "all": PHASES,
