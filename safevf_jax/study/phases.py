@@ -244,7 +244,8 @@ def train_task(
         "diverged": diverged(run.metrics).tolist(),
     }
     exact = callable(getattr(env, "viable_pair", None))
-    results |= failure_causes.results(cfg, run.metrics, run.states.failure_log, exact)
+    log = sharding.to_host(run.states.failure_log)
+    results |= failure_causes.results(cfg, run.metrics, log, exact)
     curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
     arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
     return PhaseRun(run.states.learner, results, curves, run.wall_s, arrays)
