@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from safevf_jax.trees import where_tree
+
 SOURCES = ("random", "policy", "fallback", "search", "unsafe")
 RANDOM, POLICY, FALLBACK, SEARCH, UNSAFE = range(len(SOURCES))
 CAUSES = (*SOURCES, "no_exit")
@@ -111,10 +113,10 @@ def record(trace: EpisodeTrace, log: FailureLog, rec: StepRecord, step, ep_len):
         leaves = rec.executed & rec.unviable & ~trace.exited
         trace = trace.replace(
             exited=trace.exited | leaves,
-            exit_source=_rows(leaves, rec.source, trace.exit_source),
-            exit_q=_rows(leaves, rec.q, trace.exit_q),
-            exit_step=_rows(leaves, ep_len, trace.exit_step),
-            exit_obs=_rows(leaves, rec.obs, trace.exit_obs),
+            exit_source=where_tree(leaves, rec.source, trace.exit_source),
+            exit_q=where_tree(leaves, rec.q, trace.exit_q),
+            exit_step=where_tree(leaves, ep_len, trace.exit_step),
+            exit_obs=where_tree(leaves, rec.obs, trace.exit_obs),
         )
         cause = jnp.where(trace.exited, trace.exit_source, NO_EXIT)
         cause_q, cause_step, cause_obs = trace.exit_q, trace.exit_step, trace.exit_obs
@@ -129,13 +131,8 @@ def record(trace: EpisodeTrace, log: FailureLog, rec: StepRecord, step, ep_len):
     metrics["executed_unviable"] = unviable.sum()
     metrics["executed_false_safe"] = (unviable & (rec.q > 0.0)).sum()
     fresh = init_trace(*trace.exit_obs.shape)
-    trace = jax.tree.map(lambda f, t: _rows(rec.done, f, t), fresh, trace.replace(sources=sources))
+    trace = where_tree(rec.done, fresh, trace.replace(sources=sources))
     return trace, log, metrics
-
-
-def _rows(mask, new, old):
-    """``new`` in the rows (envs) where ``mask`` [n_envs], else ``old``."""
-    return jnp.where(mask.reshape(-1, *[1] * (old.ndim - 1)), new, old)
 
 
 def _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_obs, last_q):
