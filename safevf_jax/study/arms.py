@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from safevf_jax.study import run_dir
+from safevf_jax.study.compare import kept_seeds
 from safevf_jax.study.intervals import fmt_ci, ratio_ci
-from safevf_jax.study.report import excluded_seeds
 
 HEAD = (
     "| figure | TL-SS | SAC-PA | TL-SS − SAC-PA, paired | TL-SS ÷ SAC-PA, paired "
@@ -27,11 +27,6 @@ FIGURES = (
     ("final test return", "final_return", 1, True),
     ("final discounted test return", "final_discounted_return", 1, True),
 )
-
-
-def _kept(results: dict, phase: str) -> set[int]:
-    dropped = set(excluded_seeds(results).get(phase, []))
-    return {i for i in range(len(results[phase]["diverged"])) if i not in dropped}
 
 
 def fmt_ratio(ratio, digits: int = 3) -> str:
@@ -56,7 +51,7 @@ def rows(tlss_path: Path, sacpa_path: Path | None = None) -> list[str]:
             f"{str(tlss_path)!r} and {str(sacpa_path)!r} ran other seeds: "
             "the arms pair seed by seed"
         )
-    seeds = sorted(_kept(tlss, "tlss") & _kept(sacpa, "sacpa"))
+    seeds = sorted(set(kept_seeds(tlss, "tlss")) & set(kept_seeds(sacpa, "sacpa")))
     out = [HEAD, "|---" * HEAD.count("| ") + "|"]
     for title, key, digits, more_better in FIGURES:
         a = np.asarray([tlss["tlss"][key][i] for i in seeds], float)

@@ -74,13 +74,14 @@ def _named(label: str, results: dict, path, supervisors: bool) -> str:
     return label
 
 
-def _kept(results: dict, phase: str) -> list[int]:
+def kept_seeds(results: dict, phase: str) -> list[int]:
+    """The seeds of ``phase`` that the means keep: all but those ``excluded_seeds`` drops."""
     dropped = set(excluded_seeds(results).get(phase, []))
     return [i for i in range(len(results[phase]["diverged"])) if i not in dropped]
 
 
 def task_row(results: dict, phase: str, label: str, last: int) -> str:
-    r, seeds = results[phase], _kept(results, phase)
+    r, seeds = results[phase], kept_seeds(results, phase)
     failures = [r["failures"][i] for i in seeds]
     with_any = sum(f > 0 for f in failures)
     goal = np.asarray(results["curves"][phase]["test_reached_goal"], bool)[seeds]
@@ -114,7 +115,7 @@ def window_row(results: dict, phase: str, label: str) -> str:
     """A task phase's real failures in and after the warm-up, from its
     forensics (``safevf_jax.study.failure_causes``), and Q̂_V's false-safe
     share of the pairs it executed where the env has an exact Q_V."""
-    r, seeds = results[phase], _kept(results, phase)
+    r, seeds = results[phase], kept_seeds(results, phase)
     cells = [label, PHASE_LABELS[phase]]
     for window in failure_causes.WINDOWS:
         per_seed = np.sum(
@@ -129,7 +130,7 @@ def window_row(results: dict, phase: str, label: str) -> str:
 
 
 def lss_row(results: dict, label: str) -> str:
-    r, seeds = results["lss"], _kept(results, "lss")
+    r, seeds = results["lss"], kept_seeds(results, "lss")
 
     def ci(name, digits=4):
         return fmt_ci([r[name][i] for i in seeds], digits) if name in r else ""
@@ -157,9 +158,9 @@ def bracket_row(results: dict, label: str, base: dict | None = None) -> str:
     """LSS's certified bracket (``BRACKET``), or with ``base`` its per-seed
     differences from it; blank cells where a run has not been bracketed."""
     seeds = (
-        _kept(results, "lss")
+        kept_seeds(results, "lss")
         if base is None
-        else sorted(set(_kept(base, "lss")) & set(_kept(results, "lss")))
+        else sorted(set(kept_seeds(base, "lss")) & set(kept_seeds(results, "lss")))
     )
     cells = [label, "LSS"]
     for stratum, bound in BRACKET:
@@ -238,7 +239,7 @@ PAIRED_HEAD["sacpa"] = PAIRED_HEAD["tlss"]
 
 
 def paired_row(base: dict, results: dict, phase: str, label: str) -> str:
-    seeds = sorted(set(_kept(base, phase)) & set(_kept(results, phase)))
+    seeds = sorted(set(kept_seeds(base, phase)) & set(kept_seeds(results, phase)))
     cells = [label, PHASE_LABELS[phase]]
     for name, digits in PAIRED[phase]:
         if name in base[phase] and name in results[phase]:
