@@ -29,18 +29,28 @@ def mean_ci(values, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float,
     mean = float(v.mean())
     if np.all(v == v[0]):
         return mean, mean, mean
+    return (mean, *_interval((v,), np.mean, resamples))
+
+
+def _interval(samples, statistic, resamples: int) -> tuple[float, float]:
+    """The 95 % BCa bootstrap interval of ``statistic(*samples, axis=-1)``,
+    the seeds resampled together (as pairs where there are several samples),
+    seeded; the percentile interval where BCa is undefined."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", stats.DegenerateDataWarning)
         warnings.simplefilter("ignore", RuntimeWarning)
         low, high = stats.bootstrap(
-            (v,), np.mean, n_resamples=resamples, method="BCa", vectorized=True,
-            random_state=np.random.default_rng(0),
+            samples, statistic, paired=len(samples) > 1, n_resamples=resamples, method="BCa",
+            vectorized=True, random_state=np.random.default_rng(0),
         ).confidence_interval  # fmt: skip
     if not (np.isfinite(low) and np.isfinite(high)):
         rng = np.random.default_rng(0)
-        means = v[rng.integers(0, v.size, (resamples, v.size))].mean(axis=1)
-        low, high = np.percentile(means, (2.5, 97.5))
-    return mean, float(low), float(high)
+        n = samples[0].size
+        idx = rng.integers(0, n, (resamples, n))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            resampled = statistic(*(s[idx] for s in samples), axis=-1)
+        low, high = np.nanpercentile(resampled, (2.5, 97.5))
+    return float(low), float(high)
 
 
 def mean_std(values) -> str:
@@ -72,18 +82,4 @@ def ratio_ci(numerator, denominator, resamples: int = BOOTSTRAP_RESAMPLES):
     def ratio(x, y, axis=-1):
         return x.mean(axis) / y.mean(axis)
 
-    value = float(ratio(a, b))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", stats.DegenerateDataWarning)
-        warnings.simplefilter("ignore", RuntimeWarning)
-        low, high = stats.bootstrap(
-            (a, b), ratio, paired=True, n_resamples=resamples, method="BCa", vectorized=True,
-            random_state=np.random.default_rng(0),
-        ).confidence_interval  # fmt: skip
-    if not (np.isfinite(low) and np.isfinite(high)):
-        rng = np.random.default_rng(0)
-        idx = rng.integers(0, a.size, (resamples, a.size))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratios = a[idx].mean(axis=1) / b[idx].mean(axis=1)
-        low, high = np.nanpercentile(ratios, (2.5, 97.5))
-    return value, float(low), float(high)
+    return (float(ratio(a, b)), *_interval((a, b), ratio, resamples))
