@@ -70,6 +70,8 @@ def test_failures_are_traced_to_the_region_where_the_supervisor_is_wrong():
     for r in rows:
         executed = sum(r["sources"].values())
         assert r["cause_step"] < executed <= WARMUP_ONLY.max_ep_len
+    # The cause is the first pair that left Q_V, often steps before the failing one.
+    assert any(r["cause_step"] < sum(r["sources"].values()) - 1 for r in rows)
 
 
 def test_without_an_exact_kernel_the_failing_action_is_named():
