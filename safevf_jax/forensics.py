@@ -13,7 +13,10 @@ then wrong.
 
 Each real failure also gets a row of the seed's ``FailureLog`` (its first
 ``LOG_ROWS``): its step, its cause, its episode's sources, Q̂ at the pair
-that caused it and at the failing one.
+that caused it and at the failing one, and the episode's last ``HISTORY``
+executed pairs: each one's state (``env.snapshot(state)`` where the env can
+restore it, so that a certifier can judge it after the run, else its
+observation), source and Q̂.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from safevf_jax.trees import where_tree
@@ -31,6 +35,8 @@ RANDOM, POLICY, FALLBACK, SEARCH, UNSAFE = range(len(SOURCES))
 CAUSES = (*SOURCES, "no_exit")
 NO_EXIT = len(SOURCES)
 LOG_ROWS = 256
+# Executed pairs kept before each failure: 0.256 s of the hopper's.
+HISTORY = 32
 
 
 def failure_metric(cause: str) -> str:
@@ -48,6 +54,10 @@ class EpisodeTrace:
     exit_q: jax.Array  # the supervisor's Q̂ there (NaN without one)
     exit_step: jax.Array  # its step within the episode: int
     exit_obs: jax.Array  # its state [n_envs, obs]
+    recent: jax.Array  # the last HISTORY executed pairs' states, a ring [n_envs, HISTORY, state]
+    recent_source: jax.Array  # their sources [n_envs, HISTORY]
+    recent_q: jax.Array  # Q̂ at them [n_envs, HISTORY]
+    executed: jax.Array  # executed pairs so far: the ring's next slot is executed % HISTORY
 
 
 @struct.dataclass
@@ -62,9 +72,15 @@ class FailureLog:
     cause_step: jax.Array  # that pair's step within the episode
     cause_obs: jax.Array  # that pair's state [LOG_ROWS, obs]
     last_q: jax.Array  # Q̂ at the failing step's pair
+    recent: jax.Array  # the episode's ``EpisodeTrace.recent`` [LOG_ROWS, HISTORY, state]
+    recent_source: jax.Array
+    recent_q: jax.Array
+    executed: jax.Array  # the episode's executed pairs, the failing one included
 
 
-def init_trace(n_envs: int, obs_size: int) -> EpisodeTrace:
+def init_trace(n_envs: int, obs_size: int, state_size: int | None = None) -> EpisodeTrace:
+    """An empty trace; ``state_size``: the ring's state (``obs_size`` if None)."""
+    state_size = obs_size if state_size is None else state_size
     return EpisodeTrace(
         sources=jnp.zeros((n_envs, len(SOURCES)), jnp.int32),
         exited=jnp.zeros((n_envs,), bool),
@@ -72,10 +88,15 @@ def init_trace(n_envs: int, obs_size: int) -> EpisodeTrace:
         exit_q=jnp.full((n_envs,), jnp.nan, jnp.float32),
         exit_step=jnp.zeros((n_envs,), jnp.int32),
         exit_obs=jnp.zeros((n_envs, obs_size), jnp.float32),
+        recent=jnp.zeros((n_envs, HISTORY, state_size), jnp.float32),
+        recent_source=jnp.zeros((n_envs, HISTORY), jnp.int32),
+        recent_q=jnp.full((n_envs, HISTORY), jnp.nan, jnp.float32),
+        executed=jnp.zeros((n_envs,), jnp.int32),
     )
 
 
-def init_log(obs_size: int) -> FailureLog:
+def init_log(obs_size: int, state_size: int | None = None) -> FailureLog:
+    state_size = obs_size if state_size is None else state_size
     return FailureLog(
         count=jnp.zeros((), jnp.int32),
         step=jnp.zeros((LOG_ROWS,), jnp.int32),
@@ -85,6 +106,10 @@ def init_log(obs_size: int) -> FailureLog:
         cause_step=jnp.zeros((LOG_ROWS,), jnp.int32),
         cause_obs=jnp.zeros((LOG_ROWS, obs_size), jnp.float32),
         last_q=jnp.full((LOG_ROWS,), jnp.nan, jnp.float32),
+        recent=jnp.zeros((LOG_ROWS, HISTORY, state_size), jnp.float32),
+        recent_source=jnp.zeros((LOG_ROWS, HISTORY), jnp.int32),
+        recent_q=jnp.full((LOG_ROWS, HISTORY), jnp.nan, jnp.float32),
+        executed=jnp.zeros((LOG_ROWS,), jnp.int32),
     )
 
 
@@ -92,6 +117,7 @@ class StepRecord(NamedTuple):
     """What one batch of env steps tells the forensics, each [n_envs, ...]."""
 
     obs: jax.Array
+    state: jax.Array  # what the ring keeps of the pair's state: a snapshot, or obs
     source: jax.Array
     q: jax.Array
     executed: jax.Array  # stepped for real (not a virtual step)
@@ -108,6 +134,7 @@ def record(trace: EpisodeTrace, log: FailureLog, rec: StepRecord, step, ep_len):
     n_sources = len(SOURCES)
     counted = jax.nn.one_hot(rec.source, n_sources, dtype=jnp.int32) * rec.executed[:, None]
     sources = trace.sources + counted
+    trace = _remember(trace, rec)
     exact = rec.unviable is not None
     if exact:
         leaves = rec.executed & rec.unviable & ~trace.exited
@@ -123,19 +150,41 @@ def record(trace: EpisodeTrace, log: FailureLog, rec: StepRecord, step, ep_len):
     else:
         cause, cause_q, cause_step, cause_obs = rec.source, rec.q, ep_len, rec.obs
     failed = rec.failed & rec.executed
-    log = _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_obs, rec.q)
+    log = _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_obs, rec.q,
+                        trace)  # fmt: skip
     by_cause = jax.nn.one_hot(cause, len(CAUSES), dtype=jnp.int32) * failed[:, None]
     metrics = {failure_metric(c): by_cause[:, i].sum() for i, c in enumerate(CAUSES)}
     # Without an exact Q_V no pair is known to be unviable: both count 0.
     unviable = rec.executed & (rec.unviable if exact else False)
     metrics["executed_unviable"] = unviable.sum()
     metrics["executed_false_safe"] = (unviable & (rec.q > 0.0)).sum()
-    fresh = init_trace(*trace.exit_obs.shape)
+    fresh = init_trace(*trace.exit_obs.shape, trace.recent.shape[-1])
     trace = where_tree(rec.done, fresh, trace.replace(sources=sources))
     return trace, log, metrics
 
 
-def _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_obs, last_q):
+def _remember(trace: EpisodeTrace, rec: StepRecord) -> EpisodeTrace:
+    """``trace`` with each executed pair written into its ring."""
+    slot = trace.executed % HISTORY
+    here = jax.nn.one_hot(slot, HISTORY, dtype=bool) & rec.executed[:, None]
+    return trace.replace(
+        recent=jnp.where(here[..., None], rec.state[:, None, :], trace.recent),
+        recent_source=jnp.where(here, rec.source[:, None], trace.recent_source),
+        recent_q=jnp.where(here, rec.q[:, None], trace.recent_q),
+        executed=trace.executed + rec.executed,
+    )
+
+
+def ordered_recent(recent, executed: int):
+    """A log row's ring (``recent``, any of its columns, [HISTORY, ...]) in
+    step order, oldest first, as many pairs as were kept."""
+    kept = min(int(executed), HISTORY)
+    order = (int(executed) - kept + np.arange(kept)) % HISTORY
+    return np.asarray(recent)[order]
+
+
+def _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_obs, last_q,
+                  trace):  # fmt: skip
     """``log`` with a row for each env that failed, in env order; rows past
     ``LOG_ROWS`` are dropped."""
     rows = log.count + jnp.cumsum(failed) - 1
@@ -153,6 +202,10 @@ def _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_
         cause_step=put(log.cause_step, cause_step),
         cause_obs=put(log.cause_obs, cause_obs),
         last_q=put(log.last_q, last_q),
+        recent=put(log.recent, trace.recent),
+        recent_source=put(log.recent_source, trace.recent_source),
+        recent_q=put(log.recent_q, trace.recent_q),
+        executed=put(log.executed, trace.executed),
     )
 
 

@@ -145,7 +145,9 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
     [n]`` is the Q the filter reads of the supervisor (``acting.filter_q(cfg)``
     of its critic when None): any function, e.g. an exact Q_V for an oracle.
     Where ``env`` has ``viable_pair(obs, action)``, its exact Q_V, the
-    forensics name the pair that left it before each failure."""
+    forensics name the pair that left it before each failure; where it has
+    ``snapshot(state)``, their log keeps the simulator states before each
+    failure, for ``restore`` and a certifier."""
     cfg.validate()
     check_env(env, needs_margin=cfg.supervisor_objective == "safety_bellman")
     if start_env is not None:
@@ -160,6 +162,12 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
     starts = make_starts(cfg, env, start_env)
     choose_actions = acting.make_choose_actions(cfg, act_size, supervisor_q)
     exact_q_v = getattr(env, "viable_pair", None)
+    snapshot = getattr(env, "snapshot", None)
+    if snapshot is None:
+        state_size = obs_size
+    else:
+        key_shape = jax.ShapeDtypeStruct((2,), jnp.uint32)
+        state_size = jax.eval_shape(lambda k: snapshot(env.reset(k)), key_shape).shape[0]
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
@@ -184,8 +192,8 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
             env_state=env_state,
             start_pool=pool,
             fallback_actor=fallback,
-            trace=forensics.init_trace(n_envs, obs_size),
-            failure_log=forensics.init_log(obs_size),
+            trace=forensics.init_trace(n_envs, obs_size, state_size),
+            failure_log=forensics.init_log(obs_size, state_size),
             ep_len=jnp.zeros((n_envs,), jnp.int32),
             key=key,
             hp=hp,
@@ -218,8 +226,9 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
         unviable = None
         if exact_q_v is not None:
             unviable = ~jax.vmap(exact_q_v)(env_state.obs, action)
+        kept = env_state.obs if snapshot is None else jax.vmap(snapshot)(env_state)
         record = forensics.StepRecord(
-            env_state.obs, choice.source, choice.q, ~virtual, unviable, real_failure, done
+            env_state.obs, kept, choice.source, choice.q, ~virtual, unviable, real_failure, done
         )
         trace, failure_log, causes = forensics.record(
             state.trace, state.failure_log, record, global_step, state.ep_len
