@@ -112,9 +112,22 @@ class SafeHopper(SafeEnv):
         angles = jnp.asarray(START_ANGLES, jnp.float32)
         q = sys.init_q.at[2:].add(jax.random.uniform(k_q, (4,), minval=-angles, maxval=angles))
         qd = jax.random.uniform(k_qd, (sys.qd_size(),), minval=-START_SPEED, maxval=START_SPEED)
-        state = super().reset(rng)
+        return self._at(super().reset(rng), q, qd)
+
+    def _at(self, state: State, q, qd) -> State:
         pipeline_state = self.env.pipeline_init(q, qd)
         return state.replace(pipeline_state=pipeline_state, obs=self.env._get_obs(pipeline_state))
+
+    def snapshot(self, state: State) -> jax.Array:
+        """The simulator's state, joint positions then velocities (12
+        numbers): unlike the observation, it has the torso's x and unclipped
+        velocities, so ``restore`` rebuilds the state exactly."""
+        return jnp.concatenate([state.pipeline_state.q, state.pipeline_state.qd])
+
+    def restore(self, state: State, snapshot) -> State:
+        """``state`` (a fresh reset) moved to ``snapshot``, as the env steps it."""
+        nq = self.env.sys.q_size()
+        return self._at(state, snapshot[:nq], snapshot[nq:])
 
 
 def safe_hopper(**kwargs) -> SafeHopper:
