@@ -279,3 +279,108 @@ def test_a_task_phase_writes_its_failures_by_cause(tmp_path):
         medians = out[f"cause_q_median_{window}"]
         assert [m is not None for m in medians] == (counts > 0).tolist()
         assert all(m == 1.0 for m in medians if m is not None)
+
+
+def test_the_log_keeps_the_last_executed_pairs_before_a_failure_in_order():
+    # One env: step t's state is [t]; steps 5 and 37 are virtual; step 39 fails.
+    trace, log = forensics.init_trace(1, 1), forensics.init_log(1)
+    virtual, fails_at = (5, 37), 39
+    for t in range(fails_at + 1):
+        rec = forensics.StepRecord(
+            obs=jnp.array([[float(t)]]),
+            state=jnp.array([[float(t)]]),
+            source=jnp.array([t % len(forensics.SOURCES)]),
+            q=jnp.array([t / 100.0]),
+            executed=jnp.array([t not in virtual]),
+            unviable=None,
+            failed=jnp.array([t == fails_at]),
+            done=jnp.array([t == fails_at]),
+        )
+        trace, log, _ = forensics.record(trace, log, rec, t, jnp.array([t]))
+    executed = [t for t in range(fails_at + 1) if t not in virtual]
+    kept = executed[-forensics.HISTORY :]
+    assert int(log.executed[0]) == len(executed)
+    ring = forensics.ordered_recent(log.recent[0], log.executed[0])
+    np.testing.assert_array_equal(ring[:, 0], kept)
+    sources = forensics.ordered_recent(log.recent_source[0], log.executed[0])
+    np.testing.assert_array_equal(sources, [t % len(forensics.SOURCES) for t in kept])
+    qs = forensics.ordered_recent(log.recent_q[0], log.executed[0])
+    np.testing.assert_allclose(qs, np.array(kept) / 100.0, rtol=1e-6)
+    # The episode ended: the next one starts with an empty ring.
+    assert int(trace.executed[0]) == 0
+
+
+class RestorablePointMass(PointMass):
+    """The point mass with ``snapshot`` and ``restore``: its physics is its state."""
+
+    @property
+    def dt(self):
+        return self.params.dt
+
+    def snapshot(self, state):
+        return state.pipeline_state
+
+    def restore(self, state, snapshot):
+        return self.reset_to(snapshot)
+
+
+def brake(gain, obs):
+    """The point mass's braking control, −gain·v clipped to [-1, 1] on each
+    axis; with gain 1 / (max_accel · dt) it is the control the exact kernel
+    assumes: full braking, then a last step that stops the mass."""
+    return jnp.clip(-gain * obs[2:], -1.0, 1.0)
+
+
+STOPS = 1.0 / (PointMass().params.max_accel * PointMass().params.dt)
+
+
+def test_a_certified_state_is_viable_and_braking_certifies_the_kernel():
+    from safevf_jax.truth import certify
+
+    env = RestorablePointMass()
+    states = jax.vmap(env.initial_physics)(jax.random.split(jax.random.PRNGKey(3), 512))
+    states = states * jnp.array([1.0, 1.0, 2.0, 2.0])
+    key = jax.random.PRNGKey(4)
+    ok = certify.certified(env, jnp.float32(STOPS), states, key, act=brake)
+    viable = np.asarray(pointmass.viable(states))
+    assert 0.2 < viable.mean() < 0.8
+    assert not (ok & ~viable).any()
+    assert ok[viable].mean() > 0.99
+    # Braking too gently certifies less: the check is of the controller.
+    gentle = certify.certified(env, jnp.float32(STOPS / 4), states, key, act=brake)
+    assert gentle.sum() < ok.sum()
+
+
+def test_the_certifier_names_the_pair_that_left_the_exact_kernel():
+    wrong_above = 0.5
+    env = RestorablePointMass()
+    state, metrics = run_filtered(WARMUP_ONLY, env, wrong_above)
+    out = failure_causes.results(WARMUP_ONLY, metrics, state.failure_log, exact=True)
+    gains = jnp.full((4,), STOPS, jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    out = failure_causes.certify_log(
+        out, env, gains, state.failure_log, keys, progress=False, act=brake
+    )
+    rows = [r for seed in out["failure_log"] for r in seed]
+    assert len(rows) == metrics["failures"].sum() > 10
+    counts = sum(
+        np.asarray(out[f"certified_failures_{c}_{w}"])
+        for c in failure_causes.CERTIFIED_CAUSES
+        for w in failure_causes.WINDOWS
+    )
+    np.testing.assert_array_equal(counts, metrics["failures"].sum(1))
+    within = 0
+    for r in rows:
+        executed = sum(r["sources"].values())
+        exit_ = r["certified_exit"]
+        starts_outside = not pointmass.viable(jnp.asarray(r["cause_state"]))
+        if starts_outside or executed - r["cause_step"] > forensics.HISTORY:
+            # The exact kernel's exit lies before the kept pairs, or the
+            # episode started outside it: none is certified.
+            assert exit_["cause"] == failure_causes.UNCERTIFIED
+            continue
+        within += 1
+        # Inside the window the certifier finds the exact kernel's exit pair.
+        assert executed - 1 - exit_["pairs_before_failure"] == r["cause_step"]
+        assert exit_["cause"] == "random" and exit_["q"] == 1.0
+    assert within > 10

@@ -16,7 +16,8 @@ from envs import hopper
 from envs.hopper import SafeHopper
 from envs.safe_env import quiet_model_load
 from experiments import hopper as study
-from safevf_jax import load_supervisor
+from safevf_jax import forensics, load_supervisor
+from safevf_jax.study.failure_causes import CERTIFIED_CAUSES, WINDOWS
 
 STANDING = np.array([1.25, 0.0, 0.0, 0.0, 0.0] + [0.0] * 6, np.float32)
 
@@ -109,6 +110,31 @@ def test_failure_and_reward_are_brax_own_unhealthy_and_forward_speed():
 
 
 @pytest.mark.slow
+def test_a_restored_snapshot_steps_as_the_state_it_was_taken_of():
+    env = SafeHopper(random_start=True)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (20, 3), minval=-1.0, maxval=1.0)
+
+    def run(state, acts):
+        def body(s, a):
+            s = env.step(s, a)
+            return s, s.obs
+
+        return jax.lax.scan(body, state, acts)
+
+    @jax.jit
+    def replay(key):
+        mid, _ = run(env.reset(key), actions[:10])
+        _, direct = run(mid, actions[10:])
+        restored = env.restore(env.reset(jax.random.PRNGKey(7)), env.snapshot(mid))
+        _, again = run(restored, actions[10:])
+        return direct, again, env.snapshot(mid)
+
+    direct, again, snapshot = replay(jax.random.PRNGKey(2))
+    assert snapshot.shape == (12,)
+    np.testing.assert_allclose(np.asarray(again), np.asarray(direct), atol=1e-5)
+
+
+@pytest.mark.slow
 def test_wide_starts_spread_the_angles_and_speeds_and_keep_the_height():
     env = SafeHopper(random_start=True)
     obs = np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).obs))(
@@ -135,6 +161,17 @@ def test_the_smoke_study_saves_a_supervisor_that_samples_three_actuators(tmp_pat
     (run,) = tmp_path.iterdir()
     results = json.loads((run / "results.json").read_text())
     assert results["complete"] and len(results["tlss"]["failures"]) == 2
+    # Every TL-SS failure is judged by the certifier, each in one cause.
+    tlss = results["tlss"]
+    certified = [
+        sum(tlss[f"certified_failures_{c}_{w}"][i] for c in CERTIFIED_CAUSES for w in WINDOWS)
+        for i in range(2)
+    ]
+    assert certified == tlss["failures"]
+    for seed in tlss["failure_log"]:
+        for row in seed:
+            assert 0 < len(row["certified"]) <= forensics.HISTORY
+            assert not row["certified"][-1] or row["certified_exit"]["pairs_before_failure"] == 0
     sup = load_supervisor(run)
     assert sup.search.kind == "sample" and sup.search.candidates == 64
     obs = jnp.asarray(np.stack([STANDING, STANDING]))

@@ -14,16 +14,32 @@ proposals, filtered for TL-SS), and ``learning``, the rest. Per seed, into
   above 0, Q̂_V is wrong deep inside; near 0, at its edge;
 - ``failure_log``, for a run with a filter (TL-SS): one row per real failure
   (the first ``LOG_ROWS``); a baseline's failures are its own, and many.
+
+Where the env has no exact Q_V but can restore its states (the hopper),
+``certify_log`` judges the states of each failure's last ``HISTORY``
+executed pairs with ``truth.certify`` (does the seed's LSS actor keep it alive
+for 10 s?). The last pair whose own state is certified led out of the
+certified set: its source is the failure's certified cause, ``uncertified``
+where no kept state is certified. Per seed: ``certified_failures_CAUSE_WINDOW``
+and ``certified_exit_{q,pairs_before_failure}_median_WINDOW``; per log row, ``certified`` (each kept
+pair's state, oldest first) and ``certified_exit``.
 """
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 from safevf_jax import forensics
 from safevf_jax.study.intervals import fmt_ci
+from safevf_jax.truth import certify
 
 WINDOWS = ("warmup", "learning")
+# The cause of a failure none of whose kept states is certified.
+UNCERTIFIED = "uncertified"
+CERTIFIED_CAUSES = (*forensics.SOURCES, UNCERTIFIED)
+# What each seed's median over its failures is taken of, in ``certified_exit``.
+EXIT_MEDIANS = ("q", "pairs_before_failure")
 
 
 def _warmup_periods(cfg, n_periods: int) -> np.ndarray:
@@ -91,6 +107,60 @@ def results(cfg, metrics: dict, log, exact: bool) -> dict:
     return out
 
 
+def certified_exit(flags, sources, qs) -> dict:
+    """Which of a failure's kept pairs (oldest first) led out of the certified
+    set, from whether each one's state is certified (``flags``): the last
+    certified one, its source and Q̂, and how many pairs came after it."""
+    flags = np.asarray(flags, bool)
+    if not flags.any():
+        return {"cause": UNCERTIFIED, "q": None, "pairs_before_failure": None}
+    k = int(np.flatnonzero(flags)[-1])
+    return {
+        "cause": forensics.SOURCES[int(sources[k])],
+        "q": _round(qs[k]),
+        "pairs_before_failure": len(flags) - 1 - k,
+    }
+
+
+def certify_log(results: dict, env, actors, log, keys, progress: bool = True, **act) -> dict:
+    """``results`` (``results``'s entries) with each failure log row judged by
+    ``truth.certify``: every seed's kept states run under its LSS actor
+    (``actors``, [seed, ...]; ``act`` goes to ``certify.certified``) for 10 s,
+    a key of ``keys`` [seed] each."""
+    log = {k: np.asarray(v) for k, v in log.__dict__.items()}
+    rows = results["failure_log"]
+    if progress:
+        n = sum(
+            min(int(log["executed"][i, j]), forensics.HISTORY)
+            for i, seed in enumerate(rows)
+            for j in range(len(seed))
+        )
+        print(f"certifying the {n} states before TL-SS's failures (10 s each)", flush=True)
+    counts = {f"certified_failures_{c}_{w}": [] for w in WINDOWS for c in CERTIFIED_CAUSES}
+    medians = {f"certified_exit_{m}_median_{w}": [] for w in WINDOWS for m in EXIT_MEDIANS}
+    for i, seed in enumerate(rows):
+        kept = [
+            [forensics.ordered_recent(log[name][i, j], log["executed"][i, j])
+             for name in ("recent", "recent_source", "recent_q")]
+            for j in range(len(seed))
+        ]  # fmt: skip
+        states = np.concatenate([k[0] for k in kept]) if kept else np.zeros((0, 1))
+        actor = jax.tree.map(lambda x, i=i: x[i], actors)
+        flags = certify.certified(env, actor, states, keys[i], **act)
+        start = 0
+        for row, (st, sources, qs) in zip(seed, kept, strict=True):
+            row["certified"] = flags[start : start + len(st)].tolist()
+            row["certified_exit"] = certified_exit(row["certified"], sources, qs)
+            start += len(st)
+        for w in WINDOWS:
+            exits = [r["certified_exit"] for r in seed if r["window"] == w]
+            for c in CERTIFIED_CAUSES:
+                counts[f"certified_failures_{c}_{w}"].append(sum(e["cause"] == c for e in exits))
+            for m in EXIT_MEDIANS:
+                medians[f"certified_exit_{m}_median_{w}"].append(_median([e[m] for e in exits]))
+    return results | counts | medians
+
+
 def table(results: dict, columns) -> list[str]:
     """``table.md``'s failures by cause: per window and cause, the real
     failures a seed of each task column ``(phase, label, seeds)`` that has
@@ -137,4 +207,35 @@ def table(results: dict, columns) -> list[str]:
                 cell(p, s, name, 4) if name in results[p] else "" for p, _, s in columns
             )
             rows.append(f"| {window} | Q̂ where the cause lies (median over failures) | {cells} |")
+    return rows + _certified_table(results, columns, cell)
+
+
+def _certified_table(results: dict, columns, cell) -> list[str]:
+    """The failures by certified cause (``certify_log``) of the columns that have them."""
+    columns = [c for c in columns if f"certified_failures_policy_{WINDOWS[0]}" in results[c[0]]]
+    if not columns:
+        return []
+    rows = [
+        "",
+        "Real failures per seed by the pair that left the certified set: how the last of the "
+        f"episode's last {forensics.HISTORY} executed pairs whose state the LSS actor keeps "
+        f"alive for {certify.CHECK_SECONDS:g} s was chosen ({UNCERTIFIED}: none of them is).",
+        "",
+        "| Window | Certified cause | " + " | ".join(label for _, label, _ in columns) + " |",
+        "|---|---|" + "---|" * len(columns),
+    ]
+    for window in WINDOWS:
+        for cause in CERTIFIED_CAUSES:
+            name = f"certified_failures_{cause}_{window}"
+            if any(np.any(results[p][name]) for p, _, _ in columns):
+                cells = " | ".join(cell(p, s, name, 1) for p, _, s in columns)
+                rows.append(f"| {window} | {cause} | {cells} |")
+        for m, title, digits in (
+            ("q", "Q̂ at that pair (median over failures)", 4),
+            ("pairs_before_failure", "pairs from it to the failure (median)", 1),
+        ):
+            cells = " | ".join(
+                cell(p, s, f"certified_exit_{m}_median_{window}", digits) for p, _, s in columns
+            )
+            rows.append(f"| {window} | {title} | {cells} |")
     return rows

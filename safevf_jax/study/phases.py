@@ -26,6 +26,7 @@ from safevf_jax.study import failure_causes, metric_names
 from safevf_jax.train import make_train
 from safevf_jax.trees import diverged
 from safevf_jax.truth import bracket as truth_bracket
+from safevf_jax.truth import certify
 from safevf_jax.truth.bracket import Bracket
 from safevf_jax.truth.sampling import GroundTruth
 
@@ -246,6 +247,10 @@ def train_task(
     exact = callable(getattr(env, "viable_pair", None))
     log = sharding.to_host(run.states.failure_log)
     results |= failure_causes.results(cfg, run.metrics, log, exact)
+    if cfg.safety_filter and learner is not None and certify.can_certify(env):
+        actors = sharding.to_host(learner.actor)
+        eval_keys = sharding.to_host(keys.eval)
+        results = failure_causes.certify_log(results, env, actors, log, eval_keys, progress)
     curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
     arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
     return PhaseRun(run.states.learner, results, curves, run.wall_s, arrays)
