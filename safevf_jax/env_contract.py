@@ -12,7 +12,9 @@ The contract (docs/own-env.md):
 - ``failure_margin(obs)``, a scalar, positive away from failure and at most 0
   on it, where ``supervisor_objective`` is ``safety_bellman``;
 - optionally ``viable_pair(obs, action)``, the exact Q_V as a bool, where the
-  env knows it: the forensics then trace each failure to the pair that left it.
+  env knows it: the forensics then trace each failure to the pair that left it;
+- optionally ``snapshot(state)``, a flat array, and ``restore(state, snapshot)``:
+  the failure log keeps snapshots, and ``truth.certify`` judges them.
 
 ``SafeEnv`` gives any Brax env all but the first two.
 """
