@@ -144,13 +144,23 @@ def lss_row(results: dict, label: str) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
-# The bracket's bounds a table shows, per stratum (``safevf_jax.truth.bracket``).
-BRACKET = (("uniform", "false_unsafe_lo"), ("uniform", "false_safe_hi"),
-           ("kernel", "false_unsafe_lo"), ("shell", "false_unsafe_lo"),
-           ("visited", "false_unsafe_lo"))  # fmt: skip
+# The bracket's bounds a table shows, per stratum (``safevf_jax.truth.bracket``):
+# both ends of each, since a "≤" target holds only where the upper bound meets it.
+BRACKET = (("uniform", "false_unsafe_lo"), ("uniform", "false_unsafe_hi"),
+           ("uniform", "false_safe_lo"), ("uniform", "false_safe_hi"),
+           ("kernel", "false_unsafe_lo"), ("kernel", "false_unsafe_hi"),
+           ("shell", "false_unsafe_lo"), ("shell", "false_unsafe_hi"),
+           ("visited", "false_unsafe_lo"), ("visited", "false_unsafe_hi"))  # fmt: skip
+_BOUND_WORDS = {
+    "false_unsafe_lo": "false-unsafe ≥",
+    "false_unsafe_hi": "false-unsafe ≤",
+    "false_safe_lo": "false-safe ≥",
+    "false_safe_hi": "false-safe ≤",
+}
 BRACKET_HEAD = (
-    "| {variant} | phase | uniform: false-unsafe ≥ | uniform: false-safe ≤ "
-    "| kernel: false-unsafe ≥ | shell: false-unsafe ≥ | visited: false-unsafe ≥ |"
+    "| {variant} | phase | "
+    + " | ".join(f"{stratum}: {_BOUND_WORDS[bound]}" for stratum, bound in BRACKET)
+    + " |"
 )
 
 
