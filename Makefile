@@ -2,6 +2,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SEEDS ?= 50
+# The README's hovership table: held-out seeds (base seed 2; 0 and 1 were tuned on).
+BASE_SEED ?= 2
 
 .PHONY: install constraints wheel-check test test-slow hovership smoke bench gpu-check lint clean
 
@@ -52,7 +54,7 @@ test-slow: $(STAMP)
 	$(PYTEST) -m slow
 
 hovership: $(STAMP)
-	$(PY) -m experiments.hovership --seeds $(SEEDS)
+	$(PY) -m experiments.hovership --seeds $(SEEDS) --base-seed $(BASE_SEED)
 
 smoke: $(STAMP)
 	$(PY) -m experiments.hovership --preset smoke
