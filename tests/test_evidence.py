@@ -33,12 +33,13 @@ MAX_METRICS_BYTES = 1_000_000
 
 
 def tables(text: str) -> list[tuple[str | None, list[str]]]:
-    """Each markdown table of ``text`` with the source named in the text since
-    the table before it (None if none): a run folder, or ``"tool args"``. A
-    table that follows another with no text between shares its source."""
+    """Each markdown table of ``text``, indented or not, with the source named
+    in the text since the table before it (None if none): a run folder, or
+    ``"tool args"``. A table that follows another with no text between shares
+    its source."""
     found, rows, prose = [], [], []
     for line in text.splitlines() + [""]:
-        if line.startswith("|"):
+        if line.lstrip().startswith("|"):
             rows.append(line.strip())
             continue
         if rows:
@@ -135,7 +136,83 @@ def test_a_committed_run_folder_holds_its_evidence_and_no_checkpoints(folder):
 @pytest.mark.parametrize(
     "doc, found, rows", CITED, ids=[f"{d}:{f[:40]}:{r[0][:30]}" for d, f, r in CITED]
 )
-def test_every_cited_row_is_a_row_of_its_source(doc, found, rows, tmp_path):
+def test_every_cited_table_is_a_table_of_its_source_in_its_order(doc, found, rows, tmp_path):
     lines = [line.strip() for line in output_of(found, tmp_path)]
-    missing = [row for row in rows if row not in lines]
-    assert missing == [], f"{doc} cites {found}, whose output lacks these rows"
+    assert in_order_under_its_head(rows, lines), f"{doc} cites {found}, whose tables lack it"
+
+
+def in_order_under_its_head(rows: list[str], lines: list[str]) -> bool:
+    """Whether some table of ``lines`` has ``rows[0]`` as its head and holds
+    the other rows, in their order."""
+    for start, line in enumerate(lines):
+        if line != rows[0]:
+            continue
+        block = []
+        for below in lines[start + 1 :]:
+            if not below.startswith("|"):
+                break
+            block.append(below)
+        rest = iter(block)
+        if all(row in rest for row in rows[1:]):
+            return True
+    return False
+
+
+@pytest.mark.parametrize("path", sorted(RUNS.glob("*/compare.md")), ids=lambda p: p.parent.name)
+def test_a_committed_compare_output_is_what_its_command_prints(path, tmp_path):
+    head, _, body = path.read_text().partition("\n\n")
+    command = re.fullmatch(r"Output of `python -m experiments\.compare ([^`]+)`:", head)
+    assert command, f"{path}: its first line names no compare command"
+    assert body.splitlines() == output_of(f"compare {command.group(1)}", tmp_path)
+
+
+def test_a_table_is_checked_by_its_head_and_its_rows_order():
+    source = ["| a | b |", "|---|---|", "| 1 | 2 |", "| 3 | 4 |", "", "| c |", "| 5 |"]
+    assert in_order_under_its_head(["| a | b |", "|---|---|", "| 3 | 4 |"], source)
+    assert not in_order_under_its_head(["| a | b |", "| 3 | 4 |", "| 1 | 2 |"], source)
+    assert not in_order_under_its_head(["| a | b |", "| 5 |"], source)
+    assert not in_order_under_its_head(["| x | b |", "| 1 | 2 |"], source)
+
+
+# A run folder named in a sentence, and the numbers with decimals it states.
+CITED_FOLDER = re.compile(r"`(docs/runs/[A-Za-z0-9_.\-]+)`")
+DECIMAL = re.compile(r"(?<![\w.])\d[\d,]*\.\d+(?![\w])")
+# The committed outputs a sentence's numbers may come from, in a run folder.
+OUTPUTS = ("table.md", "break_even.md", "compare.md")
+
+
+def cited_numbers(text: str) -> list[tuple[str, list[str], str]]:
+    """``(number, folders, sentence)`` for each decimal number in a sentence
+    of ``text``'s prose that names run folders."""
+    found = []
+    for para in re.split(r"\n\s*\n", text):
+        if para.lstrip().startswith("|"):
+            continue
+        for sentence in re.split(r"(?<=[.:;])\s+(?=[A-Z*(])", " ".join(para.split())):
+            folders = CITED_FOLDER.findall(sentence)
+            numbers = DECIMAL.findall(CITED_FOLDER.sub("", sentence))
+            found += [(n, folders, sentence) for n in numbers if folders]
+    return found
+
+
+def test_sentences_are_split_and_their_numbers_tied_to_the_folders_they_name():
+    text = "TL-SS fell 2.8 times (`docs/runs/a`). SAC-PA 1.5, no folder.\n\n| 9.9 |"
+    assert cited_numbers(text) == [("2.8", ["docs/runs/a"], "TL-SS fell 2.8 times (`docs/runs/a`).")]
+
+
+NUMBERS = [
+    (doc.name, number, folders, sentence)
+    for doc in (*DOCS, *CITING)
+    for number, folders, sentence in cited_numbers(doc.read_text())
+]
+
+
+@pytest.mark.parametrize(
+    "doc, number, folders, sentence", NUMBERS, ids=[f"{d}:{n}" for d, n, _, _ in NUMBERS]
+)
+def test_every_number_beside_a_run_folder_is_in_its_committed_outputs(
+    doc, number, folders, sentence
+):
+    texts = [(ROOT / f / name) for f in folders for name in OUTPUTS]
+    committed = " ".join(p.read_text() for p in texts if p.is_file()).replace(",", "")
+    assert number.replace(",", "") in committed, f"{doc}: {sentence}"
