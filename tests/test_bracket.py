@@ -13,6 +13,7 @@ from experiments import bracket as bracket_cli
 from experiments import cartpole
 from safevf_jax.study import report
 from safevf_jax.truth import bracket
+from safevf_jax.truth.checks import CHECK_SECONDS
 
 
 def _sample(certified, nonviable, strata):
@@ -85,3 +86,27 @@ def test_a_run_without_a_kernel_truth_is_one_line_exit_2(hovership_runs, capsys)
     assert bracket_cli.main([str(study)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "no kernel ground truth" in err
+
+
+def test_a_recheck_at_the_certificates_own_horizon_loses_none(coarse):
+    truth = cartpole.truth()
+    same = bracket.recheck(truth, 11, 2.0, CHECK_SECONDS, per_stratum=40)
+    longer = bracket.recheck(truth, 11, 2.0, 60.0, per_stratum=40)
+    for stratum, i in zip(bracket.STRATA, range(len(bracket.STRATA)), strict=True):
+        certified = int(coarse.certified[coarse.strata == i].sum())
+        assert same["strata"][stratum] == {"certified": certified, "lost": 0, "lost_share": 0.0}
+        assert 0 <= longer["strata"][stratum]["lost"] <= certified
+    # The horizon reaches the simulations: one step certifies pairs that 10 s do not.
+    kernel = truth.kernel(11, 2.0)
+    one_step, _ = bracket.label(truth, coarse.states, kernel, steps=1)
+    assert (one_step >= coarse.certified).all() and one_step.sum() > coarse.certified.sum()
+
+
+def test_a_recheck_shorter_than_the_certificates_is_one_line_exit_2(capsys):
+    from experiments import truth as truth_cli
+
+    with pytest.raises(SystemExit) as exit_:
+        truth_cli.main(["cartpole", "--recheck-seconds", "5"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--recheck-seconds 5.0" in err[-1]

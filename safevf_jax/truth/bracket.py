@@ -97,20 +97,23 @@ def _successors(truth, states):
     return jax.vmap(lambda s: truth.successors(s, jnp.asarray(ACTIONS)))(states)
 
 
-def label(truth, states, kernel: Kernel, witnesses=()) -> tuple[np.ndarray, np.ndarray]:
+def label(
+    truth, states, kernel: Kernel, witnesses=(), steps: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """``(certified, nonviable)`` [N, M] of every state's pairs with the
     ``ACTIONS``, by ``kernel`` and the controllers of it and of
-    ``witnesses`` (finer kernels)."""
+    ``witnesses`` (finer kernels), each run ``steps`` env steps
+    (``checks.CHECK_SECONDS`` if None)."""
     nxt, failed = _successors(truth, jnp.asarray(states, jnp.float32))
     flat = np.asarray(nxt).reshape(-1, states.shape[-1])
     alive = ~np.asarray(failed).reshape(-1)
     certified = alive.copy()
-    certified[alive] = survival(truth, flat[alive], "lqr")
+    certified[alive] = survival(truth, flat[alive], "lqr", steps=steps)
     for of in (kernel, *witnesses):
         for controller in ("synthesis", "greedy"):
             todo = alive & ~certified
             if todo.any():
-                certified[todo] = survival(truth, flat[todo], controller, of)
+                certified[todo] = survival(truth, flat[todo], controller, of, steps=steps)
     called = alive & (np.asarray(kernel.value(jnp.asarray(flat))) > 0)
     shape = np.asarray(failed).shape
     return certified.reshape(shape), (~certified & ~called).reshape(shape)
@@ -145,6 +148,28 @@ def bracket(truth, points: int, horizon: float, label_points: int | None = None,
     obs = jax.vmap(truth.observe)(jnp.asarray(states))
     actions = jnp.asarray(ACTIONS)[:, None]
     return Bracket(states, strata, certified, nonviable, obs, actions, points, label_points)
+
+
+def recheck(truth, points: int, horizon: float, seconds: float,
+            per_stratum: int = BRACKET_STATES) -> dict:  # fmt: skip
+    """How many of the bracket's certificates (``bracket`` at ``points``,
+    each a controller keeping a successor alive for ``checks.CHECK_SECONDS``)
+    still hold when the same controllers must keep it alive for ``seconds``:
+    per stratum, the certified pairs and those that lose their certificate."""
+    sample = bracket(truth, points, horizon, per_stratum=per_stratum)
+    steps = round(seconds / truth.dt)
+    longer, _ = label(truth, sample.states, truth.kernel(points, horizon), steps=steps)
+    lost = sample.certified & ~longer
+    out = {}
+    for i, stratum in enumerate(STRATA):
+        rows = sample.strata == i
+        certified, lost_here = int(sample.certified[rows].sum()), int(lost[rows].sum())
+        out[stratum] = {
+            "certified": certified,
+            "lost": lost_here,
+            "lost_share": lost_here / certified if certified else None,
+        }
+    return {"points": points, "per_stratum": per_stratum, "seconds": seconds, "strata": out}
 
 
 def validate_bracket_states(states) -> None:

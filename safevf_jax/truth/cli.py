@@ -7,7 +7,13 @@ from __future__ import annotations
 import argparse
 import json
 
-from safevf_jax.truth.checks import convergence, simulation_checks, symmetric_difference
+from safevf_jax.truth.bracket import recheck
+from safevf_jax.truth.checks import (
+    CHECK_SECONDS,
+    convergence,
+    simulation_checks,
+    symmetric_difference,
+)
 from safevf_jax.truth.controllers import CONTROLLERS
 
 
@@ -36,6 +42,14 @@ def parser_for(truth, prog: str, description: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--witness-horizon", type=float, default=None, help="its horizon (default: --horizon)"
     )
+    parser.add_argument(
+        "--recheck-seconds", type=float, default=0.0,
+        help="only this: rerun the bracket's 10-s certificates for this many seconds and "
+        "print how many still hold (0: no)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--bracket-states", type=int, default=250, help="the rechecked bracket's states a stratum"
+    )
     parser.add_argument("--out", default=None, help="write the figures as JSON here")
     return parser
 
@@ -54,6 +68,13 @@ def parse(parser: argparse.ArgumentParser, argv) -> argparse.Namespace:
             parser.error(f"{flag} {value}: must be 0 (none) or at least 5")
     if args.hold != 1 and args.controller != "greedy":
         parser.error(f"--hold {args.hold}: only the greedy controller holds actions")
+    if args.recheck_seconds and args.recheck_seconds < CHECK_SECONDS:
+        parser.error(
+            f"--recheck-seconds {args.recheck_seconds}: must be 0 (none) or at least "
+            f"{CHECK_SECONDS:g}, the certificates' own horizon"
+        )
+    if args.bracket_states < 1:
+        parser.error(f"--bracket-states {args.bracket_states}: must be at least 1")
     if args.witness_horizon is None:
         args.witness_horizon = args.horizon
     for flag, value in (("--horizon", args.horizon), ("--witness-horizon", args.witness_horizon)):
@@ -67,6 +88,13 @@ def check_command(truth, argv=None, *, prog: str, description: str) -> int:
     convergence, optionally its difference from another resolution, and the
     simulation checks, as JSON."""
     args = parse(parser_for(truth, prog, description), argv)
+    if args.recheck_seconds:
+        report = recheck(
+            truth, args.points, args.horizon, args.recheck_seconds, args.bracket_states
+        )
+        print(json.dumps(report, indent=2), flush=True)
+        _write(args.out, report)
+        return 0
     kernel = truth.kernel(args.points, args.horizon)
     report = convergence(kernel, args.points, args.horizon)
     if args.check_points:
@@ -84,7 +112,11 @@ def check_command(truth, argv=None, *, prog: str, description: str) -> int:
         truth, kernel, args.samples, report=lambda f: print(json.dumps(f), flush=True),
         hold=args.hold, controller_name=args.controller, witness=witness,
     )  # fmt: skip
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(report, f, indent=2)
+    _write(args.out, report)
     return 0
+
+
+def _write(path, report: dict) -> None:
+    if path:
+        with open(path, "w") as f:
+            json.dump(report, f, indent=2)
