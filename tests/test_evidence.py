@@ -197,7 +197,8 @@ def cited_numbers(text: str) -> list[tuple[str, list[str], str]]:
 
 def test_sentences_are_split_and_their_numbers_tied_to_the_folders_they_name():
     text = "TL-SS fell 2.8 times (`docs/runs/a`). SAC-PA 1.5, no folder.\n\n| 9.9 |"
-    assert cited_numbers(text) == [("2.8", ["docs/runs/a"], "TL-SS fell 2.8 times (`docs/runs/a`).")]
+    sentence = "TL-SS fell 2.8 times (`docs/runs/a`)."
+    assert cited_numbers(text) == [("2.8", ["docs/runs/a"], sentence)]
 
 
 NUMBERS = [

@@ -384,3 +384,18 @@ def test_the_certifier_names_the_pair_that_left_the_exact_kernel():
         assert executed - 1 - exit_["pairs_before_failure"] == r["cause_step"]
         assert exit_["cause"] == "random" and exit_["q"] == 1.0
     assert within > 10
+
+
+def test_the_cause_table_is_left_out_where_no_column_failed():
+    # An unfiltered run without an exact Q_V: its table has only failure counts.
+    cfg = dataclasses.replace(
+        WARMUP_ONLY, total_steps=400, start_steps=200, update_after=400, safety_filter=False
+    )
+    state, metrics = run_filtered(cfg, PointMass(), np.inf, n_seeds=2)
+    out = failure_causes.results(cfg, metrics, state.failure_log, exact=False)
+    out = {k: [0, 0] for k in out}
+    assert failure_causes.table({"tlss": out}, [("tlss", "TL-SS", [0, 1])]) == []
+    # One failure anywhere brings the table back, with that failure's row.
+    out["failures_random_warmup"] = [1, 0]
+    rows = failure_causes.table({"tlss": out}, [("tlss", "TL-SS", [0, 1])])
+    assert "| warmup | random | 0.5 " in "\n".join(rows)

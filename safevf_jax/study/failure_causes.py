@@ -207,7 +207,8 @@ def table(results: dict, columns) -> list[str]:
                 cell(p, s, name, 4) if name in results[p] else "" for p, _, s in columns
             )
             rows.append(f"| {window} | Q̂ where the cause lies (median over failures) | {cells} |")
-    return rows + _certified_table(results, columns, cell)
+    # Without a failure in any column there is nothing to attribute.
+    return (rows if len(rows) > 4 else []) + _certified_table(results, columns, cell)
 
 
 def _certified_table(results: dict, columns, cell) -> list[str]:
