@@ -3,6 +3,7 @@
     python -m experiments.compare RUN_DIR [RUN_DIR ...] [--last 5]
     python -m experiments.compare --against BASE_RUN RUN_DIR [RUN_DIR ...]
     python -m experiments.compare --arms RUN_DIR [SACPA_RUN_DIR]
+    python -m experiments.compare --rerun COMMITTED_RUN RUN_DIR
 
 Each row names what its run changed from its preset (as ``--set`` and task
 flags), then the task phases' failures, the seeds at the goal in the final
@@ -16,7 +17,10 @@ many seeds the run did better. With ``--arms``, TL-SS against SAC-PA of one
 run (or SAC-PA of a second run on the same seeds), seed by seed: the paired
 differences and ratios a target on the two arms is judged on. The runs must
 be of the built-in studies; ``safevf_jax.study.compare.rows`` takes any
-study's ``StudySpec``.
+study's ``StudySpec``. With ``--rerun``, RUN_DIR beside the committed run it
+reruns (``safevf_jax.study.rerun``): the per-seed entries equal to the bit,
+and the others with both intervals; it exits 1 where two intervals do not
+overlap.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from safevf_jax.study import arms, compare
+from safevf_jax.study import arms, compare, rerun
 
 
 def builtin_spec(env_name: str):
@@ -46,8 +50,18 @@ def main(argv=None) -> int:
         "--arms", action="store_true",
         help="TL-SS against SAC-PA, paired: of RUN_DIR, or SAC-PA from a second RUN_DIR",
     )  # fmt: skip
+    parser.add_argument(
+        "--rerun", type=Path, default=None, metavar="COMMITTED_RUN",
+        help="RUN_DIR as a rerun of this run: which per-seed entries agree, and how",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     try:
+        if args.rerun is not None:
+            if len(args.runs) != 1:
+                raise ValueError(f"--rerun takes 1 run folder, not {len(args.runs)}")
+            rows, agree = rerun.rows(args.rerun, args.runs[0])
+            print("\n".join(rows))
+            return 0 if agree else 1
         if args.arms:
             if len(args.runs) > 2:
                 raise ValueError(f"--arms takes 1 or 2 run folders, not {len(args.runs)}")
