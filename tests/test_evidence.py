@@ -32,22 +32,36 @@ RUN_FILES = ("results.json", "table.md", "study.json")
 MAX_METRICS_BYTES = 1_000_000
 
 
-def tables(text: str) -> list[tuple[str | None, list[str]]]:
-    """Each markdown table of ``text``, indented or not, with the source named
-    in the text since the table before it (None if none): a run folder, or
-    ``"tool args"``. A table that follows another with no text between shares
-    its source."""
+def result_text(doc: Path) -> str:
+    text = doc.read_text()
+    if doc.name == "README.md":
+        text = text.split("\n## Results\n", 1)[1].split("\n## ", 1)[0]
+    return text
+
+
+def tables_with_prose(text: str) -> list[tuple[str, list[str]]]:
+    """Each table of ``text`` with the prose since the table before it."""
     found, rows, prose = [], [], []
     for line in text.splitlines() + [""]:
         if line.lstrip().startswith("|"):
             rows.append(line.strip())
             continue
         if rows:
-            said = " ".join(prose).strip()
-            shared = found[-1][0] if found and not said else None
-            found.append((source(said) or shared, rows))
+            found.append((" ".join(prose).strip(), rows))
             rows, prose = [], []
         prose.append(line.strip())
+    return found
+
+
+def tables(text: str) -> list[tuple[str | None, list[str]]]:
+    """Each markdown table of ``text``, indented or not, with the source named
+    in the text since the table before it (None if none): a run folder, or
+    ``"tool args"``. A table that follows another with no text between shares
+    its source."""
+    found = []
+    for said, rows in tables_with_prose(text):
+        shared = found[-1][0] if found and not said else None
+        found.append((source(said) or shared, rows))
     return found
 
 
@@ -61,10 +75,7 @@ def source(prose: str) -> str | None:
 def result_tables(doc: Path) -> list[tuple[str | None, list[str]]]:
     """The tables of ``doc`` that report results: all of docs/results.md's,
     the README's under "## Results"."""
-    text = doc.read_text()
-    if doc.name == "README.md":
-        text = text.split("\n## Results\n", 1)[1].split("\n## ", 1)[0]
-    return tables(text)
+    return tables(result_text(doc))
 
 
 def cited() -> list[tuple[str, str, list[str]]]:
@@ -105,6 +116,23 @@ def test_every_result_table_names_committed_runs_that_exist():
     assert unnamed == []
     named = [folders(found) for _, found, _ in CITED]
     assert all(named) and all((ROOT / f).is_dir() for group in named for f in group)
+
+
+# A table whose numbers a named command printed, where that output was not
+# committed: it names its source, which the suite cannot check.
+COMMAND = re.compile(r"`python -m experiments\.\w+|\(output not committed\)")
+
+
+def test_every_table_names_its_source():
+    unnamed = []
+    for doc in (*DOCS, *CITING):
+        last = None
+        for said, rows in tables_with_prose(result_text(doc)):
+            named = bool(source(said) or COMMAND.search(said)) or (not said and last)
+            if not named:
+                unnamed.append((doc.name, rows[0]))
+            last = named
+    assert unnamed == []
 
 
 def test_the_parser_finds_a_source_only_for_the_table_after_it():
