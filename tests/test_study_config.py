@@ -52,6 +52,27 @@ def test_print_config_is_the_resolved_config_as_json(capsys, tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_set_reads_booleans_in_any_case_and_refuses_a_wrong_type(capsys, tmp_path):
+    base = ["--preset", "smoke", "--print-config", "--out", str(tmp_path)]
+    for text, value in (("false", False), ("FALSE", False), ("True", True)):
+        assert hovership.main([*base, "--set", f"tlss.safety_filter={text}"]) == 0
+        printed = json.loads(capsys.readouterr().out)
+        assert printed["tlss"]["safety_filter"] is value
+    for setting, allowed in (
+        ("tlss.virtual_step=yes", "must be true or false"),
+        ("lss.total_steps=1.5", "must be an integer"),
+        ("lss.alpha=abc", "must be a number"),
+        ("tlss.filter_fallback=3", "a string"),
+    ):
+        assert hovership.main([*base, "--set", setting]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and allowed in err[0] and setting.split("=")[0] in err[0]
+    # A float field takes an integer, as a float.
+    assert hovership.main([*base, "--set", "lss.alpha=2"]) == 0
+    assert json.loads(capsys.readouterr().out)["lss"]["alpha"] == 2.0
+    assert not any(tmp_path.iterdir())
+
+
 def test_removed_flags_are_refused(capsys):
     assert hovership.main(["--lss-lr", "1e-3"]) == 2
     assert "unrecognized arguments: --lss-lr" in capsys.readouterr().err

@@ -222,6 +222,7 @@ def with_setting(config: StudyConfig, target: str, name: str, value) -> StudyCon
         raise ValueError(f"{name!r} is not a TrainConfig field")
     if isinstance(value, list):
         value = tuple(value)
+    value = _typed(target, name, value)
     changes = {}
     for phase in TARGETS[target]:
         try:
@@ -229,6 +230,29 @@ def with_setting(config: StudyConfig, target: str, name: str, value) -> StudyCon
         except (TypeError, ValueError) as err:
             raise ValueError(f"{phase}.{name}: {err}") from None
     return config.replace(**changes)
+
+
+def _typed(target: str, name: str, value):
+    """``value`` as ``TrainConfig`` field ``name``'s type, the type of its
+    default: a bool from true or false in any case, a float from an int.
+    Raises ValueError naming the field and what it takes."""
+    default = TrainConfig.__dataclass_fields__[name].default
+    if isinstance(default, bool):
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        if isinstance(value, bool):
+            return value
+        raise ValueError(f"{target}.{name}={value!r}: must be true or false")
+    if isinstance(default, int | float) and default is not None:
+        kind = type(default)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{target}.{name}={value!r}: must be a number ({kind.__name__})")
+        if kind is int and not float(value).is_integer():
+            raise ValueError(f"{target}.{name}={value!r}: must be an integer")
+        return kind(value)
+    if isinstance(default, str) and not isinstance(value, str):
+        raise ValueError(f"{target}.{name}={value!r}: must be one of its names, a string")
+    return value
 
 
 def with_sweep(config: StudyConfig, target: str, name: str, values) -> StudyConfig:
