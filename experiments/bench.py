@@ -38,6 +38,7 @@ from experiments.bench_search import bench_search
 from experiments.bench_timing import first_call_s, timed
 from experiments.bench_update import bench_ensemble, bench_update
 from safevf_jax import SeedRunner, TrainConfig, make_train, sharding
+from safevf_jax.arguments import ArgumentParser
 from safevf_jax.study.cli import positive_int
 from safevf_jax.truth import grid, hj
 
@@ -286,7 +287,7 @@ def truth_solve_times(points=(21, cartpole.TRUTH_POINTS), horizon=cartpole.TRUTH
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m experiments.bench",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

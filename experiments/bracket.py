@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from safevf_jax import load_learner, networks, provenance, sharding
+from safevf_jax.arguments import ArgumentParser
 from safevf_jax.checkpoint import CheckpointError
 from safevf_jax.study import report, run_dir
 from safevf_jax.truth import bracket
@@ -100,7 +101,7 @@ def check_run(
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="python -m experiments.bracket",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -21,12 +21,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from safevf_jax.arguments import ArgumentParser
 from safevf_jax.study import break_even, plots
 from safevf_jax.study.run_dir import write_json
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="python -m experiments.break_even",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

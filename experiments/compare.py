@@ -25,11 +25,11 @@ overlap.
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 from pathlib import Path
 
+from safevf_jax.arguments import ArgumentParser
 from safevf_jax.study import arms, compare, rerun
 
 
@@ -39,7 +39,7 @@ def builtin_spec(env_name: str):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
     parser.add_argument("--last", type=int, default=5, help="evaluations in the late goal rate")
     parser.add_argument(

@@ -26,6 +26,7 @@ import numpy as np
 
 from safevf_jax import StudyConfig, load_supervisor
 from safevf_jax.action_search import ASCENT_STARTS
+from safevf_jax.arguments import ArgumentParser
 from safevf_jax.study.cli import UsageError, cli, positive_int
 
 
@@ -67,7 +68,7 @@ def table(rows: list[dict], n_states: int) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m experiments.search_miss",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -25,6 +25,7 @@ import importlib
 import sys
 
 from safevf_jax import check_command
+from safevf_jax.arguments import ArgumentParser
 
 # Each env with a kernel, and the study that defines its truth.
 STUDIES = {"cartpole": "experiments.cartpole", "pendulum": "experiments.pendulum"}
@@ -33,7 +34,7 @@ PROG = "python -m experiments.truth"
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("env", choices=sorted(STUDIES), help="the env whose kernel to check")

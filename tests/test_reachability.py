@@ -330,5 +330,4 @@ def test_the_truth_command_refuses_an_env_without_a_kernel_in_one_line(argv, cap
     with pytest.raises(SystemExit) as exit_:
         truth_command.main(argv)
     err = capsys.readouterr().err.strip().splitlines()
-    assert exit_.value.code == 2 and err[-1].startswith("python -m experiments.truth: error: ")
-    assert len(err) == 2  # argparse's usage line, then the error
+    assert exit_.value.code == 2 and err == [err[0]] and err[0].startswith("error: ")

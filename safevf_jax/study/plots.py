@@ -22,6 +22,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from safevf_jax.arguments import ArgumentParser
 from safevf_jax.study import metric_names, metrics_file
 from safevf_jax.study.break_even import task_labels
 from safevf_jax.study.cli import positive_int
@@ -311,7 +312,7 @@ def draw_run(path: Path) -> list[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m experiments.plots",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from safevf_jax.arguments import ArgumentParser
 from safevf_jax.truth.bracket import recheck
 from safevf_jax.truth.checks import (
     CHECK_SECONDS,
@@ -18,7 +19,7 @@ from safevf_jax.truth.controllers import CONTROLLERS
 
 
 def parser_for(truth, prog: str, description: str) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--points", type=int, default=truth.points, help="grid points per axis")
