@@ -18,6 +18,7 @@ import pytest
 from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
 from safevf_jax.study import report
+from safevf_jax.study.config import StudyConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "docs" / "runs"
@@ -245,3 +246,12 @@ def test_every_number_beside_a_run_folder_is_in_its_committed_outputs(
     texts = [(ROOT / f / name) for f in folders for name in OUTPUTS]
     committed = " ".join(p.read_text() for p in texts if p.is_file()).replace(",", "")
     assert number.replace(",", "") in committed, f"{doc}: {sentence}"
+
+
+@pytest.mark.parametrize("folder", sorted(p.name for p in RUNS.iterdir() if p.is_dir()))
+def test_every_committed_study_json_loads_as_its_study_s_config(folder):
+    saved = json.loads((RUNS / folder / "study.json").read_text())
+    spec = compare_cli.builtin_spec(saved["env"])
+    config = StudyConfig.from_dict(saved, spec.task_cls)
+    for phase in ("lss", "tlss", "sacpa"):
+        assert config.phase(phase).validate() is not None
