@@ -358,9 +358,12 @@ def test_the_certifier_names_the_pair_that_left_the_exact_kernel():
     out = failure_causes.results(WARMUP_ONLY, metrics, state.failure_log, exact=True)
     gains = jnp.full((4,), STOPS, jnp.float32)
     keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    log_before = [list(seed) for seed in out["failure_log"]]
     out = failure_causes.certify_log(
         out, env, gains, state.failure_log, keys, progress=False, act=brake
     )
+    # The rows given are left as they were: the judged ones are new.
+    assert all("certified" not in r for seed in log_before for r in seed)
     rows = [r for seed in out["failure_log"] for r in seed]
     assert len(rows) == metrics["failures"].sum() > 10
     counts = sum(

@@ -31,6 +31,7 @@ import jax
 import numpy as np
 
 from safevf_jax import forensics
+from safevf_jax.networks import actor_deterministic
 from safevf_jax.study.intervals import fmt_ci
 from safevf_jax.truth import certify
 
@@ -122,10 +123,12 @@ def certified_exit(flags, sources, qs) -> dict:
     }
 
 
-def certify_log(results: dict, env, actors, log, keys, progress: bool = True, **act) -> dict:
+def certify_log(
+    results: dict, env, actors, log, keys, progress: bool = True, act=actor_deterministic
+) -> dict:
     """``results`` (``results``'s entries) with each failure log row judged by
-    ``truth.certify``: every seed's kept states run under its LSS actor
-    (``actors``, [seed, ...]; ``act`` goes to ``certify.certified``) for 10 s,
+    ``truth.certify``: every seed's kept states run for 10 s under
+    ``act(actor, obs)``, its LSS actor (``actors``, [seed, ...]) by default,
     a key of ``keys`` [seed] each."""
     log = {k: np.asarray(v) for k, v in log.__dict__.items()}
     rows = results["failure_log"]
@@ -138,6 +141,7 @@ def certify_log(results: dict, env, actors, log, keys, progress: bool = True, **
         print(f"certifying the {n} states before TL-SS's failures (10 s each)", flush=True)
     counts = {f"certified_failures_{c}_{w}": [] for w in WINDOWS for c in CERTIFIED_CAUSES}
     medians = {f"certified_exit_{m}_median_{w}": [] for w in WINDOWS for m in EXIT_MEDIANS}
+    judged = []
     for i, seed in enumerate(rows):
         kept = [
             [forensics.ordered_recent(log[name][i, j], log["executed"][i, j])
@@ -146,19 +150,22 @@ def certify_log(results: dict, env, actors, log, keys, progress: bool = True, **
         ]  # fmt: skip
         states = np.concatenate([k[0] for k in kept]) if kept else np.zeros((0, 1))
         actor = jax.tree.map(lambda x, i=i: x[i], actors)
-        flags = certify.certified(env, actor, states, keys[i], **act)
-        start = 0
-        for row, (st, sources, qs) in zip(seed, kept, strict=True):
-            row["certified"] = flags[start : start + len(st)].tolist()
-            row["certified_exit"] = certified_exit(row["certified"], sources, qs)
-            start += len(st)
+        flags = certify.certified(env, actor, states, keys[i], act=act)
+        ends = np.cumsum([len(k[0]) for k in kept]).tolist()
+        # The last piece is the empty one after ``ends[-1]``: a seed with no rows gets none.
+        pieces = np.split(flags, ends)[:-1]
+        seed = [
+            {**row, "certified": f.tolist(), "certified_exit": certified_exit(f, sources, qs)}
+            for row, f, (_, sources, qs) in zip(seed, pieces, kept, strict=True)
+        ]
+        judged.append(seed)
         for w in WINDOWS:
             exits = [r["certified_exit"] for r in seed if r["window"] == w]
             for c in CERTIFIED_CAUSES:
                 counts[f"certified_failures_{c}_{w}"].append(sum(e["cause"] == c for e in exits))
             for m in EXIT_MEDIANS:
                 medians[f"certified_exit_{m}_median_{w}"].append(_median([e[m] for e in exits]))
-    return results | counts | medians
+    return results | {"failure_log": judged} | counts | medians
 
 
 def table(results: dict, columns) -> list[str]:
