@@ -29,6 +29,7 @@ from safevf_jax import (
     StudyEnvs,
     StudySpec,
     Supervisor,
+    Target,
     TrainConfig,
     run_study,
     sample_ground_truth,
@@ -103,6 +104,10 @@ PAPER = StudyConfig(
     task=CartPoleTask(),
     eval=EvalSettings(eval_every=5_000, eval_steps=1_000, test_len=1_000),
     run=RunSettings(seeds=10),
+    # The paper's settings, and the variants run on it (``--set``): those were
+    # chosen on the quick preset's base seed 1, and designed after base seed 2's
+    # results here had been looked at (docs/results.md, "Three supervisors").
+    tuned_on=(1, 2),
 )  # fmt: skip
 
 
@@ -246,7 +251,16 @@ REFERENCE = {
     ),
 }
 
+# The targets docs/results.md judges a run on: TL-SS never fails, and the
+# certified bracket's uniform stratum ("Three supervisors on base seed 2").
+TARGETS = (
+    Target("tlss", "failures", 0),
+    Target("lss", "bracket_uniform_false_unsafe_hi", 0.10),
+    Target("lss", "bracket_uniform_false_safe_hi", 0.005),
+)
+
 SPEC = StudySpec(
+    targets=TARGETS,
     env_name=ENV_NAME,
     description="Cart-pole study: LSS, then TL-SS and SAC-PA, all seeds at once.",
     presets={"paper": PAPER, "quick": QUICK, "smoke": SMOKE},

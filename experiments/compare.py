@@ -3,7 +3,6 @@
     python -m experiments.compare RUN_DIR [RUN_DIR ...] [--last 5]
     python -m experiments.compare --against BASE_RUN RUN_DIR [RUN_DIR ...]
     python -m experiments.compare --arms RUN_DIR [SACPA_RUN_DIR]
-    python -m experiments.compare --rerun COMMITTED_RUN RUN_DIR
 
 Each row names what its run changed from its preset (as ``--set`` and task
 flags), then the task phases' failures, the seeds at the goal in the final
@@ -30,7 +29,7 @@ import sys
 from pathlib import Path
 
 from safevf_jax.arguments import ArgumentParser
-from safevf_jax.study import arms, compare, rerun
+from safevf_jax.study import arms, compare
 
 
 def builtin_spec(env_name: str):
@@ -50,18 +49,8 @@ def main(argv=None) -> int:
         "--arms", action="store_true",
         help="TL-SS against SAC-PA, paired: of RUN_DIR, or SAC-PA from a second RUN_DIR",
     )  # fmt: skip
-    parser.add_argument(
-        "--rerun", type=Path, default=None, metavar="COMMITTED_RUN",
-        help="RUN_DIR as a rerun of this run: which per-seed entries agree, and how",
-    )  # fmt: skip
     args = parser.parse_args(argv)
     try:
-        if args.rerun is not None:
-            if len(args.runs) != 1:
-                raise ValueError(f"--rerun takes 1 run folder, not {len(args.runs)}")
-            rows, agree = rerun.rows(args.rerun, args.runs[0])
-            print("\n".join(rows))
-            return 0 if agree else 1
         if args.arms:
             if len(args.runs) > 2:
                 raise ValueError(f"--arms takes 1 or 2 run folders, not {len(args.runs)}")

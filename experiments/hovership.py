@@ -25,6 +25,7 @@ from safevf_jax import (
     StudyConfig,
     StudyEnvs,
     StudySpec,
+    Target,
     TrainConfig,
     compute_viable_set,
     run_study,
@@ -212,7 +213,17 @@ REFERENCE = {
     "original_code": {"sacpa/failure_rate_per_episode": "0.83 (2 seeds)"},
 }
 
+# The targets docs/results.md judges a run on, "Hovership, 50 seeds".
+TARGETS = (
+    Target("tlss", "failures", 0),
+    Target("lss", "false_safe", 0.005),
+    Target("lss", "empty_set_rate", 0.001),
+    Target("lss", "misjudgment_rate", 0.0),
+    Target("lss", "misclassified", 0.02),
+)
+
 SPEC = StudySpec(
+    targets=TARGETS,
     env_name=ENV_NAME,
     description="Hovership study: LSS, then TL-SS and SAC-PA, all seeds at once.",
     presets={"paper": PAPER, "smoke": SMOKE},

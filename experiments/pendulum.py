@@ -34,6 +34,7 @@ from safevf_jax import (
     StudyEnvs,
     StudySpec,
     Supervisor,
+    Target,
     TrainConfig,
     run_study,
     sample_ground_truth,
@@ -109,8 +110,9 @@ PAPER = StudyConfig(
     task=PendulumTask(),
     eval=EvalSettings(eval_every=1_000, eval_steps=1_000, test_len=500),
     run=RunSettings(seeds=10),
-    # Every row of docs/method-choices.md's "Brax pendulum: settings".
-    tuned_on=(0,),
+    # Base seed 0: every row of docs/method-choices.md's "Brax pendulum:
+    # settings"; base seed 1: the supervisors' tuning runs there.
+    tuned_on=(0, 1),
 )  # fmt: skip
 
 
@@ -241,7 +243,15 @@ def make_envs(config: StudyConfig) -> StudyEnvs:
     )
 
 
+# The targets docs/results.md judges a run on, "Brax pendulum, 10 held-out seeds".
+TARGETS = (
+    Target("tlss", "failures", 0),
+    Target("lss", "empty_set_rate", 0.02),
+    Target("lss", "misjudgment_rate", 0.001),
+)
+
 SPEC = StudySpec(
+    targets=TARGETS,
     env_name=ENV_NAME,
     description="Brax inverted-pendulum study: LSS, then TL-SS and SAC-PA, all seeds at once.",
     presets={"paper": PAPER, "smoke": SMOKE},

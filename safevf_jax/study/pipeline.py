@@ -70,6 +70,8 @@ class StudySpec:
     lss_arrays: Callable[[object, StudyConfig], dict] | None = None
     # The paper's and the original code's figures for table.md, keyed "phase/figure".
     reference: dict = dataclasses.field(default_factory=dict)
+    # The targets its docs judge a run on (``targets.Target``), for a rerun's verdicts.
+    targets: tuple = ()
     module: str | None = None
 
     @property

@@ -10,9 +10,10 @@ whether the intervals overlap. The machines come from each run's provenance.
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 
-from safevf_jax.study import run_dir
+from safevf_jax.study import run_dir, targets
 from safevf_jax.study.intervals import fmt_ci, mean_ci
 
 PHASES = ("lss", "tlss", "sacpa")
@@ -87,7 +88,7 @@ def rows(committed: Path, rerun: Path) -> tuple[list[str], bool]:
         )
         differing += [(phase, n, ea[n], eb[n], o) for n, o in zip(diff, overlaps, strict=True)]
     if not differing:
-        return [*lines, "", "Every shared per-seed entry is equal to the bit."], True
+        return [*lines, "", "Bit for bit: every shared per-seed entry is equal to the bit."], True
     lines += [
         "",
         "| phase | entry | committed | rerun | intervals overlap |",
@@ -97,3 +98,58 @@ def rows(committed: Path, rerun: Path) -> tuple[list[str], bool]:
         said = "n/a" if o is None else ("yes" if o else "**no**")
         lines.append(f"| {phase} | {name} | {fmt_ci(va)} | {fmt_ci(vb)} | {said} |")
     return lines, all(o is not False for *_, o in differing)
+
+
+def command(results: dict, out: Path, safety_checkpoint: str | None = None) -> list[str]:
+    """The arguments after ``python`` that rerun ``results``'s run into a new
+    run folder under ``out``: its recorded command with ``--out`` replaced, and
+    ``--safety-checkpoint`` replaced where ``safety_checkpoint`` is given.
+    ValueError where the run recorded no study command, or reads a checkpoint
+    that is not here."""
+    recorded = results.get("provenance", {}).get("command")
+    words = shlex.split(recorded) if isinstance(recorded, str) else []
+    if "-m" not in words or words.index("-m") + 1 >= len(words):
+        raise ValueError(f"the run recorded no study command to rerun (command: {recorded!r})")
+    i = words.index("-m")
+    module, args = words[i + 1], _without(words[i + 2 :], "--out")
+    if safety_checkpoint is not None:
+        args = [*_without(args, "--safety-checkpoint"), "--safety-checkpoint", safety_checkpoint]
+    elif "--safety-checkpoint" in args:
+        path = args[args.index("--safety-checkpoint") + 1]
+        if not Path(path).exists():
+            raise ValueError(
+                f"its command reads --safety-checkpoint {path!r}, which is not here: "
+                "give --safety-checkpoint a run folder of the same LSS"
+            )
+    return ["-m", module, *args, "--out", str(out)]
+
+
+def _without(args: list[str], flag: str) -> list[str]:
+    """``args`` less ``flag`` and its value (as two words or as ``flag=value``)."""
+    out, skip = [], False
+    for word in args:
+        if skip:
+            skip = False
+        elif word == flag:
+            skip = True
+        elif not word.startswith(flag + "="):
+            out.append(word)
+    return out
+
+
+def report(committed: Path, rerun: Path, study_targets=()) -> tuple[list[str], bool, list[str]]:
+    """``rows`` and, under them, each of ``study_targets`` judged on both runs:
+    the markdown lines, whether the runs agree, and the targets whose verdict
+    flips (a verdict that a rerun flips is not beyond doubt)."""
+    lines, agree = rows(committed, rerun)
+    verdicts, flipped = targets.verdict_rows(
+        run_dir.read_results(committed), run_dir.read_results(rerun), study_targets
+    )
+    if verdicts:
+        lines += ["", *verdicts, ""]
+        lines.append(
+            "No verdict flips."
+            if not flipped
+            else f"Verdicts that flip, so not beyond doubt: {', '.join(flipped)}."
+        )
+    return lines, agree, flipped
