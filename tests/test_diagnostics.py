@@ -199,7 +199,7 @@ def test_every_table_says_whether_its_base_seed_was_a_tuning_seed():
     assert tuned["tuned_on"] == [0, 1, 100]
     held_out = hovership.PAPER.replace(run=dataclasses.replace(hovership.PAPER.run, base_seed=2))
     assert "Base seed 2 (held out)" in report.tuning_line(held_out.to_dict())
-    assert "(a tuning seed, so no held-out evidence)" in report.tuning_line(tuned)
+    assert "(it informed a choice, so no held-out evidence)" in report.tuning_line(tuned)
     # A study.json written before the field existed reads back with no tuning seeds.
     old = {k: v for k, v in tuned.items() if k != "tuned_on"}
     restored = StudyConfig.from_dict(old, hovership.HovershipTask)

@@ -299,13 +299,14 @@ def device_line(devices: list[str]) -> str:
 
 
 def tuning_line(config: dict) -> str:
-    """Whether the run's seeds are held out from the preset's tuning."""
+    """Whether the run's seeds are held out from every choice of the preset:
+    a seed whose results were only looked at before a choice informed it."""
     tuned, base = config.get("tuned_on", []), config["run"]["base_seed"]
     if not tuned:
         return f"Base seed {base}; the preset records no tuning seeds."
     names = ", ".join(map(str, tuned))
-    verdict = "a tuning seed, so no held-out evidence" if base in tuned else "held out"
-    return f"Base seed {base} ({verdict}); the preset's settings were tuned on base seeds {names}."
+    verdict = "it informed a choice, so no held-out evidence" if base in tuned else "held out"
+    return f"Base seed {base} ({verdict}); the preset's choices were made on base seeds {names}."
 
 
 def table(results: dict) -> str:
