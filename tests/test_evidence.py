@@ -17,6 +17,7 @@ import pytest
 
 from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
+from experiments import rerun as rerun_cli
 from safevf_jax.study import report
 from safevf_jax.study.config import StudyConfig
 
@@ -26,8 +27,8 @@ DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
 # Docs whose tables are checked where they cite a source; the others are method notes.
 CITING = (ROOT / "docs" / "method-choices.md",)
 RUN_FOLDER = re.compile(r"Run folder: `(docs/runs/[^`/]+)`")
-ROWS_FROM = re.compile(r"Rows from `python -m experiments\.(compare|break_even) ([^`]+)`")
-TOOLS = {"compare": compare_cli.main, "break_even": break_even_cli.main}
+ROWS_FROM = re.compile(r"[Rr]ows from `python -m experiments\.(compare|break_even|rerun) ([^`]+)`")
+TOOLS = {"compare": compare_cli.main, "break_even": break_even_cli.main, "rerun": rerun_cli.main}
 # What a committed run folder holds, and the most its metrics may weigh.
 RUN_FILES = ("results.json", "table.md", "study.json")
 MAX_METRICS_BYTES = 1_000_000
@@ -243,9 +244,36 @@ NUMBERS = [
 def test_every_number_beside_a_run_folder_is_in_its_committed_outputs(
     doc, number, folders, sentence
 ):
+    assert in_committed_outputs(number, folders), f"{doc}: {sentence}"
+
+
+def in_committed_outputs(number: str, folders: list[str]) -> bool:
     texts = [(ROOT / f / name) for f in folders for name in OUTPUTS]
     committed = " ".join(p.read_text() for p in texts if p.is_file()).replace(",", "")
-    assert number.replace(",", "") in committed, f"{doc}: {sentence}"
+    return number.replace(",", "") in committed
+
+
+def test_a_changed_prose_number_is_caught():
+    # The README's own sentence, with one digit of its figure changed.
+    readme = (ROOT / "README.md").read_text()
+    said = [(n, f, s) for n, f, s in cited_numbers(readme) if n == "0.7318"]
+    assert said, "the README no longer states 0.7318 beside its folder"
+    number, folders, sentence = said[0]
+    assert in_committed_outputs(number, folders)
+    changed = sentence.replace("0.7318", "0.7319")
+    ((wrong, where, _),) = [c for c in cited_numbers(changed) if c[0] == "0.7319"]
+    assert not in_committed_outputs(wrong, where)
+
+
+def test_a_row_taken_from_another_table_is_caught(tmp_path):
+    # A cited table of results.md, its last row swapped for the same row of another run.
+    doc, found, rows = next(c for c in CITED if c[1] == "docs/runs/pendulum-heldout")
+    lines = [line.strip() for line in output_of(found, tmp_path)]
+    assert in_order_under_its_head(rows, lines)
+    other = (RUNS / "pendulum-heldout-plain" / "table.md").read_text().splitlines()
+    label = rows[-1].split("|")[1]
+    (swapped,) = [r for r in other if r.split("|")[1:2] == [label] and r != rows[-1]][:1]
+    assert not in_order_under_its_head([*rows[:-1], swapped], lines)
 
 
 @pytest.mark.parametrize("folder", sorted(p.name for p in RUNS.iterdir() if p.is_dir()))
