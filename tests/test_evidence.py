@@ -26,6 +26,8 @@ RUNS = ROOT / "docs" / "runs"
 DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
 # Docs whose tables are checked where they cite a source; the others are method notes.
 CITING = (ROOT / "docs" / "method-choices.md",)
+# Docs of benchmark figures, whose outputs are not committed: each table names its command.
+BENCHMARKS = (ROOT / "docs" / "performance.md",)
 RUN_FOLDER = re.compile(r"Run folder: `(docs/runs/[^`/]+)`")
 ROWS_FROM = re.compile(r"[Rr]ows from `python -m experiments\.(compare|break_even|rerun) ([^`]+)`")
 TOOLS = {"compare": compare_cli.main, "break_even": break_even_cli.main, "rerun": rerun_cli.main}
@@ -127,7 +129,7 @@ COMMAND = re.compile(r"`python -m experiments\.\w+|\(output not committed\)")
 
 def test_every_table_names_its_source():
     unnamed = []
-    for doc in (*DOCS, *CITING):
+    for doc in (*DOCS, *CITING, *BENCHMARKS):
         last = None
         for said, rows in tables_with_prose(result_text(doc)):
             named = bool(source(said) or COMMAND.search(said)) or (not said and last)
