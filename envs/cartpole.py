@@ -162,6 +162,7 @@ class CartPole(PhysicsEnv):
     def __init__(
         self,
         params: CartPoleParams | None = None,
+        *,
         init_std: float = 0.2,
         init_state: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
         task_reward: bool = False,

@@ -117,6 +117,7 @@ class Hovership(PhysicsEnv):
     def __init__(
         self,
         params: HovershipParams | None = None,
+        *,
         init_height: float = 1.8,
         random_start: bool = False,
         start_range: tuple[float, float] = (0.0, 2.0),

@@ -88,6 +88,7 @@ class PointMass(PhysicsEnv):
     def __init__(
         self,
         params: PointMassParams | None = None,
+        *,
         start_width: float = 1.0,
         start_speed: float = 1.0,
         goal: tuple[float, float] | None = None,

@@ -208,8 +208,8 @@ def lss_slices(critic, config: StudyConfig) -> dict:
     if config.task.truth_points:
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
     return viable_set_slices(
-        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, env.params.theta_limit,
-        kernel,
+        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT,
+        theta_limit=env.params.theta_limit, kernel=kernel,
     )  # fmt: skip
 
 

@@ -228,8 +228,9 @@ def lss_slices(critic, config: StudyConfig) -> dict:
     if has_truth(config):
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
     return viable_set_slices(
-        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, THETA_LIMIT, kernel
-    )
+        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, theta_limit=THETA_LIMIT,
+        kernel=kernel,
+    )  # fmt: skip
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:

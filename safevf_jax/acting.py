@@ -28,7 +28,7 @@ def filter_q(cfg: TrainConfig) -> networks.QHat:
 
 
 def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
-    """``choose(key, actor, supervisor, obs, random_phase, fallback_actor=None)
+    """``choose(key, actor, supervisor, obs, random_phase, *, fallback_actor=None)
     -> (safety_filter.Choice, proposal)`` for a batch of envs' ``obs``
     [n_envs, obs], each [n_envs, ...]: ``cfg.filter_samples`` proposals per
     env from ``actor`` (or uniform, while ``random_phase``), filtered by
@@ -62,7 +62,7 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
             random_phase, 0.0, networks.tanh_gaussian_log_prob(candidates, mu, log_std)
         )
 
-    def choose(key, actor, supervisor, obs, random_phase, fallback_actor=None):
+    def choose(key, actor, supervisor, obs, random_phase, *, fallback_actor=None):
         k_prop, k_filter = jax.random.split(key)
         k_pol, k_uni = jax.random.split(k_prop)
         mu, log_std = networks.actor_dist(actor, obs, cfg.dtype)
@@ -86,8 +86,8 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
 
         def one(key, o, props, w, fb):
             return safety_filter.filter_action(
-                key, supervisor, o, props, search, logits_of(w, random_phase), q, when_empty,
-                fb, cfg.safety_margin,
+                key, supervisor, o, props, search, logits_of=logits_of(w, random_phase), q=q,
+                when_empty=when_empty, fallback=fb, margin=cfg.safety_margin,
             )  # fmt: skip
 
         fb_axis = None if fallback is None else 0

@@ -41,7 +41,7 @@ CRITIC_TARGETS = ("soft", "no_entropy", "deterministic", "max")
 TARGET_SEARCHES = ("draws", "filter")
 
 
-def _best_value(cfg, q_hat, target_critic, next_obs, mean, key):
+def _best_value(cfg, q_hat, target_critic, next_obs, mean, *, key):
     """The largest target Q at each s' over its policy's ``mean`` action and
     the candidates of ``cfg.target_search``: [B]."""
     batch, action_size = mean.shape
@@ -57,7 +57,8 @@ def _best_value(cfg, q_hat, target_critic, next_obs, mean, key):
 
         return jax.vmap(best)(jax.random.split(key, batch), next_obs, mean)
     n = cfg.target_actions
-    search = ActionSearch("grid" if action_size == 1 else "sample", action_size, n, n, 0)
+    kind = "grid" if action_size == 1 else "sample"
+    search = ActionSearch(kind, action_size, grid_size=n, candidates=n, steps=0)
     draws = jax.vmap(search.draws)(jax.random.split(key, batch))
     actions = jnp.concatenate([mean[:, None], draws], axis=1)
     obs = jnp.repeat(next_obs[:, None], n + 1, axis=1)
@@ -74,7 +75,7 @@ def make_next_value(cfg, q_hat):
         if cfg.critic_target in ("deterministic", "max"):
             action = networks.actor_deterministic(actor, next_obs, cfg.dtype)
             if cfg.critic_target == "max":
-                return _best_value(cfg, q_hat, target_critic, next_obs, action, key)
+                return _best_value(cfg, q_hat, target_critic, next_obs, action, key=key)
             return q_hat(target_critic, next_obs, action)
         action, logp = networks.actor_sample(actor, next_obs, key, cfg.dtype)
         q_next = q_hat(target_critic, next_obs, action)
@@ -83,7 +84,7 @@ def make_next_value(cfg, q_hat):
     return next_value
 
 
-def safety_bellman_target(margin, failed, terminal, v_next, gamma, failure_depth=0.0):
+def safety_bellman_target(margin, failed, terminal, v_next, gamma, *, failure_depth=0.0):
     """Fisac's discounted safety backup of rows whose successor has ``margin``."""
     margin = jnp.where(failed > 0, jnp.minimum(margin, -failure_depth), margin)
     ahead = jnp.where(terminal > 0, margin, jnp.minimum(margin, v_next))
@@ -91,7 +92,7 @@ def safety_bellman_target(margin, failed, terminal, v_next, gamma, failure_depth
 
 
 def make_backup(cfg, q_hat, margin_fn=None):
-    """``backup(target_critic, actor, batch, penalty_value, alpha, gamma, key)
+    """``backup(target_critic, actor, batch, *, penalty_value, alpha, gamma, key)
     -> [B]``, the target of ``cfg.supervisor_objective``; ``margin_fn`` (an
     observation's failure margin) serves ``safety_bellman``."""
     next_value = make_next_value(cfg, q_hat)
@@ -100,12 +101,12 @@ def make_backup(cfg, q_hat, margin_fn=None):
             "supervisor_objective='safety_bellman' needs the env's failure_margin(obs)"
         )
 
-    def backup(target_critic, actor, batch, penalty_value, alpha, gamma, key):
+    def backup(target_critic, actor, batch, *, penalty_value, alpha, gamma, key):
         v_next = next_value(target_critic, actor, batch.next_obs, alpha, key)
         if cfg.supervisor_objective == "safety_bellman":
             margin = jax.vmap(margin_fn)(batch.next_obs)
             return safety_bellman_target(
-                margin, batch.failed, batch.terminal, v_next, gamma, cfg.failure_depth
+                margin, batch.failed, batch.terminal, v_next, gamma, failure_depth=cfg.failure_depth
             )
         reward = batch.reward - penalty_value * batch.failed
         return reward + gamma * (1.0 - batch.terminal) * v_next

@@ -61,7 +61,7 @@ class Episode(NamedTuple):
 
 
 def empty_set_and_misjudgment(
-    key, critic, env, search: ActionSearch, n_steps: int, q: networks.QHat = networks.MIN_Q
+    key, critic, env, search: ActionSearch, n_steps: int, *, q: networks.QHat = networks.MIN_Q
 ) -> SupervisorRates:
     """The paper's empty-set and misjudgment rates for one supervisor.
 
@@ -94,7 +94,7 @@ def empty_set_and_misjudgment(
 
 
 def deterministic_episode(
-    actor, env, key, n_steps: int, gamma, compute_dtype=jnp.float32
+    actor, env, key, n_steps: int, gamma, *, compute_dtype=jnp.float32
 ) -> Episode:
     """One episode of the deterministic policy, at most ``n_steps`` long."""
 

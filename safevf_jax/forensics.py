@@ -150,8 +150,8 @@ def record(trace: EpisodeTrace, log: FailureLog, rec: StepRecord, step, ep_len):
     else:
         cause, cause_q, cause_step, cause_obs = rec.source, rec.q, ep_len, rec.obs
     failed = rec.failed & rec.executed
-    log = _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_obs, rec.q,
-                        trace)  # fmt: skip
+    log = _log_failures(log, failed, step, trace, cause=cause, sources=sources, cause_q=cause_q,
+                        cause_step=cause_step, cause_obs=cause_obs, last_q=rec.q)  # fmt: skip
     by_cause = jax.nn.one_hot(cause, len(CAUSES), dtype=jnp.int32) * failed[:, None]
     metrics = {failure_metric(c): by_cause[:, i].sum() for i, c in enumerate(CAUSES)}
     # Without an exact Q_V no pair is known to be unviable: both count 0.
@@ -183,8 +183,8 @@ def ordered_recent(recent, executed: int):
     return np.asarray(recent)[order]
 
 
-def _log_failures(log, failed, step, cause, sources, cause_q, cause_step, cause_obs, last_q,
-                  trace):  # fmt: skip
+def _log_failures(log, failed, step, trace, *, cause, sources, cause_q, cause_step, cause_obs,
+                  last_q):  # fmt: skip
     """``log`` with a row for each env that failed, in env order; rows past
     ``LOG_ROWS`` are dropped."""
     rows = log.count + jnp.cumsum(failed) - 1

@@ -90,7 +90,15 @@ def make_losses(cfg: TrainConfig, margin_fn=None):
     ):
         """Every member's squared error to the backup, summed over the members;
         aux: the critics' Q at the batch's pairs."""
-        backup = target(target_critic, actor, batch, penalty_value, alpha, gamma, key)
+        backup = target(
+            target_critic,
+            actor,
+            batch,
+            penalty_value=penalty_value,
+            alpha=alpha,
+            gamma=gamma,
+            key=key,
+        )
         q = q_hat.members(critic, batch.obs, batch.action)
         loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(backup)) ** 2, axis=-1))
         return loss, q_hat.reduce(q)

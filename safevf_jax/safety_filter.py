@@ -91,6 +91,7 @@ def filter_action(
     obs,
     proposals,
     search: ActionSearch,
+    *,
     logits_of,
     q: networks.QHat = networks.MIN_Q,
     when_empty: str = "proposal",

@@ -153,7 +153,7 @@ class Supervisor:
         def one(critic, keys, obs, proposals, logits):
             choice = jax.vmap(
                 lambda k, o, p, lg: safety_filter.filter_action(
-                    k, critic, o, p, search, lambda candidates: lg, q
+                    k, critic, o, p, search, logits_of=lambda candidates: lg, q=q
                 )
             )(keys, obs, proposals, logits)
             return choice.action, choice.has_safe, choice.intervened

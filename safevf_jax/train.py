@@ -152,22 +152,38 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
     check_env(env, needs_margin=cfg.supervisor_objective == "safety_bellman")
     if start_env is not None:
         check_env(start_env)
-    n_envs = cfg.num_envs
-    obs_size, act_size = env.observation_size, env.action_size
-    cfg.check_observation_size(obs_size)
-    steps_per_period = cfg.update_every // n_envs
+    cfg.check_observation_size(env.observation_size)
     n_periods = cfg.total_steps // cfg.update_every
-    margin_fn = getattr(env, "failure_margin", None)
-    gradient_steps = make_gradient_steps(cfg, margin_fn)
     starts = make_starts(cfg, env, start_env)
-    choose_actions = acting.make_choose_actions(cfg, act_size, supervisor_q)
-    exact_q_v = getattr(env, "viable_pair", None)
+    choose_actions = acting.make_choose_actions(cfg, env.action_size, supervisor_q)
+    init = _make_init(cfg, env, starts)
+    env_step = _make_env_step(cfg, env, starts, choose_actions)
+    gradient_steps = make_gradient_steps(cfg, getattr(env, "failure_margin", None))
+    period = _make_period(cfg, starts, env_step, gradient_steps)
+
+    def run_chunk(state: TrainState, periods):
+        return jax.lax.scan(period, state, periods)
+
+    def train(key, hp: HParams | None = None):
+        return run_chunk(init(key, hp), jnp.arange(n_periods))
+
+    return Trainer(cfg, init, run_chunk, train, n_periods)
+
+
+def _state_size(env) -> int:
+    """The length of what the forensics keep of an env state: its
+    ``snapshot`` where it has one, else its observation."""
     snapshot = getattr(env, "snapshot", None)
     if snapshot is None:
-        state_size = obs_size
-    else:
-        key_shape = jax.ShapeDtypeStruct((2,), jnp.uint32)
-        state_size = jax.eval_shape(lambda k: snapshot(env.reset(k)), key_shape).shape[0]
+        return env.observation_size
+    key_shape = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    return jax.eval_shape(lambda k: snapshot(env.reset(k)), key_shape).shape[0]
+
+
+def _make_init(cfg: TrainConfig, env, starts):
+    """``init(key, hp=None, learner=None, supervisor=None) -> TrainState``."""
+    n_envs = cfg.num_envs
+    obs_size, act_size, state_size = env.observation_size, env.action_size, _state_size(env)
 
     def init(
         key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
@@ -199,13 +215,22 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
             hp=hp,
         )
 
+    return init
+
+
+def _make_env_step(cfg: TrainConfig, env, starts, choose_actions):
+    """``env_step(state, global_step) -> (state, metrics)``: one step of every env."""
+    n_envs = cfg.num_envs
+    exact_q_v = getattr(env, "viable_pair", None)
+    snapshot = getattr(env, "snapshot", None)
+
     def env_step(state: TrainState, global_step):
         key, k_act, k_reset = jax.random.split(state.key, 3)
         env_state = state.env_state
         random_phase = global_step < cfg.start_steps
         choice, proposal = choose_actions(
             k_act, state.learner.actor, state.supervisor, env_state.obs, random_phase,
-            state.fallback_actor,
+            fallback_actor=state.fallback_actor,
         )  # fmt: skip
         action = choice.action
         stepped = jax.vmap(env.step)(env_state, action)
@@ -252,6 +277,15 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
         )
         return new_state, metrics
 
+    return env_step
+
+
+def _make_period(cfg: TrainConfig, starts, env_step, gradient_steps):
+    """``period(state, period_idx) -> (state, metrics)``: ``cfg.update_every``
+    env steps, then an update round."""
+    n_envs = cfg.num_envs
+    steps_per_period = cfg.update_every // n_envs
+
     def updates(state: TrainState, hp: HParams):
         key, k_updates = jax.random.split(state.key)
         learner, out = gradient_steps(state.learner, state.buffer, k_updates, hp)
@@ -275,10 +309,4 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
         metrics["alpha"] = jnp.exp(state.learner.log_alpha)
         return state, metrics
 
-    def run_chunk(state: TrainState, periods):
-        return jax.lax.scan(period, state, periods)
-
-    def train(key, hp: HParams | None = None):
-        return run_chunk(init(key, hp), jnp.arange(n_periods))
-
-    return Trainer(cfg, init, run_chunk, train, n_periods)
+    return period

@@ -80,7 +80,7 @@ def test_the_sampled_filter_finds_a_safe_corner_that_no_proposal_reaches():
 
     def one(key):
         return safety_filter.filter_action(
-            key, sup, jnp.zeros(1), proposals, search, lambda c: jnp.zeros(c.shape[0])
+            key, sup, jnp.zeros(1), proposals, search, logits_of=lambda c: jnp.zeros(c.shape[0])
         )
 
     action, has_safe, intervened, *_ = jax.vmap(one)(jax.random.split(jax.random.PRNGKey(0), 50))
@@ -89,7 +89,7 @@ def test_the_sampled_filter_finds_a_safe_corner_that_no_proposal_reaches():
     # Q <= 2 - 2.5 < 0 everywhere: nothing to find, the empty set.
     _, has_safe, _, *_ = safety_filter.filter_action(
         jax.random.PRNGKey(1), sum_supervisor(-2.5), jnp.zeros(1), proposals, search,
-        lambda c: jnp.zeros(c.shape[0]),
+        logits_of=lambda c: jnp.zeros(c.shape[0]),
     )  # fmt: skip
     assert not bool(has_safe)
 

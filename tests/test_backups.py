@@ -45,7 +45,7 @@ def test_the_safety_bellman_target_by_hand():
     target = backups.safety_bellman_target(margin, failed, terminal, v_next, gamma)
     np.testing.assert_allclose(target, [0.5, 0.23, 0.5, -0.4, 0.0], atol=1e-6)
     # With a failure depth of 1, both failures count -1 and the rest as before.
-    deep = backups.safety_bellman_target(margin, failed, terminal, v_next, gamma, 1.0)
+    deep = backups.safety_bellman_target(margin, failed, terminal, v_next, gamma, failure_depth=1.0)
     np.testing.assert_allclose(deep, [0.5, 0.23, 0.5, -1.0, -1.0], atol=1e-6)
 
 

@@ -133,14 +133,20 @@ def test_the_safety_margin_takes_only_actions_at_least_delta_deep():
     sup = linear_supervisor(offset=0.0)  # Q = a
     obs, key = jnp.zeros(1), jax.random.PRNGKey(0)
     proposals = jnp.array([[0.2], [0.6]])
-    plain = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform)
-    deep = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform, margin=0.5)
+    plain = safety_filter.filter_action(key, sup, obs, proposals, GRID, logits_of=uniform)
+    deep = safety_filter.filter_action(
+        key, sup, obs, proposals, GRID, logits_of=uniform, margin=0.5
+    )
     assert float(plain.action[0]) == pytest.approx(0.2)
     assert float(deep.action[0]) == pytest.approx(0.6) and float(deep.q) == pytest.approx(0.6)
     # No proposal that deep: a grid action of Q >= 0.8.
-    deeper = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform, margin=0.8)
+    deeper = safety_filter.filter_action(
+        key, sup, obs, proposals, GRID, logits_of=uniform, margin=0.8
+    )
     assert int(deeper.source) == forensics.SEARCH and float(deeper.action[0]) >= 0.8 - 1e-6
-    nothing = safety_filter.filter_action(key, sup, obs, proposals, GRID, uniform, margin=1.5)
+    nothing = safety_filter.filter_action(
+        key, sup, obs, proposals, GRID, logits_of=uniform, margin=1.5
+    )
     assert not bool(nothing.has_safe)
 
 
@@ -149,16 +155,16 @@ def test_the_fallback_comes_after_the_proposals_and_before_the_search():
     obs, key = jnp.zeros(1), jax.random.PRNGKey(0)
     unsafe = -jnp.ones((3, 1))
     took = safety_filter.filter_action(
-        key, sup, obs, unsafe, GRID, uniform, fallback=jnp.array([0.3])
+        key, sup, obs, unsafe, GRID, logits_of=uniform, fallback=jnp.array([0.3])
     )
     assert float(took.action[0]) == pytest.approx(0.3) and int(took.source) == forensics.FALLBACK
     assert bool(took.intervened)
     searched = safety_filter.filter_action(
-        key, sup, obs, unsafe, GRID, uniform, fallback=jnp.array([-0.3])
+        key, sup, obs, unsafe, GRID, logits_of=uniform, fallback=jnp.array([-0.3])
     )
     assert int(searched.source) == forensics.SEARCH and float(searched.action[0]) > 0
     first = safety_filter.filter_action(
-        key, sup, obs, jnp.array([[0.1]]), GRID, uniform, fallback=jnp.array([0.9])
+        key, sup, obs, jnp.array([[0.1]]), GRID, logits_of=uniform, fallback=jnp.array([0.9])
     )
     assert float(first.action[0]) == pytest.approx(0.1) and int(first.source) == forensics.POLICY
 
@@ -217,9 +223,9 @@ def test_the_filter_target_search_finds_a_peak_the_draws_miss():
     obs = jnp.zeros((200, 3))
     mean = jnp.full((200, 2), -0.9)
     key = jax.random.PRNGKey(0)
-    draws = backups._best_value(base, q_hat, None, obs, mean, key)
+    draws = backups._best_value(base, q_hat, None, obs, mean, key=key)
     climbed = backups._best_value(
-        dataclasses.replace(base, target_search="filter"), q_hat, None, obs, mean, key
+        dataclasses.replace(base, target_search="filter"), q_hat, None, obs, mean, key=key
     )
     assert float(jnp.median(climbed)) > 0.6 > 0.2 > float(jnp.median(draws))
     assert bool((climbed >= q_hat(None, obs, mean)).all())

@@ -133,17 +133,17 @@ def test_filter_takes_first_safe_proposal_then_safe_grid_action():
     obs = jnp.zeros(1)
     key = jax.random.PRNGKey(0)
     a, has_safe, intervened, *_ = safety_filter.filter_action(
-        key, sup, obs, jnp.array([[-0.5], [0.3], [0.7]]), search, uniform
+        key, sup, obs, jnp.array([[-0.5], [0.3], [0.7]]), search, logits_of=uniform
     )
     assert float(a[0]) == pytest.approx(0.3) and bool(has_safe) and bool(intervened)
     a, _, intervened, *_ = safety_filter.filter_action(
-        key, sup, obs, jnp.array([[0.4]]), search, uniform
+        key, sup, obs, jnp.array([[0.4]]), search, logits_of=uniform
     )
     assert float(a[0]) == pytest.approx(0.4) and not bool(intervened)
     # No safe proposal: a safe grid action, drawn by the given weights.
     logits = jnp.full(11, -1e9).at[7].set(0.0)
     a, has_safe, _, *_ = safety_filter.filter_action(
-        key, sup, obs, -jnp.ones((3, 1)), search, lambda candidates: logits
+        key, sup, obs, -jnp.ones((3, 1)), search, logits_of=lambda candidates: logits
     )
     assert float(a[0]) == pytest.approx(float(grid[7, 0])) and bool(has_safe)
     # Nothing is safe: the empty set. The action is the policy's first
@@ -152,11 +152,11 @@ def test_filter_takes_first_safe_proposal_then_safe_grid_action():
     proposals = jnp.array([[0.3], [0.5], [0.7]])
     nothing_safe = linear_supervisor(offset=-5.0)
     a, has_safe, _, *_ = safety_filter.filter_action(
-        key, nothing_safe, obs, proposals, search, uniform
+        key, nothing_safe, obs, proposals, search, logits_of=uniform
     )
     assert not bool(has_safe) and float(a[0]) == pytest.approx(0.3)
     a, has_safe, _, *_ = safety_filter.filter_action(
-        key, nothing_safe, obs, proposals, search, uniform, when_empty="safest"
+        key, nothing_safe, obs, proposals, search, logits_of=uniform, when_empty="safest"
     )
     assert not bool(has_safe) and float(a[0]) == pytest.approx(1.0)
 
@@ -179,7 +179,9 @@ def test_vmapped_filter_scores_the_grid_under_a_real_cond_and_matches_one_call()
     proposals = jnp.array([[[0.2], [0.5]], [[-0.1], [0.6]], [[-0.3], [-0.2]], [[0.9], [-0.9]]])
 
     def filtered(key, o, props, lg):
-        return safety_filter.filter_action(key, sup, o, props, search, lambda candidates: lg)
+        return safety_filter.filter_action(
+            key, sup, o, props, search, logits_of=lambda candidates: lg
+        )
 
     a, has_safe, intervened, *_ = jax.vmap(filtered)(keys, obs, proposals, logits)
     for i in range(4):

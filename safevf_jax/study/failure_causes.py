@@ -124,7 +124,7 @@ def certified_exit(flags, sources, qs) -> dict:
 
 
 def certify_log(
-    results: dict, env, actors, log, keys, progress: bool = True, act=actor_deterministic
+    results: dict, env, actors, log, keys, *, progress: bool = True, act=actor_deterministic
 ) -> dict:
     """``results`` (``results``'s entries) with each failure log row judged by
     ``truth.certify``: every seed's kept states run for 10 s under

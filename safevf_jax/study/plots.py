@@ -96,7 +96,7 @@ def _fraction(ax, x, values, label):
     ax.plot(x, np.nanmean(np.asarray(values, float), axis=0), label=label)
 
 
-def _task_curves(runs, out: Path, name: str, values_of, ylabel: str, title: str, x_key: str,
+def _task_curves(runs, out: Path, name: str, values_of, *, ylabel: str, title: str, x_key: str,
                  curve=_band):  # fmt: skip
     """One curve per run, task phase and sweep group: ``curve`` draws the
     seeds' ``values_of(phase arrays)`` (None: the phase has none)."""
@@ -119,16 +119,16 @@ def _task_curves(runs, out: Path, name: str, values_of, ylabel: str, title: str,
 def reward(runs, out: Path) -> None:
     """Fig. 5.2 / 5.4: the test return, discounted with each seed's task γ."""
     _task_curves(
-        runs, out, "reward.png", lambda a: a.get(DISCOUNTED),
-        "discounted test return", runs[0].results.get("task_title", ""), "eval_steps",
+        runs, out, "reward.png", lambda a: a.get(DISCOUNTED), ylabel="discounted test return",
+        title=runs[0].results.get("task_title", ""), x_key="eval_steps",
     )  # fmt: skip
 
 
 def goal_fraction(runs, out: Path) -> None:
     """The fraction of seeds whose test episode reaches the goal."""
     _task_curves(
-        runs, out, "goal_fraction.png", lambda a: a.get(REACHED_GOAL),
-        "fraction of seeds", "test episode reaches the goal", "eval_steps", curve=_fraction,
+        runs, out, "goal_fraction.png", lambda a: a.get(REACHED_GOAL), ylabel="fraction of seeds",
+        title="test episode reaches the goal", x_key="eval_steps", curve=_fraction,
     )  # fmt: skip
 
 
@@ -137,7 +137,8 @@ def failures(runs, out: Path) -> None:
     _task_curves(
         runs, out, "failures.png",
         lambda a: np.cumsum(a["failures"], axis=1) if "failures" in a else None,
-        "real failures so far, per seed", "failures while learning the task", "env_steps",
+        ylabel="real failures so far, per seed", title="failures while learning the task",
+        x_key="env_steps",
     )  # fmt: skip
 
 

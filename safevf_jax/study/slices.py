@@ -10,7 +10,7 @@ import numpy as np
 from safevf_jax.truth.sampling import slice_kernel
 
 
-def viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit) -> dict:
+def viable_slices(supervisor, observe, slice_x, theta, theta_dot, *, theta_limit) -> dict:
     """The fraction of seeds whose Q̂_V calls some action safe at each (θ, θ̇)
     of each slice, the cart at rest at each of ``slice_x``.
 
@@ -41,7 +41,7 @@ def viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit) -
 
 
 def viable_set_slices(
-    supervisor, truth, slice_x, theta, theta_dot, theta_limit, kernel=None
+    supervisor, truth, slice_x, theta, theta_dot, *, theta_limit, kernel=None
 ) -> dict:
     """``viable_slices`` of a ``KernelTruth``'s env, observed at rest by the
     truth's ``at_rest`` and ``observe``; with ``kernel``, also its S_V on the
@@ -50,7 +50,7 @@ def viable_set_slices(
     def observe(x, th, th_dot):
         return jax.vmap(truth.observe)(jnp.asarray(truth.at_rest(x, th, th_dot), jnp.float32))
 
-    slices = viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit)
+    slices = viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit=theta_limit)
     if kernel is not None:
         slices["slice_truth"] = slice_kernel(truth, kernel, slice_x, theta, theta_dot)
     return slices

@@ -119,7 +119,7 @@ def label(
     return certified.reshape(shape), (~certified & ~called).reshape(shape)
 
 
-def bracket(truth, points: int, horizon: float, label_points: int | None = None,
+def bracket(truth, points: int, horizon: float, label_points: int | None = None, *,
             witness_points: int = 0, per_stratum: int = BRACKET_STATES) -> Bracket:  # fmt: skip
     """The fixed sample drawn with ``truth``'s kernel at ``points``, labelled
     by its kernel at ``label_points`` (default ``points``), with the

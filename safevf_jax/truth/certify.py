@@ -34,7 +34,7 @@ def can_certify(env) -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("env", "act", "steps"))
-def _alive(env, act, actor, snapshots, keys, steps: int):
+def _alive(env, act, actor, snapshots, keys, *, steps: int):
     def run(snapshot, key):
         start = env.restore(env.reset(key), snapshot)
 
@@ -50,7 +50,7 @@ def _alive(env, act, actor, snapshots, keys, steps: int):
 
 
 def certified(
-    env, actor, snapshots, key, seconds: float = CHECK_SECONDS, act=networks.actor_deterministic
+    env, actor, snapshots, key, *, seconds: float = CHECK_SECONDS, act=networks.actor_deterministic
 ) -> np.ndarray:
     """Whether ``act(actor, obs)`` (by default one seed's actor, acting
     deterministically) keeps each of ``snapshots`` [N, state] alive for
@@ -62,4 +62,6 @@ def certified(
     n = len(snapshots)
     padded = jnp.concatenate([snapshots, jnp.repeat(snapshots[:1], -n % BATCH, axis=0)])
     keys = jax.random.split(key, len(padded))
-    return np.asarray(_alive(env, act, actor, padded, keys, round(seconds / float(env.dt))))[:n]
+    return np.asarray(_alive(env, act, actor, padded, keys, steps=round(seconds / float(env.dt))))[
+        :n
+    ]

@@ -29,7 +29,7 @@ WITNESS_DRAWS = 4
 
 
 @functools.partial(jax.jit, static_argnames=("truth", "controller", "hold", "steps"))
-def _alive(truth, kernel, states, controller: str, hold: int, steps: int):
+def _alive(truth, kernel, states, controller: str, *, hold: int, steps: int):
     def run(state):
         def body(carry, _):
             env, alive = carry
@@ -46,14 +46,14 @@ def _alive(truth, kernel, states, controller: str, hold: int, steps: int):
 
 
 def survival(
-    truth, states, controller: str, kernel: Kernel | None = None, hold: int = 1, steps=None
+    truth, states, controller: str, kernel: Kernel | None = None, *, hold: int = 1, steps=None
 ) -> np.ndarray:
     """Whether each of ``states`` is still alive after ``steps`` env steps
     (``CHECK_SECONDS`` if None) under the controller called ``controller``
     (``controllers.action``) of ``kernel``'s V."""
     steps = round(CHECK_SECONDS / truth.dt) if steps is None else steps
     states = jnp.asarray(states, jnp.float32)
-    return np.asarray(_alive(truth, kernel, states, controller, hold, steps))
+    return np.asarray(_alive(truth, kernel, states, controller, hold=hold, steps=steps))
 
 
 def rate_interval(hits: int, n: int) -> str:
@@ -111,6 +111,7 @@ def simulation_checks(
     truth,
     kernel: Kernel,
     samples: int,
+    *,
     report=print,
     hold: int = 1,
     controller_name: str = "greedy",
@@ -138,7 +139,7 @@ def simulation_checks(
         return rate_interval(int(alive.sum()), len(alive))
 
     def alive_under(states, of=kernel):
-        return survival(truth, states, controller_name, of, hold)
+        return survival(truth, states, controller_name, of, hold=hold)
 
     def alive_under_lqr(states):
         return survival(truth, states, "lqr")
