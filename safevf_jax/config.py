@@ -208,7 +208,18 @@ class TrainConfig:
         return {"float32": jnp.float32, "bfloat16": jnp.bfloat16}[self.compute_dtype]
 
     def validate(self) -> TrainConfig:
-        """Raises ValueError naming the first bad value and what is allowed."""
+        """Raises ValueError naming the first bad value and what is allowed:
+        each concern checks its own fields."""
+        for check in (
+            self._check_numbers, self._check_sac, self._check_schedule, self._check_critic,
+            self._check_filter, self._check_exploration, self._check_search,
+            self._check_objective, self._check_obs_normaliser,
+        ):  # fmt: skip
+            check()
+        return self
+
+    def _check_numbers(self) -> None:
+        """Every count a positive integer, every rate a finite number."""
         positive = (
             "total_steps",
             "num_envs",
@@ -238,6 +249,9 @@ class TrainConfig:
         for name in ("start_steps", "update_after"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)!r}: must be >= 0")
+
+    def _check_sac(self) -> None:
+        """SAC's and the penalty's rates and discount."""
         if self.lr <= 0:
             raise ValueError(f"lr={self.lr!r}: must be > 0")
         if self.penalty_lr <= 0:
@@ -250,6 +264,9 @@ class TrainConfig:
             raise ValueError(f"polyak={self.polyak!r}: must be in [0, 1)")
         if self.penalty_init < 0:
             raise ValueError(f"penalty_init={self.penalty_init!r}: must be >= 0")
+
+    def _check_schedule(self) -> None:
+        """Batches, update rounds and policy updates that fit the run."""
         if self.batch_size > self.buffer_capacity:
             raise ValueError(
                 f"batch_size={self.batch_size}: must be <= the buffer's capacity "
@@ -269,6 +286,9 @@ class TrainConfig:
                 f"pi_update_every={self.pi_update_every}: must divide the "
                 f"{self.update_every * self.updates_per_step} gradient steps of an update round"
             )
+
+    def _check_critic(self) -> None:
+        """The named choices, and the critics' ensemble and its quantile."""
         for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r}: allowed {', '.join(allowed)}")
@@ -278,6 +298,9 @@ class TrainConfig:
             )
         if not 0 <= self.critic_quantile < 1:
             raise ValueError(f"critic_quantile={self.critic_quantile!r}: must be in [0, 1)")
+
+    def _check_filter(self) -> None:
+        """The safety filter's margin, fallback and quantile."""
         if self.safety_margin < 0:
             raise ValueError(f"safety_margin={self.safety_margin!r}: must be >= 0")
         if self.filter_fallback != "none" and not self.safety_filter:
@@ -290,6 +313,9 @@ class TrainConfig:
                 f"filter_quantile={self.filter_quantile!r}: must be -1 (critic_quantile) "
                 "or in [0, 1)"
             )
+
+    def _check_exploration(self) -> None:
+        """LSS's exploration: its bonus and its starts."""
         if self.exploration_bonus < 0:
             raise ValueError(f"exploration_bonus={self.exploration_bonus!r}: must be >= 0")
         if self.boundary_scale <= 0:
@@ -302,6 +328,9 @@ class TrainConfig:
                 "exploration='uncertain_starts' and viable_start both choose the starts; "
                 "allowed one of them"
             )
+
+    def _check_search(self) -> None:
+        """The safe-action search's candidates and ascent."""
         if not isinstance(self.search_steps, int) or self.search_steps < 0:
             raise ValueError(f"search_steps={self.search_steps!r}: must be an integer >= 0")
         ascent = action_search.ASCENT_STARTS * self.search_steps
@@ -310,17 +339,18 @@ class TrainConfig:
                 f"search_candidates={self.search_candidates}: must be > the {ascent} that "
                 f"search_steps={self.search_steps} climbs ({action_search.ASCENT_STARTS} a step)"
             )
+
+    def _check_objective(self) -> None:
+        """The supervisor objective's depth, target actions and discount schedule."""
         if not isinstance(self.failure_depth, int | float) or self.failure_depth < 0:
             raise ValueError(f"failure_depth={self.failure_depth!r}: must be >= 0")
         if not isinstance(self.target_actions, int) or self.target_actions < 2:
             raise ValueError(f"target_actions={self.target_actions!r}: must be an integer >= 2")
-        self._check_obs_normaliser()
         anneal = self.gamma_anneal_to
         if not isinstance(anneal, int | float) or not (anneal == 0 or self.gamma < anneal < 1):
             raise ValueError(
                 f"gamma_anneal_to={anneal!r}: must be 0 (off) or in (gamma={self.gamma}, 1)"
             )
-        return self
 
     def _check_obs_normaliser(self) -> None:
         shift, scale = self.critic_obs_shift, self.critic_obs_scale

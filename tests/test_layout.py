@@ -93,3 +93,28 @@ def test_no_module_is_over_400_lines():
     for pkg in ("safevf_jax", "envs", "experiments"):
         for path in (ROOT / pkg).rglob("*.py"):
             assert len(path.read_text().splitlines()) <= 400, path.relative_to(ROOT)
+
+
+# A function a reader takes in at once: its body on a screen, its call
+# readable without counting arguments.
+MAX_FUNCTION_LINES = 80
+MAX_POSITIONAL = 5
+
+
+def functions():
+    for pkg in PACKAGES:
+        for path in (ROOT / pkg).glob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                    yield f"{path.relative_to(ROOT)}:{node.lineno} {node.name}", node
+
+
+def positional(node) -> int:
+    names = [a.arg for a in (*node.args.posonlyargs, *node.args.args)]
+    return len(names) - (names[:1] in (["self"], ["cls"]))
+
+
+def test_no_function_is_over_80_lines_or_takes_over_5_positional_arguments():
+    long = [name for name, f in functions() if f.end_lineno - f.lineno + 1 > MAX_FUNCTION_LINES]
+    wide = [name for name, f in functions() if positional(f) > MAX_POSITIONAL]
+    assert long == [] and wide == []

@@ -133,22 +133,16 @@ def train_lss(
         desc="LSS ",
     )
     t0 = time.perf_counter()
-    search = ActionSearch.of(cfg, env.action_size)
-    results = {}
     eval_envs = {"": eval_env} | dict(extra_eval_envs or {})
-    streams = jax.vmap(lambda k: jax.random.split(k, len(eval_envs)))(keys.eval)
-    for i, (name, one_env) in enumerate(eval_envs.items()):
-
-        def esm_one(key, critic, one_env=one_env):
-            return evaluation.empty_set_and_misjudgment(key, critic, one_env, search, eval_steps, q)
-
-        rates = sharding.to_host(runner.map(esm_one)(streams[:, i], run.states.learner.critic))
-        suffix = f"_{name}" if name else ""
-        results[f"empty_set_rate{suffix}"] = rates.empty_set.tolist()
-        results[f"misjudgment_rate{suffix}"] = rates.misjudgment.tolist()
+    critic = run.states.learner.critic
+    search = ActionSearch.of(cfg, env.action_size)
+    results = _supervisor_rates(
+        runner, critic, search=search, q=q, eval_envs=eval_envs, eval_steps=eval_steps,
+        eval_keys=keys.eval,
+    )  # fmt: skip
     if bracket is not None:
         score = runner.map(truth_bracket.scorer(bracket, q))
-        bounds = sharding.to_host(score(run.states.learner.critic))
+        bounds = sharding.to_host(score(critic))
         results |= {f"bracket_{k}": np.asarray(v).tolist() for k, v in bounds.items()}
     results |= {
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
@@ -165,11 +159,31 @@ def train_lss(
         }
         arrays |= {"eval_steps": run.evals["step"]} | {k: v.T for k, v in errors.items()}
         if truth.s_grid is not None:
-            q_hat = sharding.to_host(runner.map(estimate)(run.states.learner.critic))
+            q_hat = sharding.to_host(runner.map(estimate)(critic))
             arrays |= {"q_hat_mean": q_hat.mean(axis=0), "q_v": truth.q_v}
             arrays |= {"s_grid": truth.s_grid, "a_grid": truth.a_grid}
     wall = run.wall_s + time.perf_counter() - t0
     return PhaseRun(run.states.learner, results, curves, wall, arrays)
+
+
+def _supervisor_rates(runner, critic, *, search, q, eval_envs, eval_steps, eval_keys) -> dict:
+    """Every seed's empty-set and misjudgment rates over ``eval_steps`` steps
+    of each of ``eval_envs`` (results ``empty_set_rate_NAME``, ...; the
+    unnamed env's without a suffix), each env on its own key stream."""
+    results = {}
+    streams = jax.vmap(lambda k: jax.random.split(k, len(eval_envs)))(eval_keys)
+    for i, (name, one_env) in enumerate(eval_envs.items()):
+
+        def esm_one(key, critic, one_env=one_env):
+            return evaluation.empty_set_and_misjudgment(
+                key, critic, one_env, search, eval_steps, q=q
+            )
+
+        rates = sharding.to_host(runner.map(esm_one)(streams[:, i], critic))
+        suffix = f"_{name}" if name else ""
+        results[f"empty_set_rate{suffix}"] = rates.empty_set.tolist()
+        results[f"misjudgment_rate{suffix}"] = rates.misjudgment.tolist()
+    return results
 
 
 def train_task(
@@ -198,7 +212,9 @@ def train_task(
     check_env(eval_env, needs_goal=True)
 
     def test_one(actor, key, gamma):
-        return evaluation.deterministic_episode(actor, eval_env, key, test_len, gamma, dtype)
+        return evaluation.deterministic_episode(
+            actor, eval_env, key, test_len, gamma, compute_dtype=dtype
+        )
 
     test = runner.map(test_one)
 
@@ -221,17 +237,35 @@ def train_task(
     )
     steps = run.evals["step"]
     tests = {name: run.evals[name].T for name in metric_names.TEST.values()}
+    results = _task_results(cfg, run.metrics, tests, steps)
+    exact = callable(getattr(env, "viable_pair", None))
+    log = sharding.to_host(run.states.failure_log)
+    results |= failure_causes.results(cfg, run.metrics, log, exact)
+    if cfg.safety_filter and learner is not None and certify.can_certify(env):
+        actors = sharding.to_host(learner.actor)
+        eval_keys = sharding.to_host(keys.eval)
+        results = failure_causes.certify_log(
+            results, env, actors, log, eval_keys, progress=progress
+        )
+    curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
+    arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
+    return PhaseRun(run.states.learner, results, curves, run.wall_s, arrays)
+
+
+def _task_results(cfg: TrainConfig, metrics, tests: dict, steps) -> dict:
+    """A task phase's per-seed figures from its period ``metrics`` and its
+    ``tests`` after every chunk ([seed, test] each, at env ``steps``)."""
     returns, disc = tests["test_return"], tests["test_discounted_return"]
     test_failed, test_goal = tests["test_failed"], tests["test_reached_goal"]
     final = returns[:, -1]
     # A seed whose final return is 0 never learned the task: no step counts.
     reached = returns >= 0.9 * final[:, None]
     steps_to_90 = np.where(final > 0, steps[reached.argmax(axis=1)], np.nan)
-    results = {
-        **failure_counts(cfg, run.metrics),
-        "virtual_steps": run.metrics["virtual_steps"].sum(1).tolist(),
-        "empty_set_events": run.metrics["empty_sets"].sum(1).tolist(),
-        "interventions": run.metrics["interventions"].sum(1).tolist(),
+    return {
+        **failure_counts(cfg, metrics),
+        "virtual_steps": metrics["virtual_steps"].sum(1).tolist(),
+        "empty_set_events": metrics["empty_sets"].sum(1).tolist(),
+        "interventions": metrics["interventions"].sum(1).tolist(),
         "final_return": final.tolist(),
         "final_discounted_return": disc[:, -1].tolist(),
         "final_reached_goal": test_goal[:, -1].tolist(),
@@ -241,19 +275,9 @@ def train_task(
         "steps_to_90pct_censored": np.where(np.isnan(steps_to_90), cfg.total_steps, steps_to_90)
         .astype(float)
         .tolist(),
-        "final_penalty": run.metrics["penalty"][:, -1].tolist(),
-        "diverged": diverged(run.metrics).tolist(),
+        "final_penalty": metrics["penalty"][:, -1].tolist(),
+        "diverged": diverged(metrics).tolist(),
     }
-    exact = callable(getattr(env, "viable_pair", None))
-    log = sharding.to_host(run.states.failure_log)
-    results |= failure_causes.results(cfg, run.metrics, log, exact)
-    if cfg.safety_filter and learner is not None and certify.can_certify(env):
-        actors = sharding.to_host(learner.actor)
-        eval_keys = sharding.to_host(keys.eval)
-        results = failure_causes.certify_log(results, env, actors, log, eval_keys, progress)
-    curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
-    arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
-    return PhaseRun(run.states.learner, results, curves, run.wall_s, arrays)
 
 
 def _chunk_periods(cfg: TrainConfig, eval_every: int) -> int:
