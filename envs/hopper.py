@@ -17,9 +17,8 @@ import jax.numpy as jnp
 from brax.envs.base import State
 from brax.envs.hopper import Hopper
 
-from envs.safe_env import SafeEnv, quiet_model_load
+from envs.safe_env import BACKENDS, SafeEnv, quiet_model_load
 
-BACKENDS = ("mjx", "generalized", "positional", "spring")
 MIN_HEIGHT = 0.7
 MAX_PITCH = 0.2
 STATE_LIMIT = 100.0

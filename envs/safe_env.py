@@ -15,6 +15,9 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 
+# Brax's physics pipelines, each of which our Brax-backed envs run on.
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+
 
 @contextlib.contextmanager
 def quiet_model_load():

@@ -31,6 +31,7 @@ import numpy as np
 from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
 from envs.pendulum import SafePendulum
+from envs.safe_env import BACKENDS
 from experiments import cartpole, hovership
 from experiments.bench_hopper import bench_hopper_env, bench_hopper_updates
 from experiments.bench_report import report
@@ -52,7 +53,6 @@ SECTIONS = (
 )  # fmt: skip
 # What runs without --only: every section but the kernel solves.
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "truth")
-PENDULUM_BACKENDS = ("mjx", "generalized", "positional", "spring")
 # A hidden 256x256 layer's three matmuls in one SAC step, per (seed, twin):
 # (lhs shape, rhs shape, lhs contracting dim, rhs contracting dim).
 LAYER_GEMMS = {
@@ -127,7 +127,7 @@ def bench_pendulum(repeats: int, batches=(10, 1_000), steps: int = 200):
     calls per program, as eight compiles already fill most of the section."""
     repeats = min(repeats, 3)
     out = {}
-    for backend in PENDULUM_BACKENDS:
+    for backend in BACKENDS:
         env = SafePendulum(backend)
         out[backend] = {}
         for n in batches:

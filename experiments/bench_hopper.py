@@ -10,7 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.hopper import BACKENDS, SafeHopper
+from envs.hopper import SafeHopper
+from envs.safe_env import BACKENDS
 from experiments import hopper
 from experiments.bench_timing import timed
 from safevf_jax import SeedRunner, make_train

@@ -111,19 +111,9 @@ PAPER = StudyConfig(
 )  # fmt: skip
 
 
-def _shrunk(config: StudyConfig, preset: str, lss: dict, tlss: dict, sacpa: dict, **rest):
-    phases = {"lss": lss, "tlss": tlss, "sacpa": sacpa}
-    return config.replace(
-        preset=preset,
-        **{k: dataclasses.replace(config.phase(k), **v) for k, v in phases.items()},
-        **rest,
-    )
-
-
 # A first look in minutes: shorter phases, (64, 64) networks and a coarse
 # ground truth (21 points per axis, about a minute to solve once).
-QUICK = _shrunk(
-    PAPER,
+QUICK = PAPER.derived(
     "quick",
     lss=dict(total_steps=20_000, start_steps=5_000, hidden=(64, 64), lr=1e-3),
     tlss=dict(total_steps=10_000, hidden=(64, 64), lr=1e-3),
@@ -136,8 +126,7 @@ QUICK = _shrunk(
     tuned_on=(1,),
 )
 # Every phase and every output in about a minute on 2 cores: a check, not a result.
-SMOKE = _shrunk(
-    QUICK,
+SMOKE = QUICK.derived(
     "smoke",
     lss=dict(total_steps=2_000, start_steps=1_000, update_after=500),
     tlss=dict(total_steps=2_000),

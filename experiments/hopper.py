@@ -18,7 +18,8 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-from envs.hopper import BACKENDS, SafeHopper
+from envs.hopper import SafeHopper
+from envs.safe_env import BACKENDS
 from safevf_jax import (
     EvalSettings,
     RunSettings,
@@ -29,7 +30,7 @@ from safevf_jax import (
     run_study,
     setting,
 )
-from safevf_jax.study.config import SAFETY_BELLMAN
+from safevf_jax.study.config import SAFETY_BELLMAN, SMOKE_STEPS
 
 ENV_NAME = "hopper"
 
@@ -71,30 +72,18 @@ FULL = StudyConfig(
 )
 
 
-def _shrunk(config: StudyConfig, preset: str, lss: dict, task: dict, **rest) -> StudyConfig:
-    return config.replace(
-        preset=preset,
-        lss=dataclasses.replace(config.lss, **lss),
-        tlss=dataclasses.replace(config.tlss, **task),
-        sacpa=dataclasses.replace(config.sacpa, **task),
-        **rest,
-    )
-
-
 # A first look in minutes: shorter phases and (64, 64) networks.
-QUICK = _shrunk(
-    FULL,
+QUICK = FULL.derived(
     "quick",
     lss=dict(total_steps=30_000, start_steps=5_000, hidden=(64, 64)),
-    task=dict(total_steps=15_000, hidden=(64, 64)),
+    task_phases=dict(total_steps=15_000, hidden=(64, 64)),
     eval=EvalSettings(eval_every=2_500, eval_steps=500, test_len=500),
 )
 # Every phase and every output in about a minute on 2 cores: a check, not a result.
-SMOKE = _shrunk(
-    QUICK,
+SMOKE = QUICK.derived(
     "smoke",
-    lss=dict(total_steps=1_000, start_steps=500, update_after=200),
-    task=dict(total_steps=1_000, start_steps=200, update_after=200),
+    lss=SMOKE_STEPS | {"start_steps": 500},
+    task_phases=SMOKE_STEPS | {"start_steps": 200},
     eval=EvalSettings(eval_every=500, eval_steps=100, test_len=100),
     run=RunSettings(seeds=2),
 )

@@ -31,6 +31,7 @@ from safevf_jax import (
     run_study,
     setting,
 )
+from safevf_jax.study.config import SMOKE_STEPS
 
 ENV_NAME = "hovership"
 
@@ -102,16 +103,11 @@ PAPER = StudyConfig(
 )
 
 
-def _smoke(cfg: TrainConfig, **changes) -> TrainConfig:
-    return dataclasses.replace(cfg, total_steps=1_000, update_after=200, hidden=(64, 64), **changes)
-
-
 # Every phase and every output in about a minute on 2 cores: a check, not a result.
-SMOKE = PAPER.replace(
-    preset="smoke",
-    lss=_smoke(LSS),
-    tlss=_smoke(TLSS, start_steps=300),
-    sacpa=_smoke(SACPA, start_steps=300),
+SMOKE = PAPER.derived(
+    "smoke",
+    lss=SMOKE_STEPS | {"hidden": (64, 64)},
+    task_phases=SMOKE_STEPS | {"hidden": (64, 64), "start_steps": 300},
     eval=EvalSettings(eval_every=250, eval_steps=200, test_len=100),
     run=RunSettings(seeds=4),
 )

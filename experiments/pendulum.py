@@ -24,6 +24,7 @@ import numpy as np
 
 from envs import pendulum
 from envs.pendulum import RAIL, THETA_LIMIT, PendulumParams, SafePendulum
+from envs.safe_env import BACKENDS
 from safevf_jax import (
     BRACKET_STATES,
     BoxProblem,
@@ -44,9 +45,9 @@ from safevf_jax import (
     validate_truth_settings,
     viable_set_slices,
 )
+from safevf_jax.study.config import SMOKE_STEPS
 
 ENV_NAME = "pendulum"
-BACKENDS = ("mjx", "generalized", "positional", "spring")
 
 # The box of the ground-truth grid, half-widths of (x, theta, x_dot,
 # theta_dot): just past the rail and angle limits, and past the velocities the
@@ -116,16 +117,12 @@ PAPER = StudyConfig(
 )  # fmt: skip
 
 
-def _smoke(cfg: TrainConfig, **changes) -> TrainConfig:
-    return dataclasses.replace(cfg, **{"total_steps": 1_000, "update_after": 200, **changes})
-
-
 # Every phase and every output in about a minute on 2 cores: a check, not a result.
-SMOKE = PAPER.replace(
-    preset="smoke",
-    lss=_smoke(PAPER.lss, start_steps=500),
-    tlss=_smoke(PAPER.tlss, update_after=0),
-    sacpa=_smoke(PAPER.sacpa, start_steps=300),
+SMOKE = PAPER.derived(
+    "smoke",
+    lss=SMOKE_STEPS | {"start_steps": 500},
+    tlss=SMOKE_STEPS | {"update_after": 0},
+    sacpa=SMOKE_STEPS | {"start_steps": 300},
     eval=EvalSettings(eval_every=500, eval_steps=200, test_len=100),
     run=RunSettings(seeds=4),
     task=PendulumTask(truth_points=11, truth_horizon=2.0, bracket_states=8),

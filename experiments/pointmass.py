@@ -37,7 +37,7 @@ from safevf_jax import (
     run_study,
     setting,
 )
-from safevf_jax.study.config import SAFETY_BELLMAN
+from safevf_jax.study.config import SAFETY_BELLMAN, SMOKE_STEPS
 
 ENV_NAME = "pointmass"
 # The ground truth's fixed sample: states uniform over the box's positions and
@@ -104,16 +104,11 @@ SHIELD = DEFAULT.replace(
 )
 
 
-def _smoke(cfg: TrainConfig, **changes) -> TrainConfig:
-    return dataclasses.replace(cfg, **{"total_steps": 1_000, "update_after": 200, **changes})
-
-
 # Every phase and every output in about a minute on 2 cores: a check, not a result.
-SMOKE = DEFAULT.replace(
-    preset="smoke",
-    lss=_smoke(LSS, start_steps=500),
-    tlss=_smoke(DEFAULT.tlss, start_steps=200),
-    sacpa=_smoke(TASK, start_steps=200),
+SMOKE = DEFAULT.derived(
+    "smoke",
+    lss=SMOKE_STEPS | {"start_steps": 500},
+    task_phases=SMOKE_STEPS | {"start_steps": 200},
     eval=EvalSettings(eval_every=500, eval_steps=200, test_len=100),
     run=RunSettings(seeds=4),
 )

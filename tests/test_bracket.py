@@ -88,16 +88,20 @@ def test_a_run_without_a_kernel_truth_is_one_line_exit_2(hovership_runs, capsys)
     assert "\n" not in err and "no kernel ground truth" in err
 
 
-def test_a_recheck_at_the_certificates_own_horizon_loses_none(coarse):
+@pytest.mark.slow
+def test_a_recheck_at_the_certificates_own_horizon_loses_none():
+    # A small sample: every recheck simulates each certified pair again.
     truth = cartpole.truth()
-    same = bracket.recheck(truth, 11, 2.0, CHECK_SECONDS, per_stratum=40)
-    longer = bracket.recheck(truth, 11, 2.0, 60.0, per_stratum=40)
+    kernel = truth.kernel(11, 2.0)
+    coarse = bracket.bracket(truth, 11, 2.0, per_stratum=10)
+    same = bracket.recheck(truth, coarse, kernel, CHECK_SECONDS)
+    longer = bracket.recheck(truth, coarse, kernel, 2 * CHECK_SECONDS)
+    assert (same["points"], same["per_stratum"]) == (11, 10)
     for stratum, i in zip(bracket.STRATA, range(len(bracket.STRATA)), strict=True):
         certified = int(coarse.certified[coarse.strata == i].sum())
         assert same["strata"][stratum] == {"certified": certified, "lost": 0, "lost_share": 0.0}
         assert 0 <= longer["strata"][stratum]["lost"] <= certified
     # The horizon reaches the simulations: one step certifies pairs that 10 s do not.
-    kernel = truth.kernel(11, 2.0)
     one_step, _ = bracket.label(truth, coarse.states, kernel, steps=1)
     assert (one_step >= coarse.certified).all() and one_step.sum() > coarse.certified.sum()
 

@@ -137,6 +137,20 @@ class StudyConfig:
     def replace(self, **changes) -> StudyConfig:
         return dataclasses.replace(self, **changes)
 
+    def derived(
+        self, preset: str, *, lss=(), tlss=(), sacpa=(), task_phases=(), **changes
+    ) -> StudyConfig:
+        """A preset made from this one: each phase's settings changed by its
+        own mapping (``task_phases``: both task phases' first), the study's
+        other fields by ``changes``."""
+        phases = {"lss": dict(lss), "tlss": dict(task_phases) | dict(tlss)}
+        phases["sacpa"] = dict(task_phases) | dict(sacpa)
+        return self.replace(
+            preset=preset,
+            **{k: dataclasses.replace(self.phase(k), **v) for k, v in phases.items()},
+            **changes,
+        )
+
     def to_dict(self) -> dict:
         out = {"env": self.env, "preset": self.preset}
         out |= {name: self.phase(name).to_dict() for name in PHASES}
@@ -194,6 +208,10 @@ class StudyConfig:
             except ValueError as err:
                 raise ValueError(f"--sweep {name}: {err}") from None
         return self
+
+
+# The smoke presets' phases: every output in about a minute, a check, not a result.
+SMOKE_STEPS = {"total_steps": 1_000, "update_after": 200}
 
 
 def supervisor_mismatch(lss: TrainConfig, tlss: TrainConfig) -> str | None:

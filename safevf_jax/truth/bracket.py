@@ -150,15 +150,14 @@ def bracket(truth, points: int, horizon: float, label_points: int | None = None,
     return Bracket(states, strata, certified, nonviable, obs, actions, points, label_points)
 
 
-def recheck(truth, points: int, horizon: float, seconds: float,
-            per_stratum: int = BRACKET_STATES) -> dict:  # fmt: skip
-    """How many of the bracket's certificates (``bracket`` at ``points``,
-    each a controller keeping a successor alive for ``checks.CHECK_SECONDS``)
-    still hold when the same controllers must keep it alive for ``seconds``:
-    per stratum, the certified pairs and those that lose their certificate."""
-    sample = bracket(truth, points, horizon, per_stratum=per_stratum)
+def recheck(truth, sample: Bracket, kernel, seconds: float) -> dict:
+    """How many of ``sample``'s certificates (each a controller keeping a
+    successor alive for ``checks.CHECK_SECONDS``, ``kernel`` the one it was
+    labelled by) still hold when the same controllers must keep it alive for
+    ``seconds``: per stratum, the certified pairs and those that lose their
+    certificate."""
     steps = round(seconds / truth.dt)
-    longer, _ = label(truth, sample.states, truth.kernel(points, horizon), steps=steps)
+    longer, _ = label(truth, sample.states, kernel, steps=steps)
     lost = sample.certified & ~longer
     out = {}
     for i, stratum in enumerate(STRATA):
@@ -169,6 +168,8 @@ def recheck(truth, points: int, horizon: float, seconds: float,
             "lost": lost_here,
             "lost_share": lost_here / certified if certified else None,
         }
+    per_stratum = int((sample.strata == 0).sum())
+    points = int(kernel.values.shape[0])
     return {"points": points, "per_stratum": per_stratum, "seconds": seconds, "strata": out}
 
 

@@ -8,7 +8,7 @@ import argparse
 import json
 
 from safevf_jax.arguments import ArgumentParser
-from safevf_jax.truth.bracket import recheck
+from safevf_jax.truth.bracket import bracket, recheck
 from safevf_jax.truth.checks import (
     CHECK_SECONDS,
     convergence,
@@ -90,9 +90,9 @@ def check_command(truth, argv=None, *, prog: str, description: str) -> int:
     simulation checks, as JSON."""
     args = parse(parser_for(truth, prog, description), argv)
     if args.recheck_seconds:
-        report = recheck(
-            truth, args.points, args.horizon, args.recheck_seconds, args.bracket_states
-        )
+        sample = bracket(truth, args.points, args.horizon, per_stratum=args.bracket_states)
+        kernel = truth.kernel(args.points, args.horizon)
+        report = recheck(truth, sample, kernel, args.recheck_seconds)
         print(json.dumps(report, indent=2), flush=True)
         _write(args.out, report)
         return 0
