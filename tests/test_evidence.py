@@ -102,7 +102,9 @@ def output_of(found: str, tmp_path: Path) -> list[str]:
         argv += ["--out", str(tmp_path)]
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        assert TOOLS[tool](argv) == 0, found
+        status = TOOLS[tool](argv)
+    # A rerun that disagrees with its committed run exits 1 and prints why.
+    assert status == 0 or (tool == "rerun" and status == 1), found
     return printed.getvalue().splitlines()
 
 

@@ -65,6 +65,17 @@ def test_a_verdict_that_a_rerun_flips_is_named_not_beyond_doubt(tmp_path, capsys
     assert out.rstrip().endswith("Verdicts that flip, so not beyond doubt: tlss failures ≤ 0.")
 
 
+def test_a_figure_only_the_rerun_has_is_judged_but_flips_nothing(tmp_path, capsys):
+    def without_failures(results):
+        del results["tlss"]["failures"]
+
+    committed = copy(tmp_path, "old", without_failures)
+    assert rerun_cli.main([str(committed), "--against", str(RUN)]) == 0
+    out = capsys.readouterr().out
+    assert "| tlss failures ≤ 0 |  | no figure | 0.0000 [0.0000, 0.0000] | met |" in out
+    assert out.rstrip().endswith("No verdict flips.")
+
+
 def test_a_rerun_of_other_seeds_is_one_line_exit_2(tmp_path, capsys):
     def other_seeds(results):
         results["config"]["run"]["base_seed"] = 3

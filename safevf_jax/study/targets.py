@@ -47,7 +47,7 @@ def values_of(results: dict, target: Target):
 
 def verdict_rows(committed: dict, rerun: dict, targets) -> tuple[list[str], list[str]]:
     """The markdown table of each target's figure and verdict in both runs,
-    and the names of the targets whose verdict differs."""
+    and the names of the targets whose verdict differs where both have it."""
     lines = [
         "| target | committed | verdict | rerun | verdict |",
         "|---|---|---|---|---|",
@@ -58,7 +58,8 @@ def verdict_rows(committed: dict, rerun: dict, targets) -> tuple[list[str], list
         if a is None and b is None:
             continue
         va, vb = t.verdict(a), t.verdict(b)
-        if va != vb:
+        # A figure that only one run has (an output added since) flips nothing.
+        if va != vb and NO_DATA not in (va, vb):
             flipped.append(t.name)
         shown = [fmt_ci(v) if v is not None else "" for v in (a, b)]
         lines.append(f"| {t.name} | {shown[0]} | {va} | {shown[1]} | {vb} |")
