@@ -38,6 +38,7 @@ from safevf_jax import (
     setting,
 )
 from safevf_jax.study.config import SAFETY_BELLMAN, SMOKE_STEPS
+from safevf_jax.truth.sampling import exact_q_v
 
 ENV_NAME = "pointmass"
 # The ground truth's fixed sample: states uniform over the box's positions and
@@ -128,16 +129,11 @@ def truth_sample(params: PointMassParams | None = None):
     return states, actions
 
 
-def exact_q_v(states, actions, params: PointMassParams | None = None) -> np.ndarray:
-    """The exact Q_V at every pair of ``states`` and ``actions``: bool [n_s, n_a]."""
-    pair = jax.vmap(jax.vmap(pointmass.viable_pair, (None, 0, None)), (0, None, None))
-    return np.asarray(pair(jnp.asarray(states), jnp.asarray(actions), params))
-
-
 def ground_truth(config: StudyConfig | None = None) -> GroundTruth:
     """The exact Q_V on the fixed sample (the same for every config)."""
     states, actions = truth_sample()
-    return GroundTruth(exact_q_v(states, actions), jnp.asarray(states), jnp.asarray(actions))
+    q_v = exact_q_v(pointmass.viable_pair, states, actions)
+    return GroundTruth(q_v, jnp.asarray(states), jnp.asarray(actions))
 
 
 def return_bounds(config: StudyConfig, params: PointMassParams | None = None):

@@ -15,7 +15,6 @@ states the grid calls viable, the mean over seeds and the worst seed.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
 import json
 import sys
@@ -28,25 +27,7 @@ from safevf_jax import StudyConfig, load_supervisor
 from safevf_jax.action_search import ASCENT_STARTS
 from safevf_jax.arguments import ArgumentParser
 from safevf_jax.study.cli import UsageError, cli, positive_int
-
-
-def misses(supervisor, obs, budget: int, steps: int, key) -> dict:
-    """The sampled search's misses against the grid at ``obs`` [N, obs], per seed."""
-    grid_cfg = dataclasses.replace(supervisor.cfg, action_search="grid")
-    grid = dataclasses.replace(supervisor, cfg=grid_cfg).viable(obs)
-    sample_cfg = dataclasses.replace(
-        supervisor.cfg, action_search="sample", search_candidates=budget, search_steps=steps
-    )
-    found = dataclasses.replace(supervisor, cfg=sample_cfg.validate()).viable(obs, key)
-    grid, found = np.asarray(grid), np.asarray(found)
-    missed = grid & ~found
-    return {
-        "budget": budget,
-        "steps": steps,
-        "of_states": missed.mean(axis=1).tolist(),
-        "of_viable": (missed.sum(axis=1) / np.maximum(grid.sum(axis=1), 1)).tolist(),
-        "found_beyond_grid": (found & ~grid).mean(axis=1).tolist(),
-    }
+from safevf_jax.supervisor import search_misses
 
 
 def table(rows: list[dict], n_states: int) -> str:
@@ -107,7 +88,7 @@ def main(argv=None) -> int:
             if budget <= ASCENT_STARTS * steps:
                 continue
             key, k = jax.random.split(key)
-            rows.append(misses(supervisor, obs, budget, steps, k))
+            rows.append(search_misses(supervisor, obs, budget=budget, steps=steps, key=k))
     print(table(rows, len(obs)))
     if args.out is not None:
         args.out.write_text(json.dumps({"run": str(args.run), "rows": rows}, indent=2))

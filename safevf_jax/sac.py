@@ -179,3 +179,25 @@ def make_update(cfg: TrainConfig, margin_fn=None):
         return learner, {"q_loss": q_loss, "violation": jnp.mean(violations)}
 
     return update
+
+
+def update_flops(cfg, obs_size: int, action_size: int) -> float:
+    """FLOPs of one SAC gradient step: forward and backward of the three MLPs.
+
+    A dense layer costs 2·B·in·out FLOPs forward; its backward costs twice
+    that when the weights need gradients and once when only its input does.
+    Per step: actor forward on s' (for the target), both target critics
+    forward on s', both critics forward and backward on (s, a); and every
+    ``pi_update_every`` steps the actor forward and backward plus both critics
+    forward and input-backward on (s, π(s)).
+    """
+    b = cfg.batch_size
+
+    def mlp(sizes):
+        return sum(2 * b * i * o for i, o in zip(sizes[:-1], sizes[1:], strict=True))
+
+    actor = mlp((obs_size, *cfg.hidden, 2 * action_size))
+    critic = mlp((obs_size + action_size, *cfg.hidden, 1))
+    critic_step = actor + 2 * critic + 2 * 3 * critic
+    actor_step = 3 * actor + 2 * 2 * critic
+    return critic_step + actor_step / cfg.pi_update_every

@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from safevf_jax import networks, safety_filter
 from safevf_jax.action_search import ActionSearch
@@ -165,3 +166,25 @@ def load_supervisor(path: Path) -> Supervisor:
     """Every seed's frozen LSS critic, from a run folder or a learner checkpoint."""
     loaded = load_learner(path)
     return Supervisor(loaded.learner.critic, loaded.cfg, loaded.obs_size, loaded.action_size)
+
+
+def search_misses(supervisor: Supervisor, obs, *, budget: int, steps: int, key) -> dict:
+    """Where a sampled search of ``budget`` candidates and ``steps`` ascent
+    steps misses a safe action that the grid finds, at ``obs`` [N, obs]: per
+    seed, the share of states, of the grid's viable states, and the states
+    only the sampled search calls viable."""
+    grid_cfg = dataclasses.replace(supervisor.cfg, action_search="grid")
+    grid = dataclasses.replace(supervisor, cfg=grid_cfg).viable(obs)
+    sample_cfg = dataclasses.replace(
+        supervisor.cfg, action_search="sample", search_candidates=budget, search_steps=steps
+    )
+    found = dataclasses.replace(supervisor, cfg=sample_cfg.validate()).viable(obs, key)
+    grid, found = np.asarray(grid), np.asarray(found)
+    missed = grid & ~found
+    return {
+        "budget": budget,
+        "steps": steps,
+        "of_states": missed.mean(axis=1).tolist(),
+        "of_viable": (missed.sum(axis=1) / np.maximum(grid.sum(axis=1), 1)).tolist(),
+        "found_beyond_grid": (found & ~grid).mean(axis=1).tolist(),
+    }

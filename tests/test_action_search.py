@@ -7,11 +7,10 @@ import pytest
 from brax.envs.base import Env, State
 from probe_envs import linear_supervisor
 
-from experiments import search_miss
 from safevf_jax import safety_filter
 from safevf_jax.action_search import MAX_GRID_ACTIONS, ActionSearch
 from safevf_jax.config import TrainConfig
-from safevf_jax.supervisor import Supervisor
+from safevf_jax.supervisor import Supervisor, search_misses
 from safevf_jax.train import make_train
 
 
@@ -154,8 +153,8 @@ def test_search_miss_counts_states_where_only_the_grid_finds_a_safe_action():
     critic = jax.tree.map(lambda x: jnp.stack([x, x]), linear_supervisor(offset=-0.99))
     sup = Supervisor(critic, TrainConfig(), obs_size=1, action_size=1)
     obs = np.zeros((200, 1), np.float32)
-    drawn = search_miss.misses(sup, obs, budget=64, steps=0, key=jax.random.PRNGKey(0))
-    climbed = search_miss.misses(sup, obs, budget=64, steps=3, key=jax.random.PRNGKey(0))
+    drawn = search_misses(sup, obs, budget=64, steps=0, key=jax.random.PRNGKey(0))
+    climbed = search_misses(sup, obs, budget=64, steps=3, key=jax.random.PRNGKey(0))
     assert min(drawn["of_states"]) > 0.5 and drawn["of_states"] == drawn["of_viable"]
     assert climbed["of_states"] == [0.0, 0.0]
     assert climbed["found_beyond_grid"] == [0.0, 0.0]

@@ -6,9 +6,9 @@ import dataclasses
 import jax
 import pytest
 
-from experiments.bench_update import update_flops
 from safevf_jax import buffer, sac
 from safevf_jax.config import TrainConfig
+from safevf_jax.sac import update_flops
 
 
 def xla_flops(cfg: TrainConfig, update_actor: bool) -> float:

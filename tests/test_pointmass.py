@@ -13,6 +13,7 @@ from envs.pointmass import PointMass, PointMassParams
 from experiments import pointmass as study
 from safevf_jax import load_supervisor
 from safevf_jax.truth import grid
+from safevf_jax.truth.sampling import exact_q_v
 
 PARAMS = PointMassParams()
 
@@ -92,7 +93,7 @@ def test_the_study_scores_its_saved_supervisor_against_the_exact_kernel(tmp_path
     (run,) = tmp_path.iterdir()
     lss = json.loads((run / "results.json").read_text())["lss"]
     states, actions = study.truth_sample()
-    q_v = study.exact_q_v(states, actions)
+    q_v = exact_q_v(pointmass.viable_pair, states, actions)
     sup = load_supervisor(run)
     obs = np.repeat(states, len(actions), axis=0)
     acts = np.tile(actions, (len(states), 1))

@@ -38,6 +38,14 @@ class GroundTruth:
     a_grid: np.ndarray | None = None
 
 
+def exact_q_v(viable_pair, states, actions, params=None) -> np.ndarray:
+    """Q_V at every pair of ``states`` [n_s, obs] and ``actions`` [n_a, act]
+    from an env's closed form ``viable_pair(state, action, params)``: bool
+    [n_s, n_a]."""
+    pair = jax.vmap(jax.vmap(viable_pair, (None, 0, None)), (0, None, None))
+    return np.asarray(pair(jnp.asarray(states), jnp.asarray(actions), params))
+
+
 def validate_truth_settings(points, horizon) -> None:
     """A ValueError naming ``--truth-points`` or ``--truth-horizon`` unless
     ``points`` is 0 (no ground truth) or an integer >= 5 and ``horizon`` at
