@@ -331,3 +331,20 @@ def test_the_truth_command_refuses_an_env_without_a_kernel_in_one_line(argv, cap
         truth_command.main(argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_.value.code == 2 and err == [err[0]] and err[0].startswith("error: ")
+
+
+def test_a_cached_computation_says_so_once_and_is_read_back_silently(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("SAFEVF_CACHE", str(tmp_path))
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"v": np.arange(3.0)}
+
+    first = hj.cached_arrays("toy", {"n": 3}, compute)
+    said = capsys.readouterr()
+    assert said.out == "" and said.err.startswith("computing toy once")
+    assert "toy: done in" in said.err
+    again = hj.cached_arrays("toy", {"n": 3}, compute)
+    assert capsys.readouterr().err == "" and len(calls) == 1
+    np.testing.assert_array_equal(again["v"], first["v"])

@@ -15,6 +15,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -191,7 +192,12 @@ def cached_arrays(name: str, description: dict, compute: Callable[[], dict]) -> 
     if path.is_file():
         with np.load(path, allow_pickle=False) as data:
             return {k: data[k] for k in data.files if k != "description"}
+    # A solve or a labelling takes seconds to many minutes, once: say so on stderr,
+    # which keeps a command's printed output its own.
+    print(f"computing {name} once (then cached in {path.parent}) ...", file=sys.stderr, flush=True)
+    start = time.perf_counter()
     arrays = compute()
+    print(f"{name}: done in {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     with tmp.open("wb") as f:
