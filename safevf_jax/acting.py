@@ -84,16 +84,11 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
         if fallback_actor is not None:
             fallback = networks.actor_deterministic(fallback_actor, obs, cfg.dtype)
 
-        def one(key, o, props, w, fb):
-            return safety_filter.filter_action(
-                key, supervisor, o, props, search, logits_of=logits_of(w, random_phase), q=q,
-                when_empty=when_empty, fallback=fb, margin=cfg.safety_margin,
-            )  # fmt: skip
-
-        fb_axis = None if fallback is None else 0
-        choice = jax.vmap(one, in_axes=(0, 0, 0, 0, fb_axis))(
-            keys, obs, proposals, weights, fallback
-        )
+        choice = safety_filter.filter_actions(
+            keys, supervisor, obs, proposals, search, weights=weights,
+            logits_of=lambda w: logits_of(w, random_phase), fallback=fallback, q=q,
+            when_empty=when_empty, margin=cfg.safety_margin,
+        )  # fmt: skip
         source = jnp.where(choice.source == forensics.POLICY, proposed_by, choice.source)
         return choice._replace(source=source), proposals[:, 0]
 

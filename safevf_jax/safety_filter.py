@@ -161,6 +161,22 @@ def filter_action(
     return Choice(action, took_proposal | any_safe, ~prop_safe[0], source, chosen_q)
 
 
+def filter_actions(keys, supervisor, obs, proposals, search: ActionSearch, *, weights,
+                   logits_of, fallback=None, **settings) -> Choice:  # fmt: skip
+    """``filter_action`` at every row of a batch: ``keys``, ``obs``,
+    ``proposals`` and ``weights`` (any pytree) [n, ...], ``fallback`` [n, act]
+    or None; each row's candidates weighed by ``logits_of(its weights)``.
+    ``settings`` are ``filter_action``'s (``q``, ``when_empty``, ``margin``)."""
+
+    def one(key, o, props, w, fb):
+        return filter_action(
+            key, supervisor, o, props, search, logits_of=logits_of(w), fallback=fb, **settings
+        )
+
+    fb_axis = None if fallback is None else 0
+    return jax.vmap(one, in_axes=(0, 0, 0, 0, fb_axis))(keys, obs, proposals, weights, fallback)
+
+
 def any_safe(keys, supervisor, obs, search: ActionSearch, q: networks.QHat = networks.MIN_Q):
     """Whether ``search`` finds an action that Q̂_V calls safe at each row of
     ``obs`` [m, obs]: bool [m]. ``keys`` [m] (None for a grid search)."""

@@ -152,11 +152,10 @@ class Supervisor:
         search, q = self.search, networks.q_hat(self.cfg)
 
         def one(critic, keys, obs, proposals, logits):
-            choice = jax.vmap(
-                lambda k, o, p, lg: safety_filter.filter_action(
-                    k, critic, o, p, search, logits_of=lambda candidates: lg, q=q
-                )
-            )(keys, obs, proposals, logits)
+            choice = safety_filter.filter_actions(
+                keys, critic, obs, proposals, search, weights=logits,
+                logits_of=lambda lg: lambda candidates: lg, q=q,
+            )  # fmt: skip
             return choice.action, choice.has_safe, choice.intervened
 
         return SeedRunner(self.n_seeds).map(one)
