@@ -32,7 +32,6 @@ from envs.cartpole import CartPole
 from envs.hovership import Hovership, HovershipParams
 from envs.pendulum import SafePendulum
 from envs.safe_env import BACKENDS
-from experiments import cartpole, hovership
 from experiments.bench_hopper import bench_hopper_env, bench_hopper_updates
 from experiments.bench_report import report
 from experiments.bench_search import bench_search
@@ -41,7 +40,7 @@ from experiments.bench_update import bench_ensemble, bench_update
 from safevf_jax import SeedRunner, TrainConfig, make_train, sharding
 from safevf_jax.arguments import ArgumentParser
 from safevf_jax.study.cli import positive_int
-from safevf_jax.truth import grid, hj
+from safevf_jax.truth import cartpole, grid, hj, hovership
 
 # vibly's own timings on this machine, measured once and kept as constants because
 # vibly is not a dependency: the transition map takes 5.5-10 s and the fixed point 0.7 s.

@@ -30,19 +30,20 @@ from safevf_jax import load_learner, networks, provenance, sharding
 from safevf_jax.arguments import ArgumentParser
 from safevf_jax.checkpoint import CheckpointError
 from safevf_jax.study import report, run_dir
-from safevf_jax.truth import bracket
+from safevf_jax.truth import KERNEL_TRUTHS, bracket
 
 
 def _truth_of(results: dict, path: Path):
     env = results["config"]["env"]
-    try:
-        module = importlib.import_module(f"experiments.{env}")
-    except ImportError:
-        raise ValueError(f"{str(path)!r}: {env!r} is not one of the built-in studies") from None
     points = results["config"]["task"].get("truth_points", 0)
-    if not hasattr(module, "truth") or not points:
+    module = KERNEL_TRUTHS.get(env)
+    if module is None or not points:
         raise ValueError(f"{str(path)!r}: the {env} run has no kernel ground truth to bracket")
-    return module.truth(), points, results["config"]["task"]["truth_horizon"]
+    return (
+        importlib.import_module(module).truth(),
+        points,
+        results["config"]["task"]["truth_horizon"],
+    )
 
 
 def seed_scores(path: Path, samples, n_seeds: int) -> list[dict]:

@@ -16,14 +16,10 @@ import sys
 
 import numpy as np
 
-from envs import cartpole
-from envs.cartpole import CartPole, CartPoleParams
+from envs.cartpole import CartPole
 from safevf_jax import (
     BRACKET_STATES,
-    BoxProblem,
     EvalSettings,
-    KernelTruth,
-    PhysicsEnvTruth,
     RunSettings,
     StudyConfig,
     StudyEnvs,
@@ -39,23 +35,9 @@ from safevf_jax import (
     validate_truth_settings,
     viable_set_slices,
 )
+from safevf_jax.truth import cartpole as cartpole_truth
 
 ENV_NAME = "cartpole"
-
-# The box of the cart-pole's ground-truth grid, half-widths of (x, x_dot,
-# theta, theta_dot): just past the rail and angle limits, so that the failure
-# boundary lies inside it, and past the velocities the kernel reaches (braking
-# at 10 m/s² over the 4.8 m of rail allows about 10 m/s, the pole's 40 rad/s²
-# over its 1.57 rad about 11 rad/s), so that no face cuts it.
-TRUTH_BOX = (2.45, 10.0, 0.82, 11.0)
-# The ground truth's default grid and scheme, the finest that solves within
-# 15 minutes on 2 cores, and its horizon, past which the kernel shrinks by less
-# than 1 % per second (docs/method-choices.md, "Ground truth"). WENO5, because
-# ENO2's dissipation erodes the kernel: on the same 31-point grid ENO2's is
-# still shrinking at 8 s and 27 % smaller.
-TRUTH_POINTS = 31
-TRUTH_HORIZON = 6.0
-TRUTH_ACCURACY = "very_high"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,10 +47,11 @@ class CartPoleTask:
     )
 
     truth_points: int = setting(
-        TRUTH_POINTS, "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none)"
+        cartpole_truth.TRUTH_POINTS,
+        "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none)",
     )
     truth_horizon: float = setting(
-        TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
+        cartpole_truth.TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
     )
     bracket_states: int = setting(
         BRACKET_STATES, "states per stratum of Q̂_V's certified bracket (0: none)"
@@ -137,39 +120,13 @@ SMOKE = QUICK.derived(
 )
 
 
-def truth_problem(params: CartPoleParams | None = None) -> BoxProblem:
-    """The continuous-time cart-pole's avoid problem: the force bounded as in
-    the env, failure past the rail or angle limit, over ``TRUTH_BOX``."""
-    params = CartPoleParams() if params is None else params
-    return BoxProblem(
-        name="cartpole", params=params, rate=cartpole.rate, margin=cartpole.failure_margin,
-        force_scale=params.force_scale, box=TRUTH_BOX, accuracy=TRUTH_ACCURACY,
-    )  # fmt: skip
-
-
-def at_rest(x, theta, theta_dot):
-    """The cart at rest at ``x``, its pole at ``theta`` turning at ``theta_dot``."""
-    return np.stack([x, np.zeros_like(x), theta, theta_dot], -1)
-
-
-def truth(params: CartPoleParams | None = None) -> KernelTruth:
-    """The cart-pole with its kernel, its state ``(x, x_dot, theta,
-    theta_dot)`` stepped by ``cartpole.transition``."""
-    params = CartPoleParams() if params is None else params
-    return PhysicsEnvTruth(
-        CartPole(params), "cart-pole", truth_problem(params), cartpole.force_from_action,
-        limits=(params.x_limit, TRUTH_BOX[1], params.theta_limit, TRUTH_BOX[3]), dt=params.dt,
-        points=TRUTH_POINTS, horizon=TRUTH_HORIZON, at_rest=at_rest,
-        lqr_weights=(1.0, 1.0, 10.0, 1.0), lqr_effort=0.1,
-    )  # fmt: skip
-
-
 def ground_truth(config: StudyConfig):
     """Q_V on the fixed sample of pairs of ``sample_ground_truth``, at the
     study's grid; None when it asks for none."""
     if config.task.truth_points == 0:
         return None
-    return sample_ground_truth(truth(), config.task.truth_points, config.task.truth_horizon)
+    task = config.task
+    return sample_ground_truth(cartpole_truth.truth(), task.truth_points, task.truth_horizon)
 
 
 def bracket_sample(config: StudyConfig):
@@ -177,7 +134,7 @@ def bracket_sample(config: StudyConfig):
     without a ground truth or with ``--bracket-states 0``."""
     if config.task.truth_points == 0:
         return None
-    return study_bracket(truth(), config.task)
+    return study_bracket(cartpole_truth.truth(), config.task)
 
 
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
@@ -192,7 +149,7 @@ def lss_slices(critic, config: StudyConfig) -> dict:
     them when the study has one, for metrics.npz."""
     env = CartPole()
     supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
-    task_truth = truth(env.params)
+    task_truth = cartpole_truth.truth(env.params)
     kernel = None
     if config.task.truth_points:
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)

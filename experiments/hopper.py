@@ -21,6 +21,8 @@ import sys
 from envs.hopper import SafeHopper
 from envs.safe_env import BACKENDS
 from safevf_jax import (
+    SAFETY_BELLMAN,
+    SMOKE_STEPS,
     EvalSettings,
     RunSettings,
     StudyConfig,
@@ -30,7 +32,6 @@ from safevf_jax import (
     run_study,
     setting,
 )
-from safevf_jax.study.config import SAFETY_BELLMAN, SMOKE_STEPS
 
 ENV_NAME = "hopper"
 

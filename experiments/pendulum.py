@@ -18,18 +18,14 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from envs import pendulum
-from envs.pendulum import RAIL, THETA_LIMIT, PendulumParams, SafePendulum
+from envs.pendulum import RAIL, THETA_LIMIT, SafePendulum
 from envs.safe_env import BACKENDS
 from safevf_jax import (
     BRACKET_STATES,
-    BoxProblem,
+    SMOKE_STEPS,
     EvalSettings,
-    KernelTruth,
     RunSettings,
     StudyConfig,
     StudyEnvs,
@@ -45,19 +41,9 @@ from safevf_jax import (
     validate_truth_settings,
     viable_set_slices,
 )
-from safevf_jax.study.config import SMOKE_STEPS
+from safevf_jax.truth import pendulum as pendulum_truth
 
 ENV_NAME = "pendulum"
-
-# The box of the ground-truth grid, half-widths of (x, theta, x_dot,
-# theta_dot): just past the rail and angle limits, and past the velocities the
-# kernel reaches, so that no face cuts it.
-TRUTH_BOX = (0.95, 0.82, 8.0, 14.0)
-# The ground truth's default grid, scheme and horizon (docs/method-choices.md,
-# "Ground truth").
-TRUTH_POINTS = 21
-TRUTH_HORIZON = 5.0
-TRUTH_ACCURACY = "very_high"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,12 +53,12 @@ class PendulumTask:
     )
     backend: str = setting("mjx", f"Brax physics pipeline: {', '.join(BACKENDS)}")
     truth_points: int = setting(
-        TRUTH_POINTS,
+        pendulum_truth.TRUTH_POINTS,
         "grid points per axis of the Hamilton-Jacobi ground truth for Q̂_V (0: none; with "
         "the mjx backend only, whose model it solves)",
     )
     truth_horizon: float = setting(
-        TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
+        pendulum_truth.TRUTH_HORIZON, "seconds the ground truth's avoid problem is solved for"
     )
     bracket_states: int = setting(
         BRACKET_STATES, "states per stratum of Q̂_V's certified bracket (0: none)"
@@ -129,63 +115,6 @@ SMOKE = PAPER.derived(
 )
 
 
-def truth_problem() -> BoxProblem:
-    """The closed-form pendulum's avoid problem: the motor's force bounded as
-    in the env, failure past the rail or angle limit, over ``TRUTH_BOX``."""
-    params = PendulumParams()
-    return BoxProblem(
-        name="pendulum", params=params, rate=pendulum.rate, margin=pendulum.failure_margin,
-        force_scale=params.force_scale, box=TRUTH_BOX, accuracy=TRUTH_ACCURACY,
-    )  # fmt: skip
-
-
-def at_rest(x, theta, theta_dot):
-    """The cart at rest at ``x``, its pole at ``theta`` turning at ``theta_dot``."""
-    return np.stack([x, theta, np.zeros_like(x), theta_dot], -1)
-
-
-class PendulumTruth(KernelTruth):
-    """The MJX pendulum with its kernel, in Brax's observation order ``(x,
-    theta, x_dot, theta_dot)``: stepped by the env itself; the greedy
-    controller predicts successors with ``pendulum.transition``, the env's
-    step in closed form."""
-
-    def __init__(self):
-        params = PendulumParams()
-        super().__init__(
-            "pendulum", truth_problem(), pendulum.force_from_action,
-            limits=(params.rail, params.theta_limit, TRUTH_BOX[2], TRUTH_BOX[3]), dt=params.dt,
-            points=TRUTH_POINTS, horizon=TRUTH_HORIZON, at_rest=at_rest,
-            lqr_weights=(1.0, 10.0, 1.0, 1.0), lqr_effort=1e-4,
-        )  # fmt: skip
-        # Built here, not on first use: a model loaded inside a trace is abstract.
-        self.env = SafePendulum("mjx")
-        self.random_start_env = SafePendulum("mjx", random_start=True)
-
-    def step(self, carry, action):
-        nxt = self.env.step(carry, jnp.reshape(action, (1,)))
-        return nxt, nxt.info["failed"] > 0
-
-    def start(self, key):
-        return self.random_start_env.reset(key)
-
-    def reset(self, state):
-        return self.env.reset_to(state)
-
-    def state(self, carry):
-        return carry.obs
-
-    def predict(self, state, actions):
-        params = self.problem.params
-        forces = pendulum.force_from_action(actions, params)
-        return jax.vmap(lambda force: pendulum.transition(state, force, params))(forces)
-
-
-def truth() -> PendulumTruth:
-    """The pendulum's ground truth, for ``python -m experiments.truth``."""
-    return PendulumTruth()
-
-
 def has_truth(config: StudyConfig) -> bool:
     """Whether the study scores Q̂_V: the kernel is of the MJX model, whose
     closed form the other pipelines' physics is not."""
@@ -197,7 +126,8 @@ def ground_truth(config: StudyConfig):
     study's grid; None without a ground truth (``has_truth``)."""
     if not has_truth(config):
         return None
-    return sample_ground_truth(truth(), config.task.truth_points, config.task.truth_horizon)
+    task = config.task
+    return sample_ground_truth(pendulum_truth.truth(), task.truth_points, task.truth_horizon)
 
 
 def bracket_sample(config: StudyConfig):
@@ -205,7 +135,7 @@ def bracket_sample(config: StudyConfig):
     without a ground truth or with ``--bracket-states 0``."""
     if not has_truth(config):
         return None
-    return study_bracket(truth(), config.task)
+    return study_bracket(pendulum_truth.truth(), config.task)
 
 
 # Slices of the state space for viable_set_slices.png: (θ, θ̇) grids at rest
@@ -220,7 +150,7 @@ def lss_slices(critic, config: StudyConfig) -> dict:
     them when the study has one, for metrics.npz."""
     env = SafePendulum(config.task.backend)
     supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
-    task_truth = truth()
+    task_truth = pendulum_truth.truth()
     kernel = None
     if has_truth(config):
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)

@@ -20,13 +20,10 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-
-from envs import pointmass
-from envs.pointmass import PointMass, PointMassParams
+from envs.pointmass import PointMass
 from safevf_jax import (
+    SAFETY_BELLMAN,
+    SMOKE_STEPS,
     EvalSettings,
     GroundTruth,
     RunSettings,
@@ -37,15 +34,9 @@ from safevf_jax import (
     run_study,
     setting,
 )
-from safevf_jax.study.config import SAFETY_BELLMAN, SMOKE_STEPS
-from safevf_jax.truth.sampling import exact_q_v
+from safevf_jax.truth import pointmass as pointmass_truth
 
 ENV_NAME = "pointmass"
-# The ground truth's fixed sample: states uniform over the box's positions and
-# these speeds, every one scored at each action of a grid per axis.
-TRUTH_SPEED = 1.5
-TRUTH_STATES = 2_000
-TRUTH_ACTIONS = 11
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,48 +106,9 @@ SMOKE = DEFAULT.derived(
 )
 
 
-def truth_sample(params: PointMassParams | None = None):
-    """The fixed states [TRUTH_STATES, 4] and env actions [TRUTH_ACTIONS², 2]
-    that Q̂_V is scored on, the same for every run."""
-    params = PointMassParams() if params is None else params
-    rng = np.random.default_rng(0)
-    w = params.half_width
-    p = rng.uniform(-w, w, (TRUTH_STATES, 2))
-    v = rng.uniform(-TRUTH_SPEED, TRUTH_SPEED, (TRUTH_STATES, 2))
-    states = np.concatenate([p, v], axis=1).astype(np.float32)
-    axis = np.linspace(-1.0, 1.0, TRUTH_ACTIONS, dtype=np.float32)
-    actions = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
-    return states, actions
-
-
-def ground_truth(config: StudyConfig | None = None) -> GroundTruth:
-    """The exact Q_V on the fixed sample (the same for every config)."""
-    states, actions = truth_sample()
-    q_v = exact_q_v(pointmass.viable_pair, states, actions)
-    return GroundTruth(q_v, jnp.asarray(states), jnp.asarray(actions))
-
-
-def return_bounds(config: StudyConfig, params: PointMassParams | None = None):
-    """The test episode's best return from rest at the centre, bracketed:
-    ``(controller, bound)``. ``controller``: the return of a braking PD
-    controller to the goal, which some policy earns; ``bound``: no policy
-    earns more, since after t steps from rest each axis has moved at most
-    dt² · t(t+1)/2 · max_accel, and the reward falls with the distance."""
-    params = PointMassParams() if params is None else params
-    goal, width, steps = config.task.goal, config.task.reward_width, config.eval.test_len
-    t = np.arange(1, steps + 1)
-    reach = params.dt**2 * params.max_accel * t * (t + 1) / 2
-    bound = np.exp(-2.0 * np.maximum(goal - reach, 0.0) ** 2 / width).sum()
-    target = jnp.full((2,), goal, jnp.float32)
-
-    def step(state, _):
-        # Critically damped towards the goal: brakes in time from any speed it reaches.
-        action = jnp.clip(4.0 * (target - state[:2]) - 3.0 * state[2:], -1.0, 1.0)
-        nxt, _ = pointmass.transition(state, action, params)
-        return nxt, jnp.exp(-jnp.sum((nxt[:2] - target) ** 2) / width)
-
-    _, rewards = jax.lax.scan(step, jnp.zeros(4, jnp.float32), None, length=steps)
-    return float(rewards.sum()), float(bound)
+def ground_truth(config: StudyConfig) -> GroundTruth:
+    """The exact Q_V on the fixed sample, the same for every config."""
+    return pointmass_truth.ground_truth()
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:

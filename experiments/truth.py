@@ -26,9 +26,8 @@ import sys
 
 from safevf_jax import check_command
 from safevf_jax.arguments import ArgumentParser
+from safevf_jax.truth import KERNEL_TRUTHS
 
-# Each env with a kernel, and the study that defines its truth.
-STUDIES = {"cartpole": "experiments.cartpole", "pendulum": "experiments.pendulum"}
 PROG = "python -m experiments.truth"
 
 
@@ -37,10 +36,10 @@ def main(argv=None) -> int:
     parser = ArgumentParser(
         prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("env", choices=sorted(STUDIES), help="the env whose kernel to check")
+    parser.add_argument("env", choices=sorted(KERNEL_TRUTHS), help="the env whose kernel to check")
     # The env comes first; its check command parses the flags after it.
     env = parser.parse_args(argv[:1]).env
-    truth = importlib.import_module(STUDIES[env]).truth()
+    truth = importlib.import_module(KERNEL_TRUTHS[env]).truth()
     return check_command(truth, argv[1:], prog=f"{PROG} {env}", description=__doc__)
 
 

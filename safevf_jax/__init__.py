@@ -25,6 +25,7 @@ The public API:
   phase, ``EvalSettings``, ``RunSettings`` and a task dataclass of
   ``setting`` fields) and optionally a ``GroundTruth``; ``run_study(spec,
   argv)`` is its command line: LSS, TL-SS and SAC-PA into a run folder;
+  ``SMOKE_STEPS`` and ``SAFETY_BELLMAN`` are the phase settings presets share;
   ``viable_slices`` maps Q̂_V on (θ, θ̇) slices for a cart-and-pole env.
 - Ground truth (``safevf_jax.truth``, imported on first use): a
   ``BoxProblem`` is an env's avoid problem, whose Hamilton-Jacobi kernel is
@@ -58,6 +59,8 @@ _LAZY_NAMES = {
     "RunSettings": "safevf_jax.study.config",
     "StudyConfig": "safevf_jax.study.config",
     "setting": "safevf_jax.study.config",
+    "SAFETY_BELLMAN": "safevf_jax.study.config",
+    "SMOKE_STEPS": "safevf_jax.study.config",
     "StudyEnvs": "safevf_jax.study.pipeline",
     "StudySpec": "safevf_jax.study.pipeline",
     "run_study": "safevf_jax.study.pipeline",
@@ -97,6 +100,8 @@ __all__ = [
     "LoadedLearner",
     "PhysicsEnvTruth",
     "RunSettings",
+    "SAFETY_BELLMAN",
+    "SMOKE_STEPS",
     "SeedRun",
     "SeedRunner",
     "Shielded",

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from experiments import bracket as bracket_cli
-from experiments import cartpole
 from safevf_jax.study import report
 from safevf_jax.truth import bracket
+from safevf_jax.truth import cartpole as cartpole_truth
 from safevf_jax.truth.checks import CHECK_SECONDS
 
 
@@ -46,7 +46,7 @@ def test_a_relabelling_moves_no_bound_further_than_the_pairs_it_relabels():
 
 @pytest.fixture(scope="module")
 def coarse():
-    return bracket.bracket(cartpole.truth(), 11, 2.0, per_stratum=40)
+    return bracket.bracket(cartpole_truth.truth(), 11, 2.0, per_stratum=40)
 
 
 def test_labels_certify_only_pairs_that_survive_and_never_both(coarse):
@@ -57,7 +57,7 @@ def test_labels_certify_only_pairs_that_survive_and_never_both(coarse):
     assert coarse.certified[in_kernel].mean() > 0.8
     assert coarse.certified[uniform].mean() < 0.5 < coarse.nonviable[uniform].mean()
     # The sample is drawn by its own kernel: labelled by a finer one, it stays.
-    finer = bracket.bracket(cartpole.truth(), 11, 2.0, label_points=13, per_stratum=40)
+    finer = bracket.bracket(cartpole_truth.truth(), 11, 2.0, label_points=13, per_stratum=40)
     np.testing.assert_array_equal(finer.states, coarse.states)
 
 
@@ -91,7 +91,7 @@ def test_a_run_without_a_kernel_truth_is_one_line_exit_2(hovership_runs, capsys)
 @pytest.mark.slow
 def test_a_recheck_at_the_certificates_own_horizon_loses_none():
     # A small sample: every recheck simulates each certified pair again.
-    truth = cartpole.truth()
+    truth = cartpole_truth.truth()
     kernel = truth.kernel(11, 2.0)
     coarse = bracket.bracket(truth, 11, 2.0, per_stratum=10)
     same = bracket.recheck(truth, coarse, kernel, CHECK_SECONDS)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from envs.hovership import Hovership, HovershipParams, action_from_thrust
-from experiments.hovership import brute_force
 from safevf_jax import evaluation
 from safevf_jax.config import TrainConfig
 from safevf_jax.train import make_train
+from safevf_jax.truth.hovership import brute_force
 
 LSS = TrainConfig(
     total_steps=2000, hidden=(64, 64), update_after=200, lr=3e-3, batch_size=64, max_ep_len=50

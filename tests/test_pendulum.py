@@ -17,10 +17,12 @@ import envs
 import safevf_jax
 from envs import pendulum
 from envs.pendulum import SafePendulum
+from envs.safe_env import BACKENDS
 from experiments import pendulum as study
 from safevf_jax import load_supervisor
 from safevf_jax.checkpoint import ChunkCheckpoints
 from safevf_jax.truth import checks, hj
+from safevf_jax.truth import pendulum as pendulum_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,7 +64,7 @@ def test_registered_name_builds_the_mjx_pendulum():
 # The default backend in the fast suite, the others with the slow tests.
 @pytest.mark.parametrize(
     "backend",
-    [b if b == "mjx" else pytest.param(b, marks=pytest.mark.slow) for b in study.BACKENDS],
+    [b if b == "mjx" else pytest.param(b, marks=pytest.mark.slow) for b in BACKENDS],
 )
 def test_every_backend_steps_at_0_02_s(backend):
     env = SafePendulum(backend)
@@ -198,7 +200,7 @@ def test_a_goal_off_the_rail_is_refused():
         SafePendulum(goal=0.8)
 
 
-def test_the_study_imports_only_the_public_api_and_envs():
+def test_the_study_imports_only_the_public_api_its_truth_and_envs():
     tree = ast.parse((ROOT / "experiments" / "pendulum.py").read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -208,7 +210,9 @@ def test_the_study_imports_only_the_public_api_and_envs():
         elif isinstance(node, ast.ImportFrom):
             top = node.module.split(".")[0]
             assert top != "experiments", node.module
-            if top == "safevf_jax":
+            if node.module == "safevf_jax.truth":
+                assert [alias.name for alias in node.names] == ["pendulum"], node.module
+            elif top == "safevf_jax":
                 assert node.module == "safevf_jax", node.module
                 for alias in node.names:
                     assert alias.name in safevf_jax.__all__, alias.name
@@ -292,13 +296,13 @@ def test_the_lqr_check_keeps_the_upright_pendulum_and_loses_one_racing_at_the_ra
     # motor's 19 m/s² needs 0.4 m: no controller saves it. The rollouts run
     # in the MJX env.
     states = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.3, 0.0, 0.0], [0.85, 0.0, 4.0, 0.0]])
-    alive = checks.survival(study.truth(), states, "lqr", steps=150)
+    alive = checks.survival(pendulum_truth.truth(), states, "lqr", steps=150)
     assert alive.tolist() == [True, True, False]
 
 
 @pytest.mark.slow
 def test_the_pendulum_ground_truths_box_holds_its_kernel():
-    kernel = hj.solve_box(study.truth_problem(), 11, 2.0)
+    kernel = hj.solve_box(pendulum_truth.truth_problem(), 11, 2.0)
     viable = kernel.values > 0
     assert viable.mean() > 0.02
     for axis in (2, 3):

@@ -13,6 +13,7 @@ from envs.pointmass import PointMass, PointMassParams
 from experiments import pointmass as study
 from safevf_jax import load_supervisor
 from safevf_jax.truth import grid
+from safevf_jax.truth import pointmass as pointmass_truth
 from safevf_jax.truth.sampling import exact_q_v
 
 PARAMS = PointMassParams()
@@ -92,7 +93,7 @@ def test_the_study_scores_its_saved_supervisor_against_the_exact_kernel(tmp_path
     assert study.main(TINY + ["--out", str(tmp_path)]) == 0
     (run,) = tmp_path.iterdir()
     lss = json.loads((run / "results.json").read_text())["lss"]
-    states, actions = study.truth_sample()
+    states, actions = pointmass_truth.truth_sample()
     q_v = exact_q_v(pointmass.viable_pair, states, actions)
     sup = load_supervisor(run)
     obs = np.repeat(states, len(actions), axis=0)
@@ -124,10 +125,10 @@ def test_the_task_reward_has_its_width_and_the_best_return_is_bracketed(width):
     env = PointMass(goal=(0.8, 0.8), reward_width=width)
     reward, _ = env.task(jnp.array([0.5, 0.4, 0.0, 0.0]))
     assert float(reward) == pytest.approx(np.exp(-(0.3**2 + 0.4**2) / width), rel=1e-5)
-    config = study.DEFAULT.replace(task=study.PointMassTask(reward_width=width))
-    controller, bound = study.return_bounds(config)
+    steps = study.DEFAULT.eval.test_len
+    controller, bound = pointmass_truth.return_bounds(0.8, width, steps)
     # A braking PD controller earns within 2 % of what no policy can beat.
-    assert 0.98 * bound < controller <= bound < config.eval.test_len
+    assert 0.98 * bound < controller <= bound < steps
 
 
 def test_the_shield_preset_is_the_committed_held_out_runs_config():

@@ -11,9 +11,10 @@ import pytest
 from envs.cartpole import CartPoleParams
 from envs.hovership import HovershipParams, height_rate, transition
 from experiments import cartpole as cartpole_study
-from experiments import hovership as hovership_study
 from experiments import truth as truth_command
+from safevf_jax.truth import cartpole as cartpole_truth
 from safevf_jax.truth import checks, controllers, hj, protocol
+from safevf_jax.truth import hovership as hovership_truth
 from safevf_jax.truth.kernel import Kernel
 
 DATA = Path(__file__).parent / "data"
@@ -74,7 +75,8 @@ class DoubleIntegrator(protocol.KernelTruth):
         )  # fmt: skip
         super().__init__(
             "double integrator", problem, lambda action, params: jnp.clip(action, -1.0, 1.0),
-            limits=(1.0, 2.5), dt=dt, points=kernel.shape[0], horizon=4.0, at_rest=None,
+            limits=(1.0, 2.5), dt=dt, points=kernel.shape[0], horizon=4.0,
+            state_names=("x", "x_dot"),
             lqr_weights=(1.0, 1.0), lqr_effort=1.0,
         )  # fmt: skip
         self.solved = kernel
@@ -147,8 +149,8 @@ def test_the_synthesis_controller_pushes_up_the_slope_of_v():
     # V = ±x_dot, exact under multilinear interpolation: the force raises
     # x_dot, so the controller pushes all the way up V's slope; on a flat V it
     # does nothing.
-    truth = cartpole_study.truth()
-    lo, hi = -np.array(cartpole_study.TRUTH_BOX), np.array(cartpole_study.TRUTH_BOX)
+    truth = cartpole_truth.truth()
+    lo, hi = -np.array(cartpole_truth.TRUTH_BOX), np.array(cartpole_truth.TRUTH_BOX)
     x_dot_at_corners = np.broadcast_to(np.array([lo[1], hi[1]])[None, :, None, None], (2,) * 4)
     state = jnp.array([0.5, 1.0, 0.1, -0.5])
     for sign, values in ((1.0, x_dot_at_corners), (-1.0, -x_dot_at_corners),
@@ -179,7 +181,7 @@ def hj_hovership_truth(points: int = 2001, horizon: float = 30.0):
         control_lo=[0.0], control_hi=[params.max_thrust], lo=[-0.2], hi=[params.ceiling],
         shape=(points,), horizon=horizon, accuracy="high",
     )  # fmt: skip
-    s_grid, a_grid = hovership_study.grids()
+    s_grid, a_grid = hovership_truth.grids()
 
     def successors(h):
         return jax.vmap(lambda a: transition(h, a, params))(jnp.asarray(a_grid))
@@ -187,7 +189,7 @@ def hj_hovership_truth(points: int = 2001, horizon: float = 30.0):
     h_next, failed = jax.vmap(successors)(jnp.asarray(s_grid))
     q_v = ~failed & (kernel.value(h_next[..., None]) > 0)
     s_v = kernel.value(jnp.asarray(s_grid)[:, None]) > 0
-    return hovership_study.ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))
+    return hovership_truth.ViableSet(s_grid, a_grid, np.asarray(q_v), np.asarray(s_v))
 
 
 def test_the_hovership_kernel_reproduces_vibly_to_the_boundary_cells():
@@ -260,7 +262,7 @@ def test_the_cartpole_study_solves_its_ground_truth_once_per_setting(tmp_path, m
     cartpole_study.ground_truth(dataclasses.replace(config, task=longer))
     assert len(solves) == 2
     weaker = dataclasses.replace(CartPoleParams(), force_scale=8.0)
-    cartpole_study.truth(weaker).kernel(config.task.truth_points, config.task.truth_horizon)
+    cartpole_truth.truth(weaker).kernel(config.task.truth_points, config.task.truth_horizon)
     assert len(solves) == 3 and len(list(tmp_path.glob("cartpole-*.npz"))) == 3
     # No ground truth at all when the study asks for none.
     none = dataclasses.replace(config.task, truth_points=0)
@@ -272,7 +274,7 @@ def test_the_cartpole_ground_truths_box_holds_its_kernel():
     # touches cuts the kernel there. The smoke study's kernel, which the tiny
     # cart-pole study of the suite solves too: one solve, cached, for both.
     smoke = cartpole_study.SMOKE.task
-    kernel = cartpole_study.truth().kernel(smoke.truth_points, smoke.truth_horizon)
+    kernel = cartpole_truth.truth().kernel(smoke.truth_points, smoke.truth_horizon)
     viable = kernel.values > 0
     assert viable.mean() > 0.05
     for axis in (1, 3):
@@ -284,7 +286,7 @@ def test_the_lqr_check_keeps_the_upright_cart_and_loses_one_racing_at_the_rail()
     # cart runs under it; at 5 m/s 0.1 m before the rail, braking at the
     # force's 10 m/s² needs 1.25 m: no controller saves it.
     states = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.3, 0.0], [2.3, 5.0, 0.0, 0.0]])
-    alive = checks.survival(cartpole_study.truth(), states, "lqr", steps=300)
+    alive = checks.survival(cartpole_truth.truth(), states, "lqr", steps=300)
     assert alive.tolist() == [True, True, False]
 
 
@@ -294,8 +296,8 @@ def test_the_greedy_check_sees_the_force_move_the_cart_only_when_it_holds_it():
     # action's one-step successor has the same V; held three steps, the
     # force's acceleration shows in x, and the controller pushes whichever
     # way V rises.
-    truth = cartpole_study.truth()
-    lo, hi = -np.array(cartpole_study.TRUTH_BOX), np.array(cartpole_study.TRUTH_BOX)
+    truth = cartpole_truth.truth()
+    lo, hi = -np.array(cartpole_truth.TRUTH_BOX), np.array(cartpole_truth.TRUTH_BOX)
     x_at_corners = np.broadcast_to(np.array([lo[0], hi[0]])[:, None, None, None], (2,) * 4)
     at_rest = jnp.zeros(4)
     one_step = truth.successors(at_rest, jnp.asarray(controllers.ACTIONS))[0][:, 0]

@@ -4,8 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.hovership import HovershipParams
-from experiments import hovership
-from safevf_jax.truth import grid
+from safevf_jax.truth import grid, hovership
 
 REFERENCE = Path(__file__).parent / "data" / "vibly_hover_map.npz"
 

@@ -9,7 +9,14 @@
 - ``controllers``: the controllers that check a kernel by simulation.
 - ``checks``: those simulations, and the kernel's convergence and resolution.
 - ``cli``: the command line that solves a kernel and checks it.
+- ``hovership``, ``pointmass``, ``cartpole``, ``pendulum``: each env's own
+  truth: the hovership's brute force on vibly's grid, the point mass's
+  closed-form kernel, and the HJ kernels of the cart-pole and the pendulum
+  (``KERNEL_TRUTHS``, each module's ``truth()``).
 
 Nothing here loads on ``import safevf_jax.truth``: each module is imported
 on its own, so that scoring against a kernel never loads the PDE solver.
 """
+
+# Each env with a Hamilton-Jacobi kernel, and the module whose ``truth()`` is its KernelTruth.
+KERNEL_TRUTHS = {"cartpole": "safevf_jax.truth.cartpole", "pendulum": "safevf_jax.truth.pendulum"}

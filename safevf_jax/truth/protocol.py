@@ -31,8 +31,8 @@ class KernelTruth:
         limits and the kernel's velocity bounds.
       dt: seconds per env step.
       points, horizon: the default grid's points per axis and seconds solved.
-      at_rest: ``(x, theta, theta_dot) -> state`` arrays, the cart at rest, for
-        the (θ, θ̇) slices.
+      state_names: the kernel's coordinates in order, from ``x``, ``x_dot``,
+        ``theta``, ``theta_dot``: where ``at_rest`` puts the (θ, θ̇) slices.
       lqr_weights, lqr_effort: the state and force weights of ``lqr``.
 
     A subclass supplies ``step`` and ``start``, and where the env steps more
@@ -49,7 +49,7 @@ class KernelTruth:
         dt: float,
         points: int,
         horizon: float,
-        at_rest: Callable,
+        state_names: tuple[str, ...],
         lqr_weights,
         lqr_effort: float,
     ):
@@ -60,13 +60,19 @@ class KernelTruth:
         self.dt = float(dt)
         self.points = points
         self.horizon = horizon
-        self.at_rest = at_rest
+        self.state_names = tuple(state_names)
         self.lqr = lqr_controller(self.force_rate, problem.force_scale, lqr_weights, lqr_effort)
 
     def kernel(self, points: int, horizon: float) -> Kernel:
         """The kernel at ``points`` per axis over ``horizon`` seconds, solved
         once and cached."""
         return hj.box_kernel(self.problem, points, horizon)
+
+    def at_rest(self, x, theta, theta_dot):
+        """States [..., d] of the cart at rest at ``x``, its pole at ``theta``
+        turning at ``theta_dot``: every other coordinate 0."""
+        given = {"x": x, "theta": theta, "theta_dot": theta_dot}
+        return np.stack([given.get(name, np.zeros_like(x)) for name in self.state_names], -1)
 
     def force_rate(self, state, force):
         """ds/dt under ``force``, the kernel's continuous-time dynamics."""
