@@ -34,6 +34,7 @@ from envs.pendulum import SafePendulum
 from envs.safe_env import BACKENDS
 from experiments.bench_hopper import bench_hopper_env, bench_hopper_updates
 from experiments.bench_report import report
+from experiments.bench_rollout import random_rollout
 from experiments.bench_search import bench_search
 from experiments.bench_timing import first_call_s, timed
 from experiments.bench_update import bench_ensemble, bench_update
@@ -130,18 +131,9 @@ def bench_pendulum(repeats: int, batches=(10, 1_000), steps: int = 200):
         env = SafePendulum(backend)
         out[backend] = {}
         for n in batches:
-
-            @jax.jit
-            def roll(key, env=env, n=n):
-                def body(s, k):
-                    a = jax.random.uniform(k, (n, 1), minval=-1.0, maxval=1.0)
-                    return jax.vmap(env.step)(s, a), s.obs
-
-                states = jax.vmap(env.reset)(jax.random.split(key, n))
-                return jax.lax.scan(body, states, jax.random.split(key, steps))[1]
-
+            roll = random_rollout(env, n, steps)
             key = jax.random.PRNGKey(0)
-            t, obs = timed(lambda roll=roll, key=key: roll(key), repeats, keep=True)
+            t, (_, obs) = timed(lambda roll=roll, key=key: roll(key), repeats, keep=True)
             obs = np.asarray(obs)
             finite = bool(np.isfinite(obs).all())
             out[backend][str(n)] = {

@@ -13,32 +13,9 @@ import numpy as np
 from envs.hopper import SafeHopper
 from envs.safe_env import BACKENDS
 from experiments import hopper
+from experiments.bench_rollout import random_rollout
 from experiments.bench_timing import timed
 from safevf_jax import SeedRunner, make_train
-
-
-def _rollout(env, n: int, steps: int, random_actions: bool):
-    """``n`` hoppers from Brax's standing start for ``steps`` steps, all under
-    one key's uniformly random actions (or none): the step each first falls
-    (``steps`` if never) and the observations."""
-
-    @jax.jit
-    def roll(key):
-        k_reset, k_act = jax.random.split(key)
-
-        def body(carry, k):
-            s, fell_at, t = carry
-            a = jax.random.uniform(k, (n, 3), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a if random_actions else jnp.zeros_like(a))
-            first = (s.info["failed"] > 0) & (fell_at == steps)
-            return (s, jnp.where(first, t, fell_at), t + 1), s.obs
-
-        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
-        start = (s0, jnp.full((n,), steps), jnp.int32(1))
-        (_, fell_at, _), obs = jax.lax.scan(body, start, jax.random.split(k_act, steps))
-        return fell_at, obs
-
-    return roll
 
 
 def bench_hopper_env(repeats: int, n: int = 10, steps: int = 250, fidelity_n: int = 200):
@@ -53,10 +30,10 @@ def bench_hopper_env(repeats: int, n: int = 10, steps: int = 250, fidelity_n: in
     out, falls = {}, {}
     for backend in BACKENDS:
         env = SafeHopper(backend)
-        roll = _rollout(env, n, steps, True)
+        roll = random_rollout(env, n, steps, True)
         t = timed(lambda roll=roll: roll(key), repeats)
-        fell_random, _ = _rollout(env, fidelity_n, steps, True)(key)
-        fell_still, _ = _rollout(env, 1, steps, False)(key)
+        fell_random, _ = random_rollout(env, fidelity_n, steps, True)(key)
+        fell_still, _ = random_rollout(env, 1, steps, False)(key)
         falls[backend] = np.asarray(fell_random)
         out[backend] = {
             "seconds": t,
