@@ -88,6 +88,21 @@ def test_a_run_without_a_kernel_truth_is_one_line_exit_2(hovership_runs, capsys)
     assert "\n" not in err and "no kernel ground truth" in err
 
 
+def test_the_labelling_reports_each_controller_s_certified_count(coarse):
+    truth, lines = cartpole_truth.truth(), []
+    kernel = truth.kernel(11, 2.0)
+    states = coarse.states[:: len(coarse.states) // 6]
+    certified, _ = bracket.label(truth, states, kernel, steps=20, report=lines.append)
+    stages = ["lqr", "synthesis of the 11-point kernel", "greedy of the 11-point kernel"]
+    assert [line.split(": ")[1] for line in lines] == stages
+    counts = [
+        [int(n) for n in line.split(": ")[2].split(" live")[0].split(" of ")] for line in lines
+    ]
+    assert [live for _, live in counts] == [counts[0][1]] * 3
+    assert [n for n, _ in counts] == sorted(n for n, _ in counts)
+    assert counts[-1][0] == certified.sum() < counts[0][1] <= certified.size
+
+
 @pytest.mark.slow
 def test_a_recheck_at_the_certificates_own_horizon_loses_none():
     # A small sample: every recheck simulates each certified pair again.

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -97,23 +99,38 @@ def _successors(truth, states):
     return jax.vmap(lambda s: truth.successors(s, jnp.asarray(ACTIONS)))(states)
 
 
+def _to_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
 def label(
-    truth, states, kernel: Kernel, witnesses=(), steps: int | None = None
+    truth, states, kernel: Kernel, witnesses=(), steps: int | None = None, *, report=_to_stderr
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(certified, nonviable)`` [N, M] of every state's pairs with the
     ``ACTIONS``, by ``kernel`` and the controllers of it and of
     ``witnesses`` (finer kernels), each run ``steps`` env steps
-    (``checks.CHECK_SECONDS`` if None)."""
+    (``checks.CHECK_SECONDS`` if None). Each controller's simulations take
+    seconds to minutes: ``report(line)`` hears, after each, how many
+    successors are certified so far."""
     nxt, failed = _successors(truth, jnp.asarray(states, jnp.float32))
     flat = np.asarray(nxt).reshape(-1, states.shape[-1])
     alive = ~np.asarray(failed).reshape(-1)
     certified = alive.copy()
+    start = time.perf_counter()
+
+    def done(stage: str) -> None:
+        seconds = time.perf_counter() - start
+        report(f"  labelling: {stage}: {certified.sum()} of {alive.sum()} live successors "
+               f"certified ({seconds:.0f} s)")  # fmt: skip
+
     certified[alive] = survival(truth, flat[alive], "lqr", steps=steps)
+    done("lqr")
     for of in (kernel, *witnesses):
         for controller in ("synthesis", "greedy"):
             todo = alive & ~certified
             if todo.any():
                 certified[todo] = survival(truth, flat[todo], controller, of, steps=steps)
+            done(f"{controller} of the {of.shape[0]}-point kernel")
     called = alive & (np.asarray(kernel.value(jnp.asarray(flat))) > 0)
     shape = np.asarray(failed).shape
     return certified.reshape(shape), (~certified & ~called).reshape(shape)
