@@ -357,7 +357,7 @@ def test_a_certified_state_is_viable_and_braking_certifies_the_kernel():
     assert gentle.sum() < ok.sum()
 
 
-def test_the_certifier_names_the_pair_that_left_the_exact_kernel():
+def test_the_certifier_names_the_pair_that_left_the_exact_kernel(capsys):
     wrong_above = 0.5
     env = RestorablePointMass()
     state, metrics = run_filtered(WARMUP_ONLY, env, wrong_above)
@@ -366,8 +366,15 @@ def test_the_certifier_names_the_pair_that_left_the_exact_kernel():
     keys = jax.random.split(jax.random.PRNGKey(5), 4)
     log_before = [list(seed) for seed in out["failure_log"]]
     out = failure_causes.certify_log(
-        out, env, gains, state.failure_log, keys, progress=False, act=brake
+        out, env, gains, state.failure_log, keys, progress=True, act=brake
     )
+    # Its progress: a line per seed, whose counts are the rows' certificates.
+    per_seed = capsys.readouterr().out.strip().splitlines()[1:]
+    assert [line.split(":")[0].strip() for line in per_seed] == [
+        f"seed {i} of 4" for i in range(1, 5)
+    ]
+    shown = [int(line.split(": ")[1].split(" of ")[0]) for line in per_seed]
+    assert shown == [sum(sum(r["certified"]) for r in seed) for seed in out["failure_log"]]
     # The rows given are left as they were: the judged ones are new.
     assert all("certified" not in r for seed in log_before for r in seed)
     rows = [r for seed in out["failure_log"] for r in seed]

@@ -151,6 +151,9 @@ def certify_log(
         states = np.concatenate([k[0] for k in kept]) if kept else np.zeros((0, 1))
         actor = jax.tree.map(lambda x, i=i: x[i], actors)
         flags = certify.certified(env, actor, states, keys[i], act=act)
+        if progress:
+            print(f"  seed {i + 1} of {len(rows)}: {int(flags.sum())} of {len(flags)} certified",
+                  flush=True)  # fmt: skip
         ends = np.cumsum([len(k[0]) for k in kept]).tolist()
         # The last piece is the empty one after ``ends[-1]``: a seed with no rows gets none.
         pieces = np.split(flags, ends)[:-1]
