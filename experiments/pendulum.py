@@ -31,6 +31,7 @@ from safevf_jax import (
     StudyEnvs,
     StudySpec,
     Supervisor,
+    SupervisorRule,
     Target,
     TrainConfig,
     run_study,
@@ -149,7 +150,8 @@ def lss_slices(critic, config: StudyConfig) -> dict:
     """Every seed's Q̂_V on the (θ, θ̇) slices, and the ground truth's S_V on
     them when the study has one, for metrics.npz."""
     env = SafePendulum(config.task.backend)
-    supervisor = Supervisor(critic, config.lss, env.observation_size, env.action_size)
+    rule = SupervisorRule.of(config.lss, env.observation_size, env.action_size)
+    supervisor = Supervisor(critic, None, rule)
     task_truth = pendulum_truth.truth()
     kernel = None
     if has_truth(config):

@@ -14,9 +14,11 @@ The public API:
 - ``save_learner``, ``load_learner``: every seed's learner to and from a
   checkpoint or a run folder (a ``LoadedLearner``, with what its config says;
   a bad checkpoint raises ``CheckpointError``).
-- ``load_supervisor``: the frozen LSS critic as a ``Supervisor`` with
-  ``safe_mask``, ``viable`` and ``shield`` (the TL-SS filter for any
-  controller).
+- ``Supervisor``: the frozen LSS critic and actor with their
+  ``SupervisorRule`` (its Q, its action search, its objective), the one value
+  ``make_train(cfg, env, supervisor=...)`` filters by; ``load_supervisor``
+  reads one, with ``safe_mask``, ``viable`` and ``shield`` (the TL-SS filter
+  for any controller).
 - ``policy(learner)``: a trained actor as ``act(obs, key)``.
 - ``viable_set_estimate``, ``compute_viable_set``: Q̂_V on a grid, and the
   brute-force Q_V of any env's per-sample step.
@@ -48,7 +50,7 @@ from safevf_jax.evaluation import viable_set_estimate
 from safevf_jax.loading import LoadedLearner, load_learner
 from safevf_jax.policy import policy
 from safevf_jax.runner import SeedRun, SeedRunner
-from safevf_jax.supervisor import Shielded, Supervisor, load_supervisor
+from safevf_jax.supervisor import Shielded, Supervisor, SupervisorRule, load_supervisor
 from safevf_jax.train import Trainer, TrainState, make_train
 from safevf_jax.truth.grid import compute_viable_set
 
@@ -109,6 +111,7 @@ __all__ = [
     "StudyEnvs",
     "StudySpec",
     "Supervisor",
+    "SupervisorRule",
     "Target",
     "TrainConfig",
     "TrainState",

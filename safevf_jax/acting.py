@@ -3,7 +3,7 @@
 The actor proposes (or, during ``cfg.start_steps``, a uniform draw does);
 with ``cfg.safety_filter`` the supervisor's filter then picks a safe action
 for each env (``safety_filter.filter_action``), searching the candidates of
-``action_search``.
+the supervisor's own rule (``supervisor.SupervisorRule``).
 """
 
 from __future__ import annotations
@@ -14,33 +14,34 @@ import jax
 import jax.numpy as jnp
 
 from safevf_jax import action_search, forensics, networks, safety_filter
-from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 
 
-def filter_q(cfg: TrainConfig) -> networks.QHat:
-    """The supervisor's Q as the filter reads it: ``networks.q_hat(cfg)``, its
-    members reduced by ``cfg.filter_quantile`` where that is set (>= 0)."""
-    q = networks.q_hat(cfg)
+def filter_q(cfg: TrainConfig, rule) -> networks.QHat:
+    """The supervisor's Q as the filter reads it: its ``rule``'s, the members
+    reduced by the task's ``cfg.filter_quantile`` where that is set (>= 0)."""
+    q = rule.q
     if cfg.filter_quantile >= 0:
         q = dataclasses.replace(q, quantile=cfg.filter_quantile)
     return q
 
 
-def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
-    """``choose(key, actor, supervisor, obs, random_phase, *, fallback_actor=None)
+def make_choose_actions(cfg: TrainConfig, action_size: int, rule=None, q=None):
+    """``choose(key, actor, critic, obs, random_phase, *, fallback_actor=None)
     -> (safety_filter.Choice, proposal)`` for a batch of envs' ``obs``
     [n_envs, obs], each [n_envs, ...]: ``cfg.filter_samples`` proposals per
-    env from ``actor`` (or uniform, while ``random_phase``), filtered by
-    ``supervisor`` when ``cfg.safety_filter`` is on, and the first proposal.
-    ``q(supervisor, obs, actions)`` is the supervisor's Q (``filter_q(cfg)``
-    when None); ``fallback_actor``'s mean action is the filter's fallback
+    env from ``actor`` (or uniform, while ``random_phase``), filtered by the
+    supervisor's frozen ``critic``, read by its ``rule``, when
+    ``cfg.safety_filter`` is on, and the first proposal. ``q(critic, obs,
+    actions)`` is the supervisor's Q (``filter_q(cfg, rule)`` when None);
+    ``fallback_actor``'s mean action is the filter's fallback
     (``cfg.filter_fallback``). Without the filter every action is the first
     proposal, ``has_safe`` all True, ``intervened`` all False and ``q`` NaN."""
     n_envs = cfg.num_envs
     k = cfg.filter_samples if cfg.safety_filter else 1
-    search = ActionSearch.of(cfg, action_size)
-    q = filter_q(cfg) if q is None else q
+    search = rule.search if cfg.safety_filter else None
+    if cfg.safety_filter and q is None:
+        q = filter_q(cfg, rule)
     when_empty = "proposal" if cfg.virtual_step else "safest"
 
     def policy_weights(mu, log_std, random_phase):
@@ -49,7 +50,7 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
         weighs each sampled candidate; uniform in the random phase."""
         if search.is_grid:
             logits = jax.vmap(
-                lambda m, s: action_search.policy_grid_logits(m, s, cfg.action_grid_size)
+                lambda m, s: action_search.policy_grid_logits(m, s, search.grid_size)
             )(mu, log_std)
             return jnp.where(random_phase, 0.0, logits)
         return mu, log_std
@@ -62,7 +63,7 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
             random_phase, 0.0, networks.tanh_gaussian_log_prob(candidates, mu, log_std)
         )
 
-    def choose(key, actor, supervisor, obs, random_phase, *, fallback_actor=None):
+    def choose(key, actor, critic, obs, random_phase, *, fallback_actor=None):
         k_prop, k_filter = jax.random.split(key)
         k_pol, k_uni = jax.random.split(k_prop)
         mu, log_std = networks.actor_dist(actor, obs, cfg.dtype)
@@ -85,7 +86,7 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, q=None):
             fallback = networks.actor_deterministic(fallback_actor, obs, cfg.dtype)
 
         choice = safety_filter.filter_actions(
-            keys, supervisor, obs, proposals, search, weights=weights,
+            keys, critic, obs, proposals, search, weights=weights,
             logits_of=lambda w: logits_of(w, random_phase), fallback=fallback, q=q,
             when_empty=when_empty, margin=cfg.safety_margin,
         )  # fmt: skip

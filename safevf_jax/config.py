@@ -93,12 +93,14 @@ class TrainConfig:
         0.0, "δ: the filter takes only actions with Q̂ >= δ (0: Q̂ > 0), in the objective's units"
     )
     filter_quantile: float = field(
-        -1.0, "quantile of the supervisor's critics that the filter reads (-1: critic_quantile)"
+        -1.0,
+        "quantile of the supervisor's critics that the filter reads (-1: the supervisor's own, "
+        "LSS's critic_quantile)",
     )
     filter_fallback: str = field(
         "none",
-        "no safe proposal: none (search), or supervisor_actor (the start actor's mean action, "
-        "if safe, before the search)",
+        "no safe proposal: none (search), or supervisor_actor (the supervisor's actor's mean "
+        "action, if safe, before the search)",
     )
     stored_action: str = field(
         "executed",
@@ -127,7 +129,9 @@ class TrainConfig:
         0.5, "share of episodes uncertain_starts starts at a disputed candidate"
     )
     action_search: str = field(
-        "auto", "how Q̂_V looks for a safe action: grid, sample, or auto (grid for one actuator)"
+        "auto",
+        "how Q̂_V looks for a safe action: grid, sample, or auto (grid for one actuator); "
+        "TL-SS's filter searches by its supervisor's (LSS's) search settings",
     )
     action_grid_size: int = field(161, "grid points per action dimension for Q̂_V queries")
     search_candidates: int = field(64, "candidate actions per state of the sampled search")
@@ -310,7 +314,7 @@ class TrainConfig:
             )
         if not (self.filter_quantile == -1 or 0 <= self.filter_quantile < 1):
             raise ValueError(
-                f"filter_quantile={self.filter_quantile!r}: must be -1 (critic_quantile) "
+                f"filter_quantile={self.filter_quantile!r}: must be -1 (the supervisor's own) "
                 "or in [0, 1)"
             )
 

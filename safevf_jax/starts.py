@@ -40,21 +40,25 @@ class Starts(NamedTuple):
     """``make_starts``' pure functions.
 
     ``pool(key, critic, supervisor) -> StartPool``: fresh candidates, scored
-    by the supervisor or by the run's own ``critic``; None when the config
-    draws no pool. ``reset(key, pool) -> State``: one fresh episode.
+    by the ``supervisor``'s frozen critic or by the run's own ``critic``; None
+    when the config draws no pool. ``reset(key, pool) -> State``: one fresh episode.
     """
 
     pool: Callable[..., StartPool] | None
     reset: Callable[..., State]
 
 
-def make_starts(cfg: TrainConfig, env, start_env=None) -> Starts:
+def make_starts(cfg: TrainConfig, env, start_env=None, rule=None) -> Starts:
     """The starts of ``cfg``'s episodes in ``env``; the pool's candidates are
-    ``start_env``'s resets (``env``'s when None)."""
+    ``start_env``'s resets (``env``'s when None). ``viable_start`` reads the
+    supervisor by its ``rule`` (a ``supervisor.SupervisorRule``), the run's
+    own critics by ``cfg``."""
     start_env = env if start_env is None else start_env
     uncertain_starts = cfg.exploration == "uncertain_starts"
-    search = ActionSearch.of(cfg, env.action_size)
-    q = networks.q_hat(cfg)
+    if uncertain_starts or not cfg.viable_start:
+        search, q = ActionSearch.of(cfg, env.action_size), networks.q_hat(cfg)
+    else:
+        search, q = rule.search, rule.q
 
     def pool(key, critic, supervisor) -> StartPool:
         """Candidate starts, weighted by the supervisor's Q̂_V (``viable_start``)

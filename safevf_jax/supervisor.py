@@ -1,7 +1,17 @@
-"""A learned safety supervisor loaded from disk, as functions any controller can call.
+"""A learned safety supervisor: one value that holds the frozen LSS networks
+and the rule that reads them.
 
-``load_supervisor(path)`` reads every seed's frozen LSS critic from a run
-folder or a learner checkpoint and answers Q̂_V queries for all seeds at once:
+A ``Supervisor`` is the frozen critic and actor of an LSS run with its
+``SupervisorRule``: the Q that Q̂_V = {(s, a): Q(s, a) > 0} is of (members,
+quantile, normaliser, compute dtype), the action search that looks for a safe
+action, and the objective the critic learned. LSS makes it
+(``Supervisor.of``), ``load_supervisor(path)`` reads it from a run folder or
+a learner checkpoint, ``make_train(cfg, env, supervisor=...)`` builds TL-SS's
+filter from its rule, and the train state carries its networks, one seed's
+each. So TL-SS reads a supervisor only by the supervisor's own rule, never by
+the task's config.
+
+With a leading seed axis it answers Q̂_V queries for all seeds at once:
 ``safe_mask``, ``viable`` and ``shield`` (the TL-SS filter). Observations are
 ``[N, obs]`` (the same states for every seed) or ``[S, N, obs]`` (per seed);
 answers carry a leading seed axis ``[S, N, ...]``.
@@ -17,12 +27,47 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from safevf_jax import networks, safety_filter
 from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.loading import load_learner
 from safevf_jax.runner import SeedRunner
+
+
+@dataclasses.dataclass(frozen=True)
+class SupervisorRule:
+    """How a supervisor's frozen critic is read: ``q``, its one Q value
+    (``networks.q_hat`` of the LSS config), ``search``, the action search for
+    a safe action (``ActionSearch.of`` it), and ``objective``, the backup the
+    critic learned (``supervisor_objective``), for observations of
+    ``obs_size``. Frozen and hashable: a jitted function closes over it."""
+
+    q: networks.QHat
+    search: ActionSearch
+    objective: str
+    obs_size: int
+
+    @classmethod
+    def of(cls, cfg: TrainConfig, obs_size: int, action_size: int) -> SupervisorRule:
+        """The rule of a supervisor trained with ``cfg``; raises ValueError
+        for a normaliser that does not fit ``obs_size``."""
+        cfg.check_observation_size(obs_size)
+        search = ActionSearch.of(cfg, action_size)
+        return cls(networks.q_hat(cfg), search, cfg.supervisor_objective, obs_size)
+
+    @property
+    def action_size(self) -> int:
+        return self.search.action_size
+
+    def describe(self) -> str:
+        q, search = self.q, self.search
+        return (
+            f"quantile {q.quantile}, dtype {jnp.dtype(q.compute_dtype).name}, normaliser "
+            f"{q.obs_shift or 'none'}/{q.obs_scale or 'none'}, {search.kind} search "
+            f"({search.size} candidates), {self.objective} objective"
+        )
 
 
 class Shielded(NamedTuple):
@@ -39,33 +84,35 @@ class Shielded(NamedTuple):
     intervened: jax.Array
 
 
-@dataclasses.dataclass(frozen=True)
+@struct.dataclass
 class Supervisor:
-    """Every seed's frozen critic and the Q̂_V = {(s, a): Q(s, a) > 0} it defines,
-    Q its members reduced by ``cfg.critic_quantile`` (``networks.q_hat``; 0 is
-    their minimum, min(Q1, Q2)).
+    """A frozen LSS critic and actor, and the ``rule`` that reads them; Q its
+    members reduced by the rule's quantile (``networks.QHat``; 0 is their
+    minimum, min(Q1, Q2)). ``actor`` is None where only the critic is known.
 
-    ``viable`` and ``shield`` look for a safe action with ``search``, the
-    config's ``action_search``: for one actuator ``cfg.action_grid_size``
-    points over [-1, 1], beyond it ``cfg.search_candidates`` sampled and
-    refined candidates per state.
+    A pytree whose leaves are the networks: ``vmap`` maps it seed by seed,
+    and the rule rides along as static data. ``viable`` and ``shield`` look
+    for a safe action with the rule's search: for one actuator a grid over
+    [-1, 1], beyond it sampled and refined candidates per state.
     """
 
     critic: networks.MLPParams
-    cfg: TrainConfig
-    obs_size: int
-    action_size: int
+    actor: networks.MLPParams | None
+    rule: SupervisorRule = struct.field(pytree_node=False)
 
-    def __post_init__(self):
-        self.cfg.check_observation_size(self.obs_size)
+    @classmethod
+    def of(cls, learner, cfg: TrainConfig, obs_size: int, action_size: int) -> Supervisor:
+        """The supervisor of an LSS ``learner`` trained with ``cfg``."""
+        rule = SupervisorRule.of(cfg, obs_size, action_size)
+        return cls(learner.critic, learner.actor, rule)
 
     @property
     def n_seeds(self) -> int:
         return int(self.critic[0]["w"].shape[0])
 
-    @functools.cached_property
+    @property
     def search(self) -> ActionSearch:
-        return ActionSearch.of(self.cfg, self.action_size)
+        return self.rule.search
 
     def _per_seed(self, x, ndim: int):
         """``x`` with a leading seed axis: as given when it has ``ndim`` axes,
@@ -130,7 +177,7 @@ class Supervisor:
 
     @functools.cached_property
     def _safe_mask(self):
-        q = networks.q_hat(self.cfg)
+        q = self.rule.q
 
         def one(critic, obs, actions):
             return q(critic, obs, actions) > 0.0
@@ -139,7 +186,7 @@ class Supervisor:
 
     @functools.cached_property
     def _viable(self):
-        search, q = self.search, networks.q_hat(self.cfg)
+        search, q = self.rule.search, self.rule.q
 
         def one(critic, keys, obs):
             keys = None if search.is_grid else keys
@@ -149,7 +196,7 @@ class Supervisor:
 
     @functools.cached_property
     def _shield(self):
-        search, q = self.search, networks.q_hat(self.cfg)
+        search, q = self.rule.search, self.rule.q
 
         def one(critic, keys, obs, proposals, logits):
             choice = safety_filter.filter_actions(
@@ -162,9 +209,9 @@ class Supervisor:
 
 
 def load_supervisor(path: Path) -> Supervisor:
-    """Every seed's frozen LSS critic, from a run folder or a learner checkpoint."""
+    """Every seed's frozen LSS networks, from a run folder or a learner checkpoint."""
     loaded = load_learner(path)
-    return Supervisor(loaded.learner.critic, loaded.cfg, loaded.obs_size, loaded.action_size)
+    return Supervisor.of(loaded.learner, loaded.cfg, loaded.obs_size, loaded.action_size)
 
 
 def search_misses(supervisor: Supervisor, obs, *, budget: int, steps: int, key) -> dict:
@@ -172,12 +219,17 @@ def search_misses(supervisor: Supervisor, obs, *, budget: int, steps: int, key) 
     steps misses a safe action that the grid finds, at ``obs`` [N, obs]: per
     seed, the share of states, of the grid's viable states, and the states
     only the sampled search calls viable."""
-    grid_cfg = dataclasses.replace(supervisor.cfg, action_search="grid")
-    grid = dataclasses.replace(supervisor, cfg=grid_cfg).viable(obs)
-    sample_cfg = dataclasses.replace(
-        supervisor.cfg, action_search="sample", search_candidates=budget, search_steps=steps
-    )
-    found = dataclasses.replace(supervisor, cfg=sample_cfg.validate()).viable(obs, key)
+    search = supervisor.rule.search
+
+    def searching(kind: str, **settings) -> Supervisor:
+        cfg = TrainConfig(
+            action_search=kind, action_grid_size=search.grid_size, **settings
+        ).validate()
+        rule = dataclasses.replace(supervisor.rule, search=ActionSearch.of(cfg, search.action_size))
+        return supervisor.replace(rule=rule)
+
+    grid = searching("grid").viable(obs)
+    found = searching("sample", search_candidates=budget, search_steps=steps).viable(obs, key)
     grid, found = np.asarray(grid), np.asarray(found)
     missed = grid & ~found
     return {

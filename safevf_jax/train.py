@@ -1,10 +1,12 @@
 """One training loop for LSS, TL-SS and SAC-PA.
 
-``make_train(cfg, env)`` returns a ``Trainer`` of pure functions for one seed:
+``make_train(cfg, env, supervisor=...)`` returns a ``Trainer`` of pure
+functions for one seed; the supervisor's rule (``supervisor.SupervisorRule``)
+builds the filter, and its networks go to ``init``:
 
 - ``init(key, hp=None, learner=None, supervisor=None)``: the train state.
   ``learner`` starts the networks from another run (TL-SS starts from LSS);
-  ``supervisor`` is the frozen critic whose Q̂_V filters actions.
+  ``supervisor`` is one seed's ``Supervisor``, whose Q̂_V filters actions.
 - ``run_chunk(state, periods)``: advances over the given update periods, a
   ``lax.scan``. A period is ``update_every`` env steps followed, once past
   ``update_after``, by ``update_every × updates_per_step`` gradient steps.
@@ -36,8 +38,11 @@ from safevf_jax.starts import StartPool, make_starts
 from safevf_jax.trees import all_finite, where_tree
 
 if TYPE_CHECKING:
-    # Only annotations name it; importing brax at run time loads MJX.
+    # Only annotations name them; importing brax at run time loads MJX, and
+    # the supervisor module runs seeds with the runner, which runs this.
     from brax.envs.base import State
+
+    from safevf_jax.supervisor import Supervisor, SupervisorRule
 
 
 @struct.dataclass
@@ -45,15 +50,12 @@ class TrainState:
     """One seed's whole run: the scan's carry, and what a chunk checkpoint holds."""
 
     learner: sac.Learner
-    # The frozen critic whose Q̂_V filters actions; None without a supervisor.
-    supervisor: networks.MLPParams | None
+    # The frozen networks whose Q̂_V filters actions; None without a supervisor.
+    supervisor: Supervisor | None
     buffer: buffer.BufferState
     env_state: State
     # None unless ``viable_start`` or ``uncertain_starts``.
     start_pool: StartPool | None
-    # The actor the run started from, frozen: the filter's fallback; None
-    # unless ``filter_fallback`` is ``supervisor_actor``.
-    fallback_actor: networks.MLPParams | None
     trace: forensics.EpisodeTrace
     failure_log: forensics.FailureLog
     ep_len: jax.Array
@@ -65,6 +67,8 @@ class Trainer(NamedTuple):
     """``make_train``'s pure functions of one seed (see the module docstring)."""
 
     cfg: TrainConfig
+    # How the filter reads the supervisor; None without one.
+    rule: SupervisorRule | None
     init: Callable[..., TrainState]
     run_chunk: Callable[[TrainState, jax.Array], tuple[TrainState, dict]]
     train: Callable[..., tuple[TrainState, dict]]
@@ -121,14 +125,22 @@ def _no_updates(state: TrainState, hp: HParams):
     return state, {"q_loss": jnp.float32(jnp.nan), "violation": jnp.float32(0.0)}
 
 
-def _check_init(cfg: TrainConfig, learner: sac.Learner | None, supervisor) -> None:
-    """Raises ValueError for an ``init`` that ``cfg`` cannot start from."""
-    if supervisor is None and (cfg.safety_filter or cfg.viable_start):
-        raise ValueError("safety_filter and viable_start need a supervisor critic")
-    if learner is None and cfg.filter_fallback == "supervisor_actor":
+def _check_init(cfg: TrainConfig, rule, learner: sac.Learner | None, supervisor) -> None:
+    """Raises ValueError for an ``init`` that ``cfg`` and the trainer's
+    supervisor ``rule`` cannot start from."""
+    if supervisor is None and rule is not None:
+        raise ValueError("this trainer filters by a supervisor: init(..., supervisor=...)")
+    if supervisor is not None and supervisor.rule != rule:
+        built = "no supervisor" if rule is None else f"a supervisor read by {rule.describe()}"
         raise ValueError(
-            "filter_fallback='supervisor_actor' needs a learner to start from: its actor is the "
-            "fallback"
+            f"a supervisor read by {supervisor.rule.describe()} cannot be read by a trainer built "
+            f"for {built}: pass it to make_train(cfg, env, supervisor=...)"
+        )
+    no_actor = supervisor is None or supervisor.actor is None
+    if cfg.filter_fallback == "supervisor_actor" and no_actor:
+        raise ValueError(
+            "filter_fallback='supervisor_actor' needs a supervisor with an actor: its mean action "
+            "is the fallback"
         )
     if learner is not None and networks.critic_members(learner.critic) != cfg.critic_ensemble:
         raise ValueError(
@@ -137,13 +149,18 @@ def _check_init(cfg: TrainConfig, learner: sac.Learner | None, supervisor) -> No
         )
 
 
-def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trainer:
+def make_train(
+    cfg: TrainConfig, env, start_env=None, *, supervisor=None, supervisor_q=None
+) -> Trainer:
     """The training run of ``cfg`` on ``env`` (a Brax env that flags failure in
     ``state.info["failed"]`` and has ``failure_obs``), as pure functions of one
     seed; raises ValueError for a config that ``cfg.validate`` refuses or an
-    env outside ``env_contract``. ``supervisor_q(supervisor, obs, actions) ->
-    [n]`` is the Q the filter reads of the supervisor (``acting.filter_q(cfg)``
-    of its critic when None): any function, e.g. an exact Q_V for an oracle.
+    env outside ``env_contract``. ``supervisor``, a ``Supervisor`` or its
+    ``SupervisorRule``, is how the filter and ``viable_start`` read the
+    supervisor that ``init`` gets: its Q, its search. ``supervisor_q(critic,
+    obs, actions) -> [n]`` is the Q the filter reads of the supervisor's
+    critic (``acting.filter_q`` of the rule when None): any function, e.g. an
+    exact Q_V for an oracle.
     Where ``env`` has ``viable_pair(obs, action)``, its exact Q_V, the
     forensics name the pair that left it before each failure; where it has
     ``snapshot(state)``, their log keeps the simulator states before each
@@ -153,10 +170,11 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
     if start_env is not None:
         check_env(start_env)
     cfg.check_observation_size(env.observation_size)
+    rule = _rule_of(supervisor, cfg, env)
     n_periods = cfg.total_steps // cfg.update_every
-    starts = make_starts(cfg, env, start_env)
-    choose_actions = acting.make_choose_actions(cfg, env.action_size, supervisor_q)
-    init = _make_init(cfg, env, starts)
+    starts = make_starts(cfg, env, start_env, rule)
+    choose_actions = acting.make_choose_actions(cfg, env.action_size, rule, supervisor_q)
+    init = _make_init(cfg, env, starts, rule)
     env_step = _make_env_step(cfg, env, starts, choose_actions)
     gradient_steps = make_gradient_steps(cfg, getattr(env, "failure_margin", None))
     period = _make_period(cfg, starts, env_step, gradient_steps)
@@ -167,7 +185,30 @@ def make_train(cfg: TrainConfig, env, start_env=None, supervisor_q=None) -> Trai
     def train(key, hp: HParams | None = None):
         return run_chunk(init(key, hp), jnp.arange(n_periods))
 
-    return Trainer(cfg, init, run_chunk, train, n_periods)
+    return Trainer(cfg, rule, init, run_chunk, train, n_periods)
+
+
+def _rule_of(supervisor, cfg: TrainConfig, env) -> SupervisorRule | None:
+    """The ``SupervisorRule`` of ``make_train``'s ``supervisor``; raises
+    ValueError where ``cfg`` needs one and has none, or it does not fit ``env``."""
+    rule = getattr(supervisor, "rule", supervisor)
+    if rule is None:
+        if cfg.safety_filter or cfg.viable_start:
+            raise ValueError(
+                "safety_filter and viable_start need a supervisor: make_train(cfg, env, "
+                "supervisor=...)"
+            )
+        return None
+    if (rule.obs_size, rule.action_size) != (env.observation_size, env.action_size):
+        raise ValueError(
+            f"the supervisor reads {rule.obs_size} observations and {rule.action_size} actions; "
+            f"the env has {env.observation_size} and {env.action_size}"
+        )
+    return rule
+
+
+def _critic(supervisor: Supervisor | None):
+    return None if supervisor is None else supervisor.critic
 
 
 def _state_size(env) -> int:
@@ -180,15 +221,18 @@ def _state_size(env) -> int:
     return jax.eval_shape(lambda k: snapshot(env.reset(k)), key_shape).shape[0]
 
 
-def _make_init(cfg: TrainConfig, env, starts):
+def _make_init(cfg: TrainConfig, env, starts, rule):
     """``init(key, hp=None, learner=None, supervisor=None) -> TrainState``."""
     n_envs = cfg.num_envs
     obs_size, act_size, state_size = env.observation_size, env.action_size, _state_size(env)
 
     def init(
-        key, hp: HParams | None = None, learner: sac.Learner | None = None, supervisor=None
+        key,
+        hp: HParams | None = None,
+        learner: sac.Learner | None = None,
+        supervisor: Supervisor | None = None,
     ) -> TrainState:
-        _check_init(cfg, learner, supervisor)
+        _check_init(cfg, rule, learner, supervisor)
         hp = cfg.hparams() if hp is None else hp
         key, k_learner, k_env, k_pool = jax.random.split(key, 4)
         fresh = sac.learner_init(k_learner, obs_size, act_size, cfg, hp)
@@ -198,16 +242,16 @@ def _make_init(cfg: TrainConfig, env, starts):
                 critic=learner.critic,
                 target_critic=learner.target_critic,
             )
-        pool = None if starts.pool is None else starts.pool(k_pool, fresh.critic, supervisor)
+        pool = None
+        if starts.pool is not None:
+            pool = starts.pool(k_pool, fresh.critic, _critic(supervisor))
         env_state = jax.vmap(lambda k: starts.reset(k, pool))(jax.random.split(k_env, n_envs))
-        fallback = learner.actor if cfg.filter_fallback == "supervisor_actor" else None
         return TrainState(
             learner=fresh,
             supervisor=supervisor,
             buffer=buffer.init(cfg.buffer_capacity, obs_size, act_size),
             env_state=env_state,
             start_pool=pool,
-            fallback_actor=fallback,
             trace=forensics.init_trace(n_envs, obs_size, state_size),
             failure_log=forensics.init_log(obs_size, state_size),
             ep_len=jnp.zeros((n_envs,), jnp.int32),
@@ -228,9 +272,12 @@ def _make_env_step(cfg: TrainConfig, env, starts, choose_actions):
         key, k_act, k_reset = jax.random.split(state.key, 3)
         env_state = state.env_state
         random_phase = global_step < cfg.start_steps
+        fallback = None
+        if cfg.filter_fallback == "supervisor_actor":
+            fallback = state.supervisor.actor
         choice, proposal = choose_actions(
-            k_act, state.learner.actor, state.supervisor, env_state.obs, random_phase,
-            fallback_actor=state.fallback_actor,
+            k_act, state.learner.actor, _critic(state.supervisor), env_state.obs, random_phase,
+            fallback_actor=fallback,
         )  # fmt: skip
         action = choice.action
         stepped = jax.vmap(env.step)(env_state, action)
@@ -294,7 +341,7 @@ def _make_period(cfg: TrainConfig, starts, env_step, gradient_steps):
     def period(state: TrainState, period_idx):
         if starts.pool is not None:
             key, k_pool = jax.random.split(state.key)
-            pool = starts.pool(k_pool, state.learner.critic, state.supervisor)
+            pool = starts.pool(k_pool, state.learner.critic, _critic(state.supervisor))
             state = state.replace(key=key, start_pool=pool)
         first = period_idx * cfg.update_every
         steps = first + jnp.arange(steps_per_period) * n_envs

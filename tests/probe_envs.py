@@ -6,6 +6,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from envs import pointmass
+from safevf_jax.supervisor import Supervisor, SupervisorRule
 
 
 class ProbeEnv(Env):
@@ -64,6 +65,12 @@ def linear_supervisor(
     twins = [{k: jnp.stack([v, v]) for k, v in layer.items()} for layer in layers]
     twins[-1]["b"] = jnp.array([[offset], [offset + twin_gap]])
     return twins
+
+
+def supervising(critic, cfg, env, actor=None) -> Supervisor:
+    """``critic`` (and ``actor``) as a supervisor read by the rule of ``cfg``
+    for ``env``'s observations and actions."""
+    return Supervisor(critic, actor, SupervisorRule.of(cfg, env.observation_size, env.action_size))
 
 
 def constant_actor(action: float):

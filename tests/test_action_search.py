@@ -5,12 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.base import Env, State
-from probe_envs import linear_supervisor
+from probe_envs import linear_supervisor, supervising
 
 from safevf_jax import safety_filter
 from safevf_jax.action_search import MAX_GRID_ACTIONS, ActionSearch
 from safevf_jax.config import TrainConfig
-from safevf_jax.supervisor import Supervisor, search_misses
+from safevf_jax.supervisor import Supervisor, SupervisorRule, search_misses
 from safevf_jax.train import make_train
 
 
@@ -119,9 +119,10 @@ def test_tlss_with_two_actuators_never_fails_under_an_exact_supervisor():
         total_steps=400, start_steps=200, update_after=100, update_every=50, batch_size=32,
         hidden=(16, 16), safety_filter=True,
     )  # fmt: skip
-    trainer = make_train(cfg, TwoThrusters())
+    critic = jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(0.0))
+    sup = supervising(critic, cfg, TwoThrusters())
+    trainer = make_train(cfg, TwoThrusters(), supervisor=sup)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    sup = jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(0.0))
     state = jax.vmap(lambda k, s: trainer.init(k, supervisor=s))(keys, sup)
     _, metrics = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))(
         state, jnp.arange(trainer.n_periods)
@@ -137,13 +138,11 @@ def test_tlss_with_two_actuators_never_fails_under_an_exact_supervisor():
 
 def test_a_sampled_supervisor_needs_a_key_and_finds_the_viable_states():
     critic = jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(-1.5))
-    sup = Supervisor(critic, TrainConfig(), obs_size=1, action_size=2)
+    sup = Supervisor(critic, None, SupervisorRule.of(TrainConfig(), obs_size=1, action_size=2))
     with pytest.raises(ValueError, match="action_search='sample' samples its candidates"):
         sup.viable(jnp.zeros((3, 1)))
     np.testing.assert_array_equal(sup.viable(jnp.zeros((3, 1)), jax.random.PRNGKey(0)), True)
-    hopeless = Supervisor(
-        jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(-2.5)), TrainConfig(), 1, 2
-    )
+    hopeless = sup.replace(critic=jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(-2.5)))
     np.testing.assert_array_equal(hopeless.viable(jnp.zeros((3, 1)), jax.random.PRNGKey(0)), False)
 
 
@@ -151,7 +150,7 @@ def test_search_miss_counts_states_where_only_the_grid_finds_a_safe_action():
     # Safe only for a > 0.99: the grid's end point a = 1 is safe, uniform
     # draws rarely land there, and the ascent climbs to it.
     critic = jax.tree.map(lambda x: jnp.stack([x, x]), linear_supervisor(offset=-0.99))
-    sup = Supervisor(critic, TrainConfig(), obs_size=1, action_size=1)
+    sup = Supervisor(critic, None, SupervisorRule.of(TrainConfig(), obs_size=1, action_size=1))
     obs = np.zeros((200, 1), np.float32)
     drawn = search_misses(sup, obs, budget=64, steps=0, key=jax.random.PRNGKey(0))
     climbed = search_misses(sup, obs, budget=64, steps=3, key=jax.random.PRNGKey(0))

@@ -121,7 +121,8 @@ def linear(offsets, twin_gap=0.0):
 
 def test_shield_keeps_safe_proposals_and_replaces_unsafe_ones():
     # Seed 0 calls a > 0 safe; seed 1 nothing.
-    sup = sv.Supervisor(linear([0.0, -5.0]), sv.TrainConfig(action_grid_size=21), 1, 1)
+    rule = sv.SupervisorRule.of(sv.TrainConfig(action_grid_size=21), 1, 1)
+    sup = sv.Supervisor(linear([0.0, -5.0]), None, rule)
     obs = jnp.zeros((3, 1))
     proposed = jnp.array([[[0.4], [-0.5], [-0.9]]] * 2)  # [seed, state, action]
     out = sup.shield(jax.random.PRNGKey(0), obs, proposed)
@@ -163,7 +164,8 @@ def test_every_reader_of_q_hat_sees_the_critics_observation_normaliser():
     actions = jnp.zeros((1, 1))
     seeds = jax.tree.map(lambda x: x[None], critic)
     for cfg, safe in ((normalised, [False, True]), (sv.TrainConfig(), [True, True])):
-        np.testing.assert_array_equal(sv.Supervisor(seeds, cfg, 1, 1).viable(obs), [safe])
+        supervisor = sv.Supervisor(seeds, None, sv.SupervisorRule.of(cfg, 1, 1))
+        np.testing.assert_array_equal(supervisor.viable(obs), [safe])
         estimate = sv.viable_set_estimate(critic, obs, actions, networks.q_hat(cfg))
         np.testing.assert_array_equal(estimate[:, 0], safe)
 
@@ -173,4 +175,4 @@ def test_a_normaliser_not_sized_to_the_observation_is_refused():
     with pytest.raises(ValueError, match=r"critic_obs_scale=\(1.0, 2.0\): needs 1 entries"):
         sv.make_train(cfg, Hovership())
     with pytest.raises(ValueError, match="needs 1 entries"):
-        sv.Supervisor(linear([0.0]), cfg, 1, 1)
+        sv.SupervisorRule.of(cfg, 1, 1)

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import tiny
-from probe_envs import linear_supervisor
+from probe_envs import linear_supervisor, supervising
 
 from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
@@ -249,8 +249,9 @@ def test_tl_ss_episodes_start_in_the_kernel_under_kernel_starts():
         config.tlss, total_steps=200, max_ep_len=1, update_after=10_000, hidden=(8,),
         batch_size=8,
     )  # fmt: skip
-    trainer = make_train(cfg, envs.task, start_env=envs.start)
-    state = trainer.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=5.0))
+    sup = supervising(linear_supervisor(offset=5.0), cfg, envs.task)
+    trainer = make_train(cfg, envs.task, start_env=envs.start, supervisor=sup)
+    state = trainer.init(jax.random.PRNGKey(0), supervisor=sup)
     state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
     starts = np.asarray(state.buffer.data.obs[:200, 0])
     # vibly's kernel: heights 0.85 to 2; the default's candidates reach below 0.1.

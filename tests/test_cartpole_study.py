@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import tiny
-from probe_envs import linear_supervisor
+from probe_envs import linear_supervisor, supervising
 
 from envs.cartpole import CartPole
 from envs.hovership import Hovership
@@ -112,7 +112,9 @@ def test_a_task_phase_counts_failures_episodes_and_tests_where_every_step_fails(
     supervisor = None
     if nothing_safe:
         critic = linear_supervisor(-5.0)  # min Q = a - 5 < 0 for every a in [-1, 1]
-        supervisor = jax.tree.map(lambda x: jnp.stack([x, x]), critic)
+        supervisor = supervising(
+            jax.tree.map(lambda x: jnp.stack([x, x]), critic), cfg, Hovership()
+        )
     run = phases.train_task(
         cfg,
         Hovership(init_height=0.05),

@@ -15,6 +15,7 @@ from envs.hovership import Hovership
 from safevf_jax import action_search, exploration, networks, sac, safety_filter
 from safevf_jax.config import TrainConfig
 from safevf_jax.study.config import with_setting
+from safevf_jax.supervisor import Supervisor
 from safevf_jax.train import make_train
 
 REFERENCE = Path(__file__).parent / "data" / "default_path_reference.json"
@@ -168,7 +169,7 @@ def test_bad_ensemble_and_exploration_settings_are_refused(change, message):
         TrainConfig(**change).validate()
 
 
-def test_a_study_whose_tl_ss_reads_q_hat_v_otherwise_than_its_lss_is_refused():
+def test_a_study_whose_tl_ss_cannot_start_from_its_lss_networks_is_refused():
     from experiments import hovership
 
     config = hovership.SPEC.presets["smoke"]
@@ -187,9 +188,10 @@ def reference_numbers() -> dict:
     )
     lss_state, lss_metrics = jax.jit(make_train(lss_cfg, env).train)(jax.random.PRNGKey(7))
     tl_cfg = dataclasses.replace(lss_cfg, safety_filter=True, viable_start=True, start_steps=0)
-    tl = make_train(tl_cfg, Hovership(), start_env=env)
     learner = lss_state.learner
-    tl_state = tl.init(jax.random.PRNGKey(8), learner=learner, supervisor=learner.critic)
+    supervisor = Supervisor.of(learner, lss_cfg, env.observation_size, env.action_size)
+    tl = make_train(tl_cfg, Hovership(), start_env=env, supervisor=supervisor)
+    tl_state = tl.init(jax.random.PRNGKey(8), learner=learner, supervisor=supervisor)
     tl_state, tl_metrics = jax.jit(tl.run_chunk)(tl_state, jnp.arange(tl.n_periods))
     obs = jnp.repeat(jnp.linspace(0.0, 2.0, 5), 5)[:, None]
     actions = jnp.tile(jnp.linspace(-1.0, 1.0, 5), 5)[:, None]
@@ -229,7 +231,7 @@ def test_a_loaded_ensemble_supervisor_reads_q_hat_v_by_its_own_rule(tmp_path, qu
     learner = learner.replace(critic=critic, target_critic=critic)
     sv.save_learner(tmp_path / "lss", learner, cfg=cfg, env_name="hovership")
     supervisor = sv.load_supervisor(tmp_path / "lss")
-    assert supervisor.cfg.critic_ensemble == 3 and supervisor.n_seeds == 2
+    assert supervisor.rule.q.quantile == quantile and supervisor.n_seeds == 2
     actions = jnp.linspace(-1.0, 1.0, 9)[:, None]
     obs = jnp.zeros((9, 1))
     expected = np.asarray(actions[:, 0]) > safe_above

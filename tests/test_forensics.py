@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from probe_envs import OneStepEnv, ensemble_critic, linear_supervisor
+from probe_envs import OneStepEnv, ensemble_critic, linear_supervisor, supervising
 
 from envs import pointmass
 from envs.pointmass import PointMass
@@ -16,6 +16,7 @@ from safevf_jax import acting, backups, forensics, sac, safety_filter
 from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.study import failure_causes
+from safevf_jax.supervisor import SupervisorRule
 from safevf_jax.train import make_train
 
 
@@ -41,9 +42,9 @@ WARMUP_ONLY = TrainConfig(
 
 
 def run_filtered(cfg, env, supervisor, n_seeds=4, seed=0):
-    trainer = make_train(cfg, env, supervisor_q=exact_or_wrong)
+    sup = supervising(jnp.full((n_seeds,), supervisor, jnp.float32), cfg, env)
+    trainer = make_train(cfg, env, supervisor=sup, supervisor_q=exact_or_wrong)
     keys = jax.random.split(jax.random.PRNGKey(seed), n_seeds)
-    sup = jnp.full((n_seeds,), supervisor, jnp.float32)
     state = jax.vmap(lambda k, s: trainer.init(k, supervisor=s))(keys, sup)
     run = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
     state, metrics = run(state, jnp.arange(trainer.n_periods))
@@ -110,16 +111,19 @@ def test_the_supervisor_and_the_fallback_actor_stay_frozen_while_tl_ss_learns():
     )  # fmt: skip
     env = PointMass()
     lss = sac.learner_init(jax.random.PRNGKey(1), 4, 2, cfg, cfg.hparams())
-    trainer = make_train(cfg, env)
-    state = trainer.init(jax.random.PRNGKey(2), learner=lss, supervisor=lss.critic)
+    sup = supervising(lss.critic, cfg, env, actor=lss.actor)
+    trainer = make_train(cfg, env, supervisor=sup)
+    state = trainer.init(jax.random.PRNGKey(2), learner=lss, supervisor=sup)
     state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
-    same = jax.tree.map(np.array_equal, state.supervisor, lss.critic)
+    same = jax.tree.map(np.array_equal, state.supervisor.critic, lss.critic)
     assert all(jax.tree.leaves(same))
-    assert all(jax.tree.leaves(jax.tree.map(np.array_equal, state.fallback_actor, lss.actor)))
+    assert all(jax.tree.leaves(jax.tree.map(np.array_equal, state.supervisor.actor, lss.actor)))
     moved = jax.tree.map(np.array_equal, state.learner.critic, lss.critic)
     assert not all(jax.tree.leaves(moved))
-    with pytest.raises(ValueError, match="filter_fallback='supervisor_actor' needs a learner"):
-        trainer.init(jax.random.PRNGKey(2), supervisor=lss.critic)
+    with pytest.raises(ValueError, match="filter_fallback='supervisor_actor' needs a supervisor"):
+        trainer.init(
+            jax.random.PRNGKey(2), learner=lss, supervisor=supervising(lss.critic, cfg, env)
+        )
 
 
 GRID = ActionSearch("grid", 1, grid_size=11)
@@ -176,8 +180,11 @@ def test_the_filter_reads_its_own_quantile_of_an_ensemble():
     obs = jnp.zeros((1, 1))
     proposal_actor = narrow_actor(0.5)
 
+    # The supervisor's own rule reads the minimum; TL-SS may read another quantile.
+    rule = SupervisorRule.of(base, obs_size=1, action_size=1)
+
     def chose(cfg):
-        choose = acting.make_choose_actions(cfg, 1)
+        choose = acting.make_choose_actions(cfg, 1, rule)
         choice, _ = choose(jax.random.PRNGKey(0), proposal_actor, critic, obs, False)
         return choice
 
@@ -195,10 +202,10 @@ def test_storing_the_proposal_keeps_the_learner_s_own_action_with_the_executed_o
     )  # fmt: skip
     actor = narrow_actor(-0.5)
     lss = sac.learner_init(jax.random.PRNGKey(0), 1, 1, cfg, cfg.hparams()).replace(actor=actor)
-    sup = linear_supervisor(offset=0.0)
+    sup = supervising(linear_supervisor(offset=0.0), cfg, env)
 
     def stored(cfg):
-        trainer = make_train(cfg, env)
+        trainer = make_train(cfg, env, supervisor=sup)
         state = trainer.init(jax.random.PRNGKey(1), learner=lss, supervisor=sup)
         state, metrics = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
         assert int(metrics["failures"].sum()) == 0
@@ -236,15 +243,16 @@ def test_without_a_random_warm_up_the_first_actions_are_the_start_actor_s():
         WARMUP_ONLY, total_steps=500, start_steps=0, update_after=500, max_ep_len=1_000
     )
     env = PointMass(start_width=0.0, start_speed=0.0)
-    trainer = make_train(cfg, env, supervisor_q=exact_or_wrong)
+    oracle = supervising(jnp.float32(np.inf), cfg, env)
+    trainer = make_train(cfg, env, supervisor=oracle, supervisor_q=exact_or_wrong)
     lss = sac.learner_init(jax.random.PRNGKey(1), 4, 2, cfg, cfg.hparams())
-    state = trainer.init(jax.random.PRNGKey(0), learner=lss, supervisor=jnp.float32(np.inf))
+    state = trainer.init(jax.random.PRNGKey(0), learner=lss, supervisor=oracle)
     state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
     sources = np.asarray(state.trace.sources[0])
     assert sources[forensics.RANDOM] == 0 and sources[forensics.POLICY] > 0
     with_warmup = dataclasses.replace(cfg, start_steps=500)
-    trainer = make_train(with_warmup, env, supervisor_q=exact_or_wrong)
-    state = trainer.init(jax.random.PRNGKey(0), learner=lss, supervisor=jnp.float32(np.inf))
+    trainer = make_train(with_warmup, env, supervisor=oracle, supervisor_q=exact_or_wrong)
+    state = trainer.init(jax.random.PRNGKey(0), learner=lss, supervisor=oracle)
     state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
     sources = np.asarray(state.trace.sources[0])
     assert sources[forensics.POLICY] == 0 and sources[forensics.RANDOM] > 0

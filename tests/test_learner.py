@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from probe_envs import OneStepEnv, linear_supervisor
+from probe_envs import OneStepEnv, linear_supervisor, supervising
 
 from envs.hovership import Hovership
 from safevf_jax import action_search, buffer, networks, penalty, sac, safety_filter
@@ -200,13 +200,16 @@ def test_virtual_step_never_steps_the_env_and_stores_a_failure():
     cfg = TrainConfig(
         total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
     )
-    tr = make_train(cfg, Hovership(init_height=0.05))
+    env = Hovership(init_height=0.05)
     # A supervisor that calls every action safe: 100 real failures.
-    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=5.0))
+    sup = supervising(linear_supervisor(offset=5.0), cfg, env)
+    tr = make_train(cfg, env, supervisor=sup)
+    state = tr.init(jax.random.PRNGKey(0), supervisor=sup)
     _, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     assert int(metrics["failures"].sum()) == 100 and int(metrics["virtual_steps"].sum()) == 0
     # One that calls none safe: every step is virtual, and none is a real failure.
-    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=-5.0))
+    none_safe = supervising(linear_supervisor(offset=-5.0), cfg, env)
+    state = tr.init(jax.random.PRNGKey(0), supervisor=none_safe)
     state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     data = state.buffer.data
     assert int(metrics["failures"].sum()) == 0
@@ -229,9 +232,10 @@ def test_without_virtual_steps_an_empty_set_executes_the_safest_action():
         total_steps=100, safety_filter=True, virtual_step=False, update_after=10_000,
         hidden=(8,), batch_size=8,
     )  # fmt: skip
-    tr = make_train(cfg, Hovership())
     # Q = a - 5: nothing is safe, and full thrust (a = 1) is the safest.
-    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=-5.0))
+    sup = supervising(linear_supervisor(offset=-5.0), cfg, Hovership())
+    tr = make_train(cfg, Hovership(), supervisor=sup)
+    state = tr.init(jax.random.PRNGKey(0), supervisor=sup)
     state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     assert int(metrics["empty_sets"].sum()) == 100 and int(metrics["virtual_steps"].sum()) == 0
     np.testing.assert_allclose(state.buffer.data.action, 1.0)
@@ -245,8 +249,9 @@ def test_filter_keeps_the_ship_out_of_unsafe_actions():
     cfg = TrainConfig(
         total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
     )
-    tr = make_train(cfg, Hovership(init_height=1.0))
-    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(offset=-0.9))
+    sup = supervising(linear_supervisor(offset=-0.9), cfg, Hovership())
+    tr = make_train(cfg, Hovership(init_height=1.0), supervisor=sup)
+    state = tr.init(jax.random.PRNGKey(0), supervisor=sup)
     state, metrics = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     assert float(state.buffer.data.action.min()) > 0.9
     assert int(metrics["failures"].sum()) == 0 and int(metrics["virtual_steps"].sum()) == 0
@@ -264,9 +269,10 @@ def test_viable_start_draws_only_states_the_supervisor_calls_viable():
         batch_size=8,
     )
     start_env = Hovership(random_start=True, start_range=(0.0, 2.0))
-    tr = make_train(cfg, Hovership(), start_env=start_env)
     # Safe iff h > 1.2: a start below it would have no safe action at all.
-    state = tr.init(jax.random.PRNGKey(0), supervisor=linear_supervisor(-1.2, on_obs=True))
+    sup = supervising(linear_supervisor(-1.2, on_obs=True), cfg, Hovership())
+    tr = make_train(cfg, Hovership(), start_env=start_env, supervisor=sup)
+    state = tr.init(jax.random.PRNGKey(0), supervisor=sup)
     state, _ = jax.jit(tr.run_chunk)(state, jnp.arange(tr.n_periods))
     starts = np.asarray(state.buffer.data.obs[:, 0])
     assert starts.min() > 1.2 and starts.std() > 0.1
@@ -301,6 +307,27 @@ def test_filter_without_a_supervisor_is_refused():
     cfg = TrainConfig(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
     with pytest.raises(ValueError, match="need a supervisor"):
         make_train(cfg, Hovership()).init(jax.random.PRNGKey(0))
+
+
+def test_a_tl_ss_cannot_read_a_supervisor_by_another_rule():
+    # TL-SS's filter is built from the rule it is given; a supervisor read by
+    # another (LSS's twin minimum, on a coarser grid) is refused in one line.
+    cfg = TrainConfig(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
+    env = Hovership()
+    tr = make_train(cfg, env, supervisor=supervising(linear_supervisor(), cfg, env))
+    lss = dataclasses.replace(cfg, action_grid_size=21, critic_ensemble=4, critic_quantile=0.25)
+    other = supervising(linear_supervisor(), lss, env)
+    with pytest.raises(ValueError) as err:
+        tr.init(jax.random.PRNGKey(0), supervisor=other)
+    message = str(err.value)
+    assert "\n" not in message
+    assert "quantile 0.25" in message and "21 candidates" in message
+    assert "quantile 0.0" in message and "161 candidates" in message
+    # The same supervisor is read by its own rule once the trainer is built for it.
+    own = make_train(cfg, env, supervisor=other)
+    assert own.init(jax.random.PRNGKey(0), supervisor=other).supervisor is not None
+    with pytest.raises(ValueError, match="init\\(..., supervisor=...\\)"):
+        own.init(jax.random.PRNGKey(0))
 
 
 # The fixed α keeps its value in the slow suite; the fast one checks that it moves.

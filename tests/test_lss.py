@@ -10,6 +10,7 @@ import pytest
 from envs.hovership import Hovership, HovershipParams, action_from_thrust
 from safevf_jax import evaluation
 from safevf_jax.config import TrainConfig
+from safevf_jax.supervisor import Supervisor
 from safevf_jax.train import make_train
 from safevf_jax.truth.hovership import brute_force
 
@@ -51,12 +52,13 @@ def test_tl_ss_from_the_tiny_supervisor_fails_less_than_sac_pa(lss_learner):
     )  # fmt: skip
     env = Hovership(init_height=1.3)
     failures = {}
+    supervisor = Supervisor.of(lss_learner, LSS, env.observation_size, env.action_size)
     for name, cfg, starts in (
         ("tlss", dataclasses.replace(task, safety_filter=True),
-         dict(learner=lss_learner, supervisor=lss_learner.critic)),
+         dict(learner=lss_learner, supervisor=supervisor)),
         ("sacpa", task, {}),
     ):  # fmt: skip
-        trainer = make_train(cfg, env)
+        trainer = make_train(cfg, env, supervisor=starts.get("supervisor"))
         state = trainer.init(jax.random.PRNGKey(1), **starts)
         _, metrics = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
         failures[name] = int(metrics["failures"].sum())

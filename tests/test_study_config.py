@@ -13,7 +13,7 @@ from envs.cartpole import CartPole
 from experiments import cartpole, hovership
 from safevf_jax import load_learner, networks
 from safevf_jax.config import TrainConfig
-from safevf_jax.study.config import StudyConfig, supervisor_mismatch
+from safevf_jax.study.config import StudyConfig, start_mismatch
 
 
 def test_help_lists_every_train_config_field_with_its_value_and_meaning(capsys):
@@ -127,16 +127,14 @@ def test_the_smoke_presets_write_every_output(tmp_path):
 
 def test_a_tl_ss_config_that_cannot_start_from_its_supervisor_is_named_by_field():
     lss = TrainConfig(hidden=(64, 64))
-    assert supervisor_mismatch(lss, dataclasses.replace(lss, lr=1.0, alpha=0.5)) is None
+    assert start_mismatch(lss, dataclasses.replace(lss, lr=1.0, alpha=0.5)) is None
     wider = dataclasses.replace(lss, hidden=(128, 64))
-    assert supervisor_mismatch(lss, wider) == "hidden must match; lss [64, 64], tlss [128, 64]"
-    assert supervisor_mismatch(lss, dataclasses.replace(lss, hidden=[64, 64])) is None
+    assert start_mismatch(lss, wider) == "hidden must match; lss [64, 64], tlss [128, 64]"
+    assert start_mismatch(lss, dataclasses.replace(lss, hidden=[64, 64])) is None
+    # How TL-SS reads the supervisor is the supervisor's own rule: TL-SS's own
+    # critics may take another quantile.
     quantile = dataclasses.replace(lss, critic_ensemble=4, critic_quantile=0.25)
-    assert supervisor_mismatch(quantile, dataclasses.replace(quantile, critic_quantile=0.5)) == (
-        "critic_quantile must match; lss 0.25, tlss 0.5"
-    )
+    assert start_mismatch(quantile, dataclasses.replace(quantile, critic_quantile=0.5)) is None
     scaled = dataclasses.replace(lss, critic_obs_scale=(2.0, 1.0))
-    assert supervisor_mismatch(scaled, lss) == (
-        "critic_obs_scale must match; lss [2.0, 1.0], tlss []"
-    )
+    assert start_mismatch(scaled, lss) == ("critic_obs_scale must match; lss [2.0, 1.0], tlss []")
     assert TrainConfig.from_dict(scaled.to_dict()) == scaled

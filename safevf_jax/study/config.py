@@ -24,15 +24,10 @@ TARGETS = {
     "task": ("tlss", "sacpa"),
     "all": PHASES,
 }
-# The TrainConfig fields that shape LSS's networks and how Q̂_V reads its
-# critics: a TL-SS that starts from them must have the same.
-SUPERVISOR_FIELDS = (
-    "hidden",
-    "critic_ensemble",
-    "critic_quantile",
-    "critic_obs_shift",
-    "critic_obs_scale",
-)
+# The TrainConfig fields that shape a run's networks and what its critics read:
+# a TL-SS that starts from LSS's networks and trains them on must have LSS's.
+# How the filter reads the frozen supervisor is the supervisor's own rule.
+START_FIELDS = ("hidden", "critic_ensemble", "critic_obs_shift", "critic_obs_scale")
 # The safety Bellman supervisor's settings, tuned on the cart-pole's tuning seeds
 # (docs/method-choices.md) and reused unchanged by the point mass's and the hopper's
 # shield presets: ``dataclasses.replace(lss_config, **SAFETY_BELLMAN)``.
@@ -197,10 +192,10 @@ class StudyConfig:
                 self.phase(name).validate()
             except ValueError as err:
                 raise ValueError(f"{name}: {err}") from None
-        mismatch = supervisor_mismatch(self.lss, self.tlss)
+        mismatch = start_mismatch(self.lss, self.tlss)
         if mismatch is not None:
             raise ValueError(
-                f"TL-SS starts from LSS's networks and reads Q̂_V as LSS does, so their {mismatch}"
+                f"TL-SS starts from LSS's networks and trains them on, so their {mismatch}"
             )
         for name in self.sweep:
             try:
@@ -214,11 +209,11 @@ class StudyConfig:
 SMOKE_STEPS = {"total_steps": 1_000, "update_after": 200}
 
 
-def supervisor_mismatch(lss: TrainConfig, tlss: TrainConfig) -> str | None:
-    """Why a TL-SS trained with ``tlss`` cannot start from a supervisor trained
-    with ``lss``: the first of ``SUPERVISOR_FIELDS`` they differ in, as "NAME
-    must match; lss A, tlss B"; None when they agree."""
-    for name in SUPERVISOR_FIELDS:
+def start_mismatch(lss: TrainConfig, tlss: TrainConfig) -> str | None:
+    """Why a TL-SS trained with ``tlss`` cannot start from the networks of an
+    LSS trained with ``lss``: the first of ``START_FIELDS`` they differ in, as
+    "NAME must match; lss A, tlss B"; None when they agree."""
+    for name in START_FIELDS:
         theirs, ours = getattr(lss, name), getattr(tlss, name)
         if isinstance(theirs, tuple):
             theirs, ours = list(theirs), list(ours)

@@ -17,12 +17,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from safevf_jax import evaluation, networks, sharding
-from safevf_jax.action_search import ActionSearch
+from safevf_jax import evaluation, sharding
 from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.env_contract import check_env
 from safevf_jax.runner import SeedRunner
 from safevf_jax.study import failure_causes, metric_names
+from safevf_jax.supervisor import SupervisorRule
 from safevf_jax.train import make_train
 from safevf_jax.trees import diverged
 from safevf_jax.truth import bracket as truth_bracket
@@ -108,7 +108,9 @@ def train_lss(
     ``truth``, Q̂_V is scored against it after every chunk; with ``bracket``,
     the final Q̂_V gets its certified bounds (``bracket_STRATUM_BOUND``)."""
     runner = SeedRunner(len(keys.train))
-    q = networks.q_hat(cfg)
+    # The supervisor LSS makes is read by its own rule, here as in TL-SS.
+    rule = SupervisorRule.of(cfg, env.observation_size, env.action_size)
+    q = rule.q
     on_chunk = None
     if truth is not None:
         q_v = jnp.asarray(truth.q_v)
@@ -135,9 +137,8 @@ def train_lss(
     t0 = time.perf_counter()
     eval_envs = {"": eval_env} | dict(extra_eval_envs or {})
     critic = run.states.learner.critic
-    search = ActionSearch.of(cfg, env.action_size)
     results = _supervisor_rates(
-        runner, critic, search=search, q=q, eval_envs=eval_envs, eval_steps=eval_steps,
+        runner, critic, search=rule.search, q=q, eval_envs=eval_envs, eval_steps=eval_steps,
         eval_keys=keys.eval,
     )  # fmt: skip
     if bracket is not None:
@@ -204,7 +205,7 @@ def train_task(
     desc: str = "",
 ) -> PhaseRun:
     """Trains the task for every seed: TL-SS when ``learner`` (LSS's networks)
-    and ``supervisor`` (LSS's critic) are given, else SAC-PA. After every chunk,
+    and ``supervisor`` (a ``Supervisor`` of them) are given, else SAC-PA. After every chunk,
     one deterministic test episode of at most ``test_len`` steps per seed, its
     return discounted with the seed's own γ."""
     runner = SeedRunner(len(keys.train))
@@ -223,7 +224,7 @@ def train_task(
         return {metric_names.TEST[k]: v for k, v in episode._asdict().items()}
 
     run = runner.train(
-        make_train(cfg, env, start_env=start_env),
+        make_train(cfg, env, start_env=start_env, supervisor=supervisor),
         keys.train,
         hp=hp,
         learner=learner,

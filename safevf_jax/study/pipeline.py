@@ -15,18 +15,20 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
 
-from safevf_jax import checkpoint, loading, provenance, sharding
+from safevf_jax import checkpoint, loading, provenance, sac, sharding
 from safevf_jax.config import TrainConfig
 from safevf_jax.study import cli, metrics_file, plots, report, run_dir
 from safevf_jax.study.cli import Options, UsageError
-from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig, supervisor_mismatch
+from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig, start_mismatch
 from safevf_jax.study.live_log import LiveLog
 from safevf_jax.study.memory import release_freed_memory
 from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
+from safevf_jax.supervisor import Supervisor
 from safevf_jax.trees import all_finite
 from safevf_jax.truth.bracket import Bracket
 
@@ -110,14 +112,14 @@ def main(spec: StudySpec, argv=None) -> int:
         return 0
     prefix = "--resume: " if options.resume is not None else ""
     try:
-        folder, supervisor = _open(spec, config, options)
+        folder, lss = _open(spec, config, options)
     except KeyboardInterrupt:
         print("\ninterrupted before the run folder was made", file=sys.stderr)
         return 130
     except (checkpoint.CheckpointError, run_dir.RunDirError) as err:
         raise UsageError(f"{prefix}{err}") from err
     try:
-        _run(spec, config, options, folder, supervisor)
+        _run(spec, config, options, folder, lss)
     except KeyboardInterrupt:
         command = f"{spec.command} --resume {shlex.quote(str(folder.path))}"
         print(f"\ninterrupted; go on with:\n  {command}", file=sys.stderr, flush=True)
@@ -156,15 +158,15 @@ def _open(spec: StudySpec, config: StudyConfig, options: Options):
         "reference": spec.reference,
         "provenance": provenance.record(),
     }
-    supervisor = None
+    lss = None
     if config.run.safety_checkpoint is not None:
-        supervisor = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
+        lss = load_lss(config.run.safety_checkpoint, spec, config, "--safety-checkpoint")
         header["safety_checkpoint"] = config.run.safety_checkpoint
-        finite = jax.vmap(all_finite)(sharding.to_host(supervisor.critic))
+        finite = jax.vmap(all_finite)(sharding.to_host(lss.learner.critic))
         header["supervisor_diverged"] = (~np.asarray(finite)).tolist()
     path = run_dir.start(options.out, config, _results(header, {}))
     say(f"run folder: {path}")
-    return RunFolder(path, header, {}), supervisor
+    return RunFolder(path, header, {}), lss
 
 
 def _resumed(path: Path) -> RunFolder:
@@ -275,11 +277,15 @@ class _Phases:
         arrays = run.arrays | spec.lss_arrays(run.learner.critic, config)
         return dataclasses.replace(run, arrays=arrays)
 
-    def task(self, key: str, learner=None) -> PhaseRun:
-        """TL-SS from the LSS ``learner`` (its networks, and its critic as the
-        supervisor), or SAC-PA from scratch."""
+    def task(self, key: str, lss: LSSRun | None = None) -> PhaseRun:
+        """TL-SS from ``lss`` (its networks, and the supervisor they are), or
+        SAC-PA from scratch."""
         config, envs = self.config, self.envs
-        starts = {} if learner is None else dict(learner=learner, supervisor=learner.critic)
+        starts = {}
+        if lss is not None:
+            env = envs.task
+            supervisor = Supervisor.of(lss.learner, lss.cfg, env.observation_size, env.action_size)
+            starts = dict(learner=lss.learner, supervisor=supervisor)
         checkpoints, log = self._progress(key)
         with log:
             return train_task(
@@ -299,7 +305,7 @@ class _Phases:
             )
 
 
-def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFolder, learner):
+def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFolder, lss):
     """Trains every phase still to do, writing the outputs after each."""
     phases = _Phases(spec, config, spec.make_envs(config), folder.path, options)
     records, runs = dict(folder.done), config.phases_to_run
@@ -323,18 +329,16 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFold
         if bracket is not None:
             header["bracket"] = bracket.about()
         run = phases.lss(bracket)
-        records, learner = finished("lss", run), run.learner
+        records, lss = finished("lss", run), LSSRun(run.learner, config.lss)
     if "tlss" in runs and "tlss" not in records:
-        if learner is None:
+        if lss is None:
             resumed = "lss" in records
             source = folder.path if resumed else config.run.safety_checkpoint
-            learner = load_lss(
-                source, spec, config, "--resume" if resumed else "--safety-checkpoint"
-            )
+            lss = load_lss(source, spec, config, "--resume" if resumed else "--safety-checkpoint")
         release_freed_memory()
-        records = finished("tlss", phases.task("tlss", learner))
-    # SAC-PA needs nothing of LSS: its learner goes before SAC-PA's state comes.
-    learner = None
+        records = finished("tlss", phases.task("tlss", lss))
+    # SAC-PA needs nothing of LSS: its networks go before SAC-PA's state comes.
+    lss = None
     release_freed_memory()
     if "sacpa" in runs and "sacpa" not in records:
         records = finished("sacpa", phases.task("sacpa"))
@@ -349,8 +353,15 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFold
     say(f"results saved in {folder.path}")
 
 
-def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
-    """The LSS learner of a checkpoint or run folder, checked against this run."""
+class LSSRun(NamedTuple):
+    """A trained LSS: its learner, every seed's networks, and its config."""
+
+    learner: sac.Learner
+    cfg: TrainConfig
+
+
+def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str) -> LSSRun:
+    """The LSS of a checkpoint or run folder, checked against this run."""
     path = loading.checkpoint_path(Path(path))
     try:
         meta = checkpoint.read_meta(path)
@@ -364,11 +375,12 @@ def load_lss(path, spec: StudySpec, config: StudyConfig, flag: str):
         raise UsageError(
             f"{flag} {str(path)!r} has {meta['seeds']} seeds; --seeds is {config.run.seeds}"
         )
-    mismatch = supervisor_mismatch(TrainConfig.from_dict(meta["config"]), config.tlss)
+    lss = TrainConfig.from_dict(meta["config"])
+    mismatch = start_mismatch(lss, config.tlss)
     if mismatch is not None:
         raise UsageError(f"{flag} {str(path)!r} cannot be this run's supervisor: {mismatch}")
     try:
-        return loading.load_checkpoint(path, meta).learner
+        return LSSRun(loading.load_checkpoint(path, meta).learner, lss)
     except checkpoint.CheckpointError as err:
         raise UsageError(f"{flag}: {err}") from err
 
