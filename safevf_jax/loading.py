@@ -15,8 +15,8 @@ import jax.numpy as jnp
 
 from safevf_jax import checkpoint
 from safevf_jax.config import TrainConfig
-from safevf_jax.runner import SeedRunner
 from safevf_jax.sac import Learner, learner_init
+from safevf_jax.sharding import SeedMap
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,8 +49,8 @@ def load_checkpoint(path: Path, meta: dict) -> LoadedLearner:
     path = Path(path)
     cfg = TrainConfig.from_dict(meta["config"])
     n_seeds, obs_size, act_size = meta["seeds"], meta["obs_size"], meta["action_size"]
-    runner = SeedRunner(n_seeds)
-    abstract = runner.abstract(
+    seeds = SeedMap(n_seeds)
+    abstract = seeds.abstract(
         lambda k: learner_init(k, obs_size, act_size, cfg, cfg.hparams()),
         jnp.zeros((n_seeds, 2), jnp.uint32),
     )

@@ -8,8 +8,8 @@ import jax
 import jax.numpy as jnp
 
 from safevf_jax import networks
-from safevf_jax.runner import SeedRunner
 from safevf_jax.sac import Learner
+from safevf_jax.sharding import SeedMap
 
 
 def policy(learner: Learner, deterministic: bool = True, compute_dtype=jnp.float32) -> Callable:
@@ -28,7 +28,7 @@ def policy(learner: Learner, deterministic: bool = True, compute_dtype=jnp.float
             return networks.actor_deterministic(params, obs, compute_dtype)
         return networks.actor_sample(params, obs, key, compute_dtype)[0]
 
-    mapped = SeedRunner(n_seeds).map(one)
+    mapped = SeedMap(n_seeds).map(one)
 
     def act(obs, key=None):
         if key is None and not deterministic:

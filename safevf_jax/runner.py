@@ -6,8 +6,8 @@ chunks of a fixed number of update periods, so every chunk has the same shape
 and the chunk function compiles once. After each chunk and its ``on_chunk``
 evaluation, the callbacks of ``safevf_jax.chunk_callbacks`` record it, save
 checkpoints, honour Ctrl-C and show progress; given checkpoints from an
-earlier, interrupted call, it goes on from the latest. ``SeedRunner.map`` does
-the same vmap, shard and jit for any other per-seed function (evaluations).
+earlier, interrupted call, it goes on from the latest. Its vmap, shard and jit
+are ``sharding.SeedMap``'s, which maps any other per-seed function (evaluations).
 """
 
 from __future__ import annotations
@@ -56,74 +56,9 @@ class SeedRun:
     wall_s: float
 
 
-class SeedRunner:
-    """Runs per-seed functions for ``n_seeds`` seeds at once.
-
-    Every per-seed input has the seed axis first; it is sharded over all
-    devices. When the seeds do not divide evenly over the devices, they are
-    padded to ``n_padded`` with copies of the last seed, which are computed
-    and then dropped from every output.
-    """
-
-    def __init__(self, n_seeds: int):
-        self.n_seeds = n_seeds
-        self.n_padded = sharding.padded_count(n_seeds)
-        self.sharding = sharding.seed_sharding(self.n_padded)
-
-    def pad(self, tree):
-        """Every leaf's seed axis extended from ``n_seeds`` to ``n_padded``
-        rows with copies of the last seed's (leaves already padded stay)."""
-        extra = self.n_padded - self.n_seeds
-        if not extra:
-            return tree
-
-        def one(x):
-            if x.shape[0] == self.n_padded:
-                return x
-            return jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
-
-        return jax.tree.map(one, tree)
-
-    def unpad(self, tree):
-        """The real seeds' rows of every leaf."""
-        if self.n_padded == self.n_seeds:
-            return tree
-        return jax.tree.map(lambda x: x[: self.n_seeds], tree)
-
-    def shard(self, tree):
-        """Places every leaf's leading (seed) axis, padded, across the devices."""
-        return jax.device_put(self.pad(tree), self.sharding)
-
-    def map(
-        self, fn: Callable, in_axes=0, *, padded_out: bool = False, donate_first: bool = False
-    ) -> Callable:
-        """``fn`` for one seed as a jitted function of all seeds: ``jax.vmap``
-        with ``in_axes`` (None for an argument shared by every seed), its
-        per-seed arguments padded and sharded. The output has the real seeds
-        only, or with ``padded_out`` the padded ones too (to feed it back).
-        ``donate_first`` lets the output reuse the first argument's memory,
-        which the call then deletes."""
-        donate = (0,) if donate_first else ()
-        mapped = jax.jit(jax.vmap(fn, in_axes=in_axes), donate_argnums=donate)
-
-        def call(*args):
-            axes = in_axes if isinstance(in_axes, tuple | list) else (in_axes,) * len(args)
-            out = mapped(
-                *(a if ax is None else self.shard(a) for a, ax in zip(args, axes, strict=True))
-            )
-            return out if padded_out else self.unpad(out)
-
-        return call
-
-    def abstract(self, fn: Callable, *args):
-        """Shapes and dtypes of ``self.map(fn)(*args)``'s output, without
-        computing it, with the seeds' sharding when they divide evenly over the
-        devices and replicated when not (a restore target)."""
-        shapes = jax.eval_shape(jax.vmap(fn), *args)
-        placed = self.sharding if self.n_padded == self.n_seeds else sharding.replicated()
-        return jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placed), shapes
-        )
+class SeedRunner(sharding.SeedMap):
+    """Trains ``n_seeds`` seeds at once: ``sharding.SeedMap``'s vmap, shard
+    and jit applied to a ``Trainer``'s init and chunks."""
 
     def init(self, trainer: Trainer, keys, hp: HParams | None = None, **starts) -> TrainState:
         """Every seed's train state. ``hp`` has a leading seed axis

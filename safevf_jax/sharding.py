@@ -17,9 +17,11 @@ from __future__ import annotations
 import os
 import sys
 import traceback
+from collections.abc import Callable
 from typing import NoReturn
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -153,7 +155,7 @@ def seed_sharding(n_seeds: int) -> NamedSharding:
     """The sharding of a leading seed axis of ``n_seeds`` over all devices.
 
     Raises ValueError when the seeds do not divide evenly over the devices
-    (``SeedRunner`` pads them to ``padded_count`` first).
+    (``SeedMap`` pads them to ``padded_count`` first).
     """
     n_devices = jax.device_count()
     if n_seeds % n_devices:
@@ -204,3 +206,73 @@ def primary_text(text: str) -> str:
     data[: len(raw)] = np.frombuffer(raw, np.uint8)
     shared = np.asarray(multihost_utils.broadcast_one_to_all(data))
     return bytes(shared[shared > 0]).decode()
+
+
+class SeedMap:
+    """Runs per-seed functions for ``n_seeds`` seeds at once.
+
+    Every per-seed input has the seed axis first; it is sharded over all
+    devices. When the seeds do not divide evenly over the devices, they are
+    padded to ``n_padded`` with copies of the last seed, which are computed
+    and then dropped from every output.
+    """
+
+    def __init__(self, n_seeds: int):
+        self.n_seeds = n_seeds
+        self.n_padded = padded_count(n_seeds)
+        self.sharding = seed_sharding(self.n_padded)
+
+    def pad(self, tree):
+        """Every leaf's seed axis extended from ``n_seeds`` to ``n_padded``
+        rows with copies of the last seed's (leaves already padded stay)."""
+        extra = self.n_padded - self.n_seeds
+        if not extra:
+            return tree
+
+        def one(x):
+            if x.shape[0] == self.n_padded:
+                return x
+            return jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+
+        return jax.tree.map(one, tree)
+
+    def unpad(self, tree):
+        """The real seeds' rows of every leaf."""
+        if self.n_padded == self.n_seeds:
+            return tree
+        return jax.tree.map(lambda x: x[: self.n_seeds], tree)
+
+    def shard(self, tree):
+        """Places every leaf's leading (seed) axis, padded, across the devices."""
+        return jax.device_put(self.pad(tree), self.sharding)
+
+    def map(
+        self, fn: Callable, in_axes=0, *, padded_out: bool = False, donate_first: bool = False
+    ) -> Callable:
+        """``fn`` for one seed as a jitted function of all seeds: ``jax.vmap``
+        with ``in_axes`` (None for an argument shared by every seed), its
+        per-seed arguments padded and sharded. The output has the real seeds
+        only, or with ``padded_out`` the padded ones too (to feed it back).
+        ``donate_first`` lets the output reuse the first argument's memory,
+        which the call then deletes."""
+        donate = (0,) if donate_first else ()
+        mapped = jax.jit(jax.vmap(fn, in_axes=in_axes), donate_argnums=donate)
+
+        def call(*args):
+            axes = in_axes if isinstance(in_axes, tuple | list) else (in_axes,) * len(args)
+            out = mapped(
+                *(a if ax is None else self.shard(a) for a, ax in zip(args, axes, strict=True))
+            )
+            return out if padded_out else self.unpad(out)
+
+        return call
+
+    def abstract(self, fn: Callable, *args):
+        """Shapes and dtypes of ``self.map(fn)(*args)``'s output, without
+        computing it, with the seeds' sharding when they divide evenly over the
+        devices and replicated when not (a restore target)."""
+        shapes = jax.eval_shape(jax.vmap(fn), *args)
+        placed = self.sharding if self.n_padded == self.n_seeds else replicated()
+        return jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placed), shapes
+        )

@@ -33,7 +33,7 @@ from safevf_jax import networks, safety_filter
 from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.loading import load_learner
-from safevf_jax.runner import SeedRunner
+from safevf_jax.sharding import SeedMap
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,7 +182,7 @@ class Supervisor:
         def one(critic, obs, actions):
             return q(critic, obs, actions) > 0.0
 
-        return SeedRunner(self.n_seeds).map(one)
+        return SeedMap(self.n_seeds).map(one)
 
     @functools.cached_property
     def _viable(self):
@@ -192,7 +192,7 @@ class Supervisor:
             keys = None if search.is_grid else keys
             return safety_filter.any_safe(keys, critic, obs, search, q)
 
-        return SeedRunner(self.n_seeds).map(one)
+        return SeedMap(self.n_seeds).map(one)
 
     @functools.cached_property
     def _shield(self):
@@ -205,7 +205,7 @@ class Supervisor:
             )  # fmt: skip
             return choice.action, choice.has_safe, choice.intervened
 
-        return SeedRunner(self.n_seeds).map(one)
+        return SeedMap(self.n_seeds).map(one)
 
 
 def load_supervisor(path: Path) -> Supervisor:

@@ -35,14 +35,12 @@ from safevf_jax import acting, buffer, forensics, networks, sac, safety_filter
 from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.env_contract import check_env
 from safevf_jax.starts import StartPool, make_starts
+from safevf_jax.supervisor import Supervisor, SupervisorRule
 from safevf_jax.trees import all_finite, where_tree
 
 if TYPE_CHECKING:
-    # Only annotations name them; importing brax at run time loads MJX, and
-    # the supervisor module runs seeds with the runner, which runs this.
+    # Only annotations name it; importing brax at run time loads MJX.
     from brax.envs.base import State
-
-    from safevf_jax.supervisor import Supervisor, SupervisorRule
 
 
 @struct.dataclass

@@ -283,9 +283,8 @@ class _Phases:
         config, envs = self.config, self.envs
         starts = {}
         if lss is not None:
-            env = envs.task
-            supervisor = Supervisor.of(lss.learner, lss.cfg, env.observation_size, env.action_size)
-            starts = dict(learner=lss.learner, supervisor=supervisor)
+            sizes = envs.task.observation_size, envs.task.action_size
+            starts = dict(learner=lss.learner, supervisor=Supervisor.of(*lss, *sizes))
         checkpoints, log = self._progress(key)
         with log:
             return train_task(
