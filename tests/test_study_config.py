@@ -12,7 +12,7 @@ import tiny
 from envs.cartpole import CartPole
 from experiments import cartpole, hovership
 from safevf_jax import load_learner, networks
-from safevf_jax.config import TrainConfig
+from safevf_jax.config import CONCERNS, TrainConfig
 from safevf_jax.study.config import StudyConfig, start_mismatch
 
 
@@ -30,6 +30,23 @@ def test_help_lists_every_train_config_field_with_its_value_and_meaning(capsys):
         assert line.split()[1:4] == [lss, tlss, sacpa] or name == "hidden", line
     for flag in ("--seeds", "--base-seed", "--goal", "--eval-every", "--lss-fixed-start"):
         assert flag in text
+
+
+def test_every_train_config_field_belongs_to_one_concern():
+    grouped = [name for names in CONCERNS.values() for name in names]
+    assert sorted(grouped) == sorted(TrainConfig.docs())
+
+
+def test_help_lists_the_fields_under_their_concerns(capsys):
+    with pytest.raises(SystemExit):
+        hovership.main(["--help"])
+    lines = [line.strip() for line in capsys.readouterr().out.splitlines()]
+    headings = [lines.index(f"{concern}:") for concern in CONCERNS]
+    assert headings == sorted(headings)
+    for (concern, names), start in zip(CONCERNS.items(), headings, strict=True):
+        end = min([h for h in headings if h > start], default=len(lines))
+        below = {line.split()[0] for line in lines[start + 1 : end] if line}
+        assert set(names) <= below, concern
 
 
 def test_print_config_is_the_resolved_config_as_json(capsys, tmp_path):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from safevf_jax import sharding
 from safevf_jax.action_search import ActionSearch
-from safevf_jax.config import SWEEPABLE, TrainConfig
+from safevf_jax.config import CONCERNS, SWEEPABLE, TrainConfig
 from safevf_jax.env_contract import check_env
 from safevf_jax.study import run_dir
 from safevf_jax.study.config import PHASES, TARGETS, StudyConfig, flag, with_setting, with_sweep
@@ -107,11 +107,14 @@ def sweep_setting(text: str):
 def train_config_table(config: StudyConfig) -> str:
     """Every ``TrainConfig`` field with each phase's value, whether it is
     sweepable, and its meaning."""
+    docs = TrainConfig.docs()
     rows = [("field", *PHASES, "sweepable", "meaning")]
-    for name, doc in TrainConfig.docs().items():
-        values = (str(getattr(config.phase(p), name)) for p in PHASES)
-        rows.append((name, *values, "yes" if name in SWEEPABLE else "", doc))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(PHASES) + 2)]
+    for concern, names in CONCERNS.items():
+        rows.append((f"{concern}:",))
+        for name in names:
+            values = (str(getattr(config.phase(p), name)) for p in PHASES)
+            rows.append((name, *values, "yes" if name in SWEEPABLE else "", docs[name]))
+    widths = [max(len(r[i]) for r in rows if len(r) > 1) for i in range(len(PHASES) + 2)]
     lines = [
         f"TrainConfig fields of preset {config.preset!r}, changed with --set PHASE.FIELD=VALUE",
         "(PHASE: lss, tlss, sacpa, task = tlss and sacpa, all = all three; repeatable).",
@@ -120,6 +123,9 @@ def train_config_table(config: StudyConfig) -> str:
         "the run.",
     ]
     for row in rows:
+        if len(row) == 1:
+            lines.append(f" {row[0]}")
+            continue
         cells = [c.ljust(w) for c, w in zip(row, widths, strict=False)]
         lines.append("  " + "  ".join(cells + [row[-1]]))
     return "\n".join(lines)
