@@ -114,6 +114,10 @@ class Supervisor:
     def search(self) -> ActionSearch:
         return self.rule.search
 
+    @property
+    def action_size(self) -> int:
+        return self.rule.action_size
+
     def _per_seed(self, x, ndim: int):
         """``x`` with a leading seed axis: as given when it has ``ndim`` axes,
         else the same for every seed."""

@@ -31,7 +31,8 @@ def test_study_writes_every_output(hovership_runs):
     assert recorded["commit"] and recorded["versions"]["jax"] and recorded["device_count"] >= 1
     meta = json.loads((run_dir / "checkpoints" / "lss" / "config.json").read_text())
     assert meta["provenance"]["commit"] == recorded["commit"]
-    assert "Base seed 0 (a tuning seed" in (run_dir / "table.md").read_text()
+    table = (run_dir / "table.md").read_text()
+    assert "Base seed 0 (it informed a choice, so no held-out evidence)" in table
     for key in (
         "misclassified",
         "rmse",
@@ -58,7 +59,6 @@ def test_study_writes_every_output(hovership_runs):
     # and takes no virtual step.
     sacpa = results["sacpa"]
     assert sacpa["interventions"] == sacpa["virtual_steps"] == sacpa["empty_set_events"] == [0, 0]
-    table = (run_dir / "table.md").read_text()
     assert "| TL-SS |" in table and "| SAC-PA |" in table and "| LSS |" in table
 
 
