@@ -58,33 +58,6 @@ CHOICES = {
 }
 
 
-# Every field by the concern it belongs to, in the order ``--help`` lists them.
-CONCERNS = {
-    "SAC and its schedule": (
-        "total_steps", "num_envs", "hidden", "batch_size", "buffer_size", "start_steps",
-        "update_after", "update_every", "updates_per_step", "pi_update_every", "max_ep_len",
-        "auto_alpha", "lr_decay", "lr", "gamma", "gamma_anneal_to", "alpha", "polyak",
-        "target_entropy", "compute_dtype",
-    ),
-    "the failure penalty": (
-        "penalty_tune", "penalty_optimizer", "penalty_criterion", "penalty_init",
-        "penalty_lr", "penalty_max",
-    ),
-    "the filter and the action search": (
-        "safety_filter", "filter_samples", "safety_margin", "filter_quantile",
-        "filter_fallback", "stored_action", "virtual_step", "viable_start",
-        "viable_start_tries", "action_search", "action_grid_size", "search_candidates",
-        "search_steps",
-    ),
-    "the critics and their objective": (
-        "critic_ensemble", "critic_quantile", "supervisor_objective", "critic_target",
-        "target_search", "target_actions", "failure_depth",
-    ),
-    "exploration": ("exploration", "exploration_bonus", "boundary_scale", "uncertain_start_share"),
-    "the critics' observation normaliser": ("critic_obs_shift", "critic_obs_scale"),
-}  # fmt: skip
-
-
 # Frozen, not a pytree: a run closes over its config, so no field is ever traced.
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:

@@ -12,7 +12,8 @@ import tiny
 from envs.cartpole import CartPole
 from experiments import cartpole, hovership
 from safevf_jax import load_learner, networks
-from safevf_jax.config import CONCERNS, TrainConfig
+from safevf_jax.config import TrainConfig
+from safevf_jax.study.cli import CONCERNS
 from safevf_jax.study.config import StudyConfig, start_mismatch
 
 
