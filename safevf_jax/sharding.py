@@ -3,7 +3,8 @@
 Every per-seed array has the seed axis first; a 1-D mesh named ``"seed"`` and
 a ``NamedSharding`` on that axis spread the seeds over the devices, and the
 jitted, vmapped chunk then runs each device's seeds where they live. On one
-device this is plain vmap.
+device this is plain vmap. ``SeedMap`` makes any per-seed function one jitted
+function of every seed, padded to a count the devices divide.
 
 Across hosts, ``initialize_distributed()`` calls ``jax.distributed.initialize()``
 when the process was launched as one of several (see the README). Every
