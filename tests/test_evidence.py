@@ -1,16 +1,19 @@
 """The evidence the docs cite. Every result table of the README and of
-docs/results.md names where its rows come from (a table of
-docs/method-choices.md may): a committed run folder
+docs/results.md names where its rows come from: a committed run folder
 (``docs/runs/<name>/``), whose ``table.md`` must hold each row, or a command of
 the study tools over committed folders, which the test runs and whose output
-must hold each row. Each folder's ``table.md`` is what the report makes of its
-``results.json``."""
+must hold each row. A table of docs/method-choices.md or docs/performance.md
+may instead take its figures from a committed command output
+(``docs/evidence/<file>``), which must state each one, or, where that output
+was not kept, name the commit its rows were recorded at. Each folder's
+``table.md`` is what the report makes of its ``results.json``."""
 
 import contextlib
 import io
 import json
 import re
 import shlex
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -29,6 +32,9 @@ CITING = (ROOT / "docs" / "method-choices.md",)
 # Docs of benchmark figures, whose outputs are not committed: each table names its command.
 BENCHMARKS = (ROOT / "docs" / "performance.md",)
 RUN_FOLDER = re.compile(r"Run folder: `(docs/runs/[^`/]+)`")
+# A command's output, committed where no run folder holds it (benchmarks, searches).
+EVIDENCE = ROOT / "docs" / "evidence"
+FIGURES_FROM = re.compile(r"[Ff]igures from `(docs/evidence/[^`]+)`")
 ROWS_FROM = re.compile(r"[Rr]ows from `python -m experiments\.(compare|break_even|rerun) ([^`]+)`")
 TOOLS = {"compare": compare_cli.main, "break_even": break_even_cli.main, "rerun": rerun_cli.main}
 # What a committed run folder holds, and the most its metrics may weigh.
@@ -44,17 +50,23 @@ def result_text(doc: Path) -> str:
 
 
 def tables_with_prose(text: str) -> list[tuple[str, list[str]]]:
-    """Each table of ``text`` with the prose since the table before it."""
+    """Each table of ``text`` with the prose since the table before it. A
+    table is a run of lines that begin with ``|`` whose second line is its
+    separator; a prose line that happens to begin with ``|x|`` is prose."""
     found, rows, prose = [], [], []
     for line in text.splitlines() + [""]:
         if line.lstrip().startswith("|"):
             rows.append(line.strip())
             continue
-        if rows:
+        if len(rows) > 1 and SEPARATOR.match(rows[1]):
             found.append((" ".join(prose).strip(), rows))
             rows, prose = [], []
-        prose.append(line.strip())
+        prose += rows + [line.strip()]
+        rows = []
     return found
+
+
+SEPARATOR = re.compile(r"\|\s*:?-{3,}")
 
 
 def tables(text: str) -> list[tuple[str | None, list[str]]]:
@@ -72,6 +84,7 @@ def tables(text: str) -> list[tuple[str | None, list[str]]]:
 def source(prose: str) -> str | None:
     """The last source ``prose`` names."""
     named = [(m.start(), m.group(1)) for m in RUN_FOLDER.finditer(prose)]
+    named += [(m.start(), m.group(1)) for m in FIGURES_FROM.finditer(prose)]
     named += [(m.start(), f"{m.group(1)} {m.group(2)}") for m in ROWS_FROM.finditer(prose)]
     return max(named)[1] if named else None
 
@@ -85,7 +98,7 @@ def result_tables(doc: Path) -> list[tuple[str | None, list[str]]]:
 def cited() -> list[tuple[str, str, list[str]]]:
     return [
         (doc.name, found, rows)
-        for doc in (*DOCS, *CITING)
+        for doc in (*DOCS, *CITING, *BENCHMARKS)
         for found, rows in (result_tables(doc) if doc in DOCS else tables(doc.read_text()))
         if found is not None
     ]
@@ -112,7 +125,8 @@ CITED = cited()
 
 
 def folders(found: str) -> list[str]:
-    return [a for a in shlex.split(found) if a.startswith("docs/runs/")]
+    """The committed folders and files a source names."""
+    return [a for a in shlex.split(found) if a.startswith(("docs/runs/", "docs/evidence/"))]
 
 
 def test_every_result_table_names_committed_runs_that_exist():
@@ -121,36 +135,71 @@ def test_every_result_table_names_committed_runs_that_exist():
     ]
     assert unnamed == []
     named = [folders(found) for _, found, _ in CITED]
-    assert all(named) and all((ROOT / f).is_dir() for group in named for f in group)
+    assert all(named) and all((ROOT / f).exists() for group in named for f in group)
 
 
-# A table whose numbers a named command printed, where that output was not
-# committed: it names its source, which the suite cannot check.
-COMMAND = re.compile(r"`python -m experiments\.\w+|\(output not committed\)")
+# A method note's or benchmark's table from a run whose output was not kept
+# (a past sweep, a before-and-after of a change): it names the commit its rows
+# were recorded at. No result table of README.md or results.md may be one.
+UNKEPT = re.compile(r"\(output not kept; rows recorded at commit `([0-9a-f]{7,40})`\)")
 
 
-def test_every_table_names_its_source():
-    unnamed = []
-    for doc in (*DOCS, *CITING, *BENCHMARKS):
-        last = None
-        for said, rows in tables_with_prose(result_text(doc)):
-            named = bool(source(said) or COMMAND.search(said)) or (not said and last)
-            if not named:
-                unnamed.append((doc.name, rows[0]))
-            last = named
+def unchecked_tables(doc: Path) -> list[tuple[str, str | None]]:
+    """``(head, commit)`` for each table of ``doc`` with no committed source:
+    the commit its prose (or the table's before it, with no prose between)
+    names as its rows' record, or None."""
+    found, commit, text = [], None, result_text(doc)
+    for (checked, rows), (said, _) in zip(tables(text), tables_with_prose(text), strict=True):
+        named = UNKEPT.search(said)
+        commit = named.group(1) if named else (None if said else commit)
+        if checked is None:
+            found.append((rows[0], commit))
+    return found
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda d: d.name)
+def test_every_result_table_is_checked_against_a_committed_source(doc):
+    assert unchecked_tables(doc) == []
+
+
+def test_a_method_note_table_without_its_output_names_the_commit_of_its_rows():
+    unnamed = [
+        (doc.name, head)
+        for doc in (*CITING, *BENCHMARKS)
+        for head, commit in unchecked_tables(doc)
+        if commit is None
+    ]
     assert unnamed == []
+
+
+def test_the_commits_named_for_unkept_outputs_are_in_the_history():
+    shallow = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--is-shallow-repository"],
+        capture_output=True,
+        text=True,
+    )
+    if shallow.returncode != 0 or shallow.stdout.strip() != "false":
+        pytest.skip("no full git history here")
+    commits = {c for doc in (*CITING, *BENCHMARKS) for _, c in unchecked_tables(doc) if c}
+    missing = [
+        c
+        for c in sorted(commits)
+        if subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{c}^{{commit}}"]).returncode
+    ]
+    assert commits and missing == []
 
 
 def test_the_parser_finds_a_source_only_for_the_table_after_it():
     text = (
-        "Run folder: `docs/runs/a`.\n\n| x |\n|---|\n\n| w |\n\nno folder\n\n| y |\n\n"
-        "Rows from `python -m experiments.compare\ndocs/runs/b --last 3`:\n\n| z |\n"
+        "Run folder: `docs/runs/a`.\n\n| x |\n|---|\n\n| w |\n|---|\n\nno folder\n\n"
+        "| y |\n|---|\n\n|x| < 1 is prose\n\n"
+        "Rows from `python -m experiments.compare\ndocs/runs/b --last 3`:\n\n| z |\n|---|\n"
     )
     assert tables(text) == [
         ("docs/runs/a", ["| x |", "|---|"]),
-        ("docs/runs/a", ["| w |"]),
-        (None, ["| y |"]),
-        ("compare docs/runs/b --last 3", ["| z |"]),
+        ("docs/runs/a", ["| w |", "|---|"]),
+        (None, ["| y |", "|---|"]),
+        ("compare docs/runs/b --last 3", ["| z |", "|---|"]),
     ]
 
 
@@ -171,8 +220,22 @@ def test_a_committed_run_folder_holds_its_evidence_and_no_checkpoints(folder):
     "doc, found, rows", CITED, ids=[f"{d}:{f[:40]}:{r[0][:30]}" for d, f, r in CITED]
 )
 def test_every_cited_table_is_a_table_of_its_source_in_its_order(doc, found, rows, tmp_path):
+    if found.startswith("docs/evidence/"):
+        absent = [n for n in table_numbers(rows) if not in_committed_outputs(n, [found])]
+        assert absent == [], f"{doc} cites {found}, which does not print {absent}"
+        return
     lines = [line.strip() for line in output_of(found, tmp_path)]
     assert in_order_under_its_head(rows, lines), f"{doc} cites {found}, whose tables lack it"
+
+
+# A figure of a table: a number, with its thousands' commas and decimals.
+FIGURE = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?(?![\w])")
+
+
+def table_numbers(rows: list[str]) -> list[str]:
+    """The figures of a table's body, its first column (the row's label) aside."""
+    cells = [cell for row in rows[2:] for cell in row.strip("|").split("|")[1:]]
+    return [n.rstrip(",") for cell in cells for n in FIGURE.findall(cell)]
 
 
 def in_order_under_its_head(rows: list[str], lines: list[str]) -> bool:
@@ -209,7 +272,7 @@ def test_a_table_is_checked_by_its_head_and_its_rows_order():
 
 
 # A run folder named in a sentence, and the numbers with decimals it states.
-CITED_FOLDER = re.compile(r"`(docs/runs/[A-Za-z0-9_.\-]+)`")
+CITED_FOLDER = re.compile(r"`(docs/(?:runs|evidence)/[A-Za-z0-9_.\-]+)`")
 DECIMAL = re.compile(r"(?<![\w.])\d[\d,]*\.\d+(?![\w])")
 # The committed outputs a sentence's numbers may come from, in a run folder.
 OUTPUTS = ("table.md", "break_even.md", "compare.md")
@@ -237,7 +300,7 @@ def test_sentences_are_split_and_their_numbers_tied_to_the_folders_they_name():
 
 NUMBERS = [
     (doc.name, number, folders, sentence)
-    for doc in (*DOCS, *CITING)
+    for doc in (*DOCS, *CITING, *BENCHMARKS)
     for number, folders, sentence in cited_numbers(doc.read_text())
 ]
 
@@ -252,9 +315,14 @@ def test_every_number_beside_a_run_folder_is_in_its_committed_outputs(
 
 
 def in_committed_outputs(number: str, folders: list[str]) -> bool:
-    texts = [(ROOT / f / name) for f in folders for name in OUTPUTS]
+    """Whether a committed output of ``folders`` states ``number``: a run
+    folder's outputs, or a committed command output under docs/evidence/."""
+    texts = [ROOT / f for f in folders if f.startswith("docs/evidence/")]
+    texts += [(ROOT / f / name) for f in folders for name in OUTPUTS]
     committed = " ".join(p.read_text() for p in texts if p.is_file()).replace(",", "")
-    return number.replace(",", "") in committed
+    return (
+        re.search(rf"(?<![\d.]){re.escape(number.replace(',', ''))}(?!\d)", committed) is not None
+    )
 
 
 def test_a_changed_prose_number_is_caught():
@@ -287,3 +355,24 @@ def test_every_committed_study_json_loads_as_its_study_s_config(folder):
     config = StudyConfig.from_dict(saved, spec.task_cls)
     for phase in ("lss", "tlss", "sacpa"):
         assert config.phase(phase).validate() is not None
+
+
+def test_a_changed_benchmark_figure_is_caught():
+    # performance.md's first table, one figure of its first row changed.
+    doc, found, rows = next(
+        c for c in CITED if c[:2] == ("performance.md", "docs/evidence/bench.txt")
+    )
+    assert all(in_committed_outputs(n, [found]) for n in table_numbers(rows))
+    changed = [*rows[:2], rows[2].replace("2.771", "2.772"), *rows[3:]]
+    assert rows != changed
+    assert [n for n in table_numbers(changed) if not in_committed_outputs(n, [found])] == ["2.772"]
+
+
+@pytest.mark.parametrize("path", sorted(EVIDENCE.iterdir()), ids=lambda p: p.name)
+def test_a_committed_output_names_its_command_and_a_doc_cites_it(path):
+    if path.suffix == ".json":
+        assert path.with_suffix(".txt").is_file()
+        return
+    assert re.match(r"Output of `python -m experiments\.\w+", path.read_text())
+    cited = " ".join(doc.read_text() for doc in (*DOCS, *CITING, *BENCHMARKS))
+    assert f"`docs/evidence/{path.name}`" in cited
