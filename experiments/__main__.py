@@ -8,7 +8,7 @@ import importlib
 import os
 import sys
 
-STUDIES = ("hovership", "cartpole", "pendulum", "pointmass", "hopper")
+from safevf_jax.studies import STUDIES
 
 
 def _prog() -> str:

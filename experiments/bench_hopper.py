@@ -12,10 +12,10 @@ import numpy as np
 
 from envs.hopper import SafeHopper
 from envs.safe_env import BACKENDS
-from experiments import hopper
 from experiments.bench_rollout import random_rollout
 from experiments.bench_timing import timed
 from safevf_jax import SeedRunner, make_train
+from safevf_jax.studies import hopper
 
 
 def bench_hopper_env(repeats: int, n: int = 10, steps: int = 250, fidelity_n: int = 200):

@@ -24,17 +24,12 @@ overlap.
 
 from __future__ import annotations
 
-import importlib
 import sys
 from pathlib import Path
 
 from safevf_jax.arguments import ArgumentParser
+from safevf_jax.studies import builtin_spec
 from safevf_jax.study import arms, compare
-
-
-def builtin_spec(env_name: str):
-    """The ``StudySpec`` of the built-in study ``experiments.<env_name>``."""
-    return importlib.import_module(f"experiments.{env_name}").SPEC
 
 
 def main(argv=None) -> int:

@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from experiments import hovership
+from safevf_jax.studies import hovership
 from safevf_jax.study import cli
 from safevf_jax.study.intervals import mean_std
 from safevf_jax.study.phases import phase_keys, train_lss

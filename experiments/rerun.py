@@ -19,8 +19,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from experiments.compare import builtin_spec
 from safevf_jax.arguments import ArgumentParser
+from safevf_jax.studies import builtin_spec
 from safevf_jax.study import rerun, run_dir
 
 REPORT_FILE = "rerun.md"

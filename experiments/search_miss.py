@@ -15,7 +15,6 @@ states the grid calls viable, the mean over seeds and the worst seed.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from pathlib import Path
@@ -26,6 +25,7 @@ import numpy as np
 from safevf_jax import StudyConfig, load_supervisor
 from safevf_jax.action_search import ASCENT_STARTS
 from safevf_jax.arguments import ArgumentParser
+from safevf_jax.studies import builtin_spec
 from safevf_jax.study.cli import UsageError, cli, positive_int
 from safevf_jax.supervisor import search_misses
 
@@ -64,11 +64,11 @@ def main(argv=None) -> int:
         raise UsageError(f"{args.run}: no results.json; pass a study's run folder")
     config_dict = json.loads(results.read_text())["config"]
     try:
-        study = importlib.import_module(f"experiments.{config_dict['env']}")
-    except ModuleNotFoundError:
-        raise UsageError(f"{args.run}: env {config_dict['env']!r} has no study") from None
-    config = StudyConfig.from_dict(config_dict, study.SPEC.task_cls)
-    truth = study.SPEC.ground_truth(config) if study.SPEC.ground_truth else None
+        spec = builtin_spec(config_dict["env"])
+    except ValueError as err:
+        raise UsageError(f"{args.run}: {err}") from None
+    config = StudyConfig.from_dict(config_dict, spec.task_cls)
+    truth = spec.ground_truth(config) if spec.ground_truth else None
     if truth is None:
         raise UsageError(f"{args.run}: its study has no fixed states to score on")
     supervisor = load_supervisor(args.run)

@@ -27,7 +27,8 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 import tiny  # noqa: E402
 
-from experiments import cartpole, hovership  # noqa: E402
+from safevf_jax import run_study  # noqa: E402
+from safevf_jax.studies import cartpole, hovership  # noqa: E402
 
 # jax starts here on its one CPU device, so that every study this process
 # runs with ``--cpu-devices auto`` keeps it, whichever test comes first; the
@@ -54,11 +55,11 @@ def shared_run(tmp_path_factory, name: str, make) -> Path:
 
 
 def _hovership_runs(out: Path) -> None:
-    assert hovership.main(tiny.HOVERSHIP + ["--out", str(out / "study")]) == 0
+    assert run_study(hovership.SPEC, tiny.HOVERSHIP + ["--out", str(out / "study")]) == 0
     (study,) = (out / "study").iterdir()
     argv = tiny.HOVERSHIP + ["--out", str(out / "transfer"), "--phase", "transfer"]
     argv += ["--goal", "1.5", "--safety-checkpoint", str(study), "--no-tensorboard"]
-    assert hovership.main(argv) == 0
+    assert run_study(hovership.SPEC, argv) == 0
 
 
 @pytest.fixture(scope="session")
@@ -73,7 +74,7 @@ def hovership_runs(tmp_path_factory):
 def _cartpole_run(out: Path) -> None:
     gammas = ",".join(map(str, tiny.CARTPOLE_GAMMAS))
     argv = tiny.CARTPOLE + ["--sweep", f"task.gamma={gammas}", "--out", str(out)]
-    assert cartpole.main(argv) == 0
+    assert run_study(cartpole.SPEC, argv) == 0
 
 
 @pytest.fixture(scope="session")

@@ -24,9 +24,9 @@ from envs.cartpole import is_failed as cartpole_failed
 from envs.hovership import Hovership
 from envs.pendulum import SafePendulum
 from envs.pendulum import is_failed as pendulum_failed
-from experiments import hovership
-from safevf_jax import backups, evaluation, networks
+from safevf_jax import backups, evaluation, networks, run_study
 from safevf_jax.config import TrainConfig
+from safevf_jax.studies import hovership
 from safevf_jax.train import make_train, period_hparams
 
 BELLMAN = TrainConfig(supervisor_objective="safety_bellman")
@@ -171,7 +171,7 @@ def test_safety_bellman_on_an_env_without_a_margin_is_one_line(tmp_path, capsys)
     with pytest.raises(ValueError, match=r"^Hovership has no failure_margin\(obs\)"):
         make_train(BELLMAN, Hovership())
     argv = ["--preset", "smoke", "--set", "lss.supervisor_objective=safety_bellman"]
-    assert hovership.main([*argv, "--out", str(tmp_path)]) == 2
+    assert run_study(hovership.SPEC, [*argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err == (
         "error: lss: Hovership has no failure_margin(obs): "

@@ -14,9 +14,9 @@ from probe_envs import linear_supervisor, supervising
 
 from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
-from experiments import hovership
-from safevf_jax import StudySpec, make_train
+from safevf_jax import StudySpec, make_train, run_study
 from safevf_jax.forensics import CAUSES
+from safevf_jax.studies import builtin_spec, hovership
 from safevf_jax.study import arms, break_even, compare, intervals
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -260,7 +260,7 @@ def test_tl_ss_episodes_start_in_the_kernel_under_kernel_starts():
 
 def test_an_unknown_task_start_is_one_line_and_exit_2(tmp_path, capsys):
     argv = tiny.HOVERSHIP + ["--task-start", "anywhere", "--out", str(tmp_path / "runs")]
-    assert hovership.main(argv) == 2
+    assert run_study(hovership.SPEC, argv) == 2
     err = capsys.readouterr().err
     assert "--task-start 'anywhere'" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "runs").exists()
@@ -376,7 +376,7 @@ def test_the_arms_table_pairs_tl_ss_with_sac_pa_seed_by_seed(capsys):
 def test_compare_splits_each_arm_s_failures_at_the_warm_up():
     run = ROOT / "docs" / "runs" / "pointmass-tuning-transfer-paper"
     results = json.loads((run / "results.json").read_text())
-    rows = compare.rows([run], spec_for=lambda name: compare_cli.builtin_spec(name))
+    rows = compare.rows([run], spec_for=lambda name: builtin_spec(name))
     head = rows.index(compare.WINDOW_HEAD)
     for phase, label in (("tlss", "TL-SS"), ("sacpa", "SAC-PA")):
         row = next(r for r in rows[head:] if f"| {label} |" in r)

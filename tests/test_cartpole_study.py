@@ -11,8 +11,8 @@ from probe_envs import linear_supervisor, supervising
 
 from envs.cartpole import CartPole
 from envs.hovership import Hovership
-from experiments import cartpole
-from safevf_jax import TrainConfig, evaluation, load_learner
+from safevf_jax import TrainConfig, evaluation, load_learner, run_study
+from safevf_jax.studies import cartpole
 from safevf_jax.study import phases
 from safevf_jax.study import run_dir as run_dirs
 from safevf_jax.study.config import StudyConfig
@@ -75,7 +75,7 @@ def test_tiny_cartpole_study(cartpole_run):
 @pytest.mark.slow
 def test_tl_ss_for_a_new_goal_from_the_default_studys_supervisor(cartpole_run, tmp_path):
     argv = tiny.CARTPOLE + ["--phase", "transfer", "--goal", "1.0", "--out", str(tmp_path)]
-    assert cartpole.main(argv + ["--safety-checkpoint", str(cartpole_run)]) == 0
+    assert run_study(cartpole.SPEC, argv + ["--safety-checkpoint", str(cartpole_run)]) == 0
     (run_dir,) = tmp_path.iterdir()
     results = json.loads((run_dir / "results.json").read_text())
     assert "lss" not in results and results["safety_checkpoint"] == str(cartpole_run)
@@ -141,7 +141,7 @@ def test_a_task_phase_counts_failures_episodes_and_tests_where_every_step_fails(
 
 
 def test_unknown_preset_is_refused(tmp_path, capsys):
-    assert cartpole.main(["--preset", "huge", "--out", str(tmp_path)]) == 2
+    assert run_study(cartpole.SPEC, ["--preset", "huge", "--out", str(tmp_path)]) == 2
     assert "--preset 'huge'" in capsys.readouterr().err
 
 
@@ -154,5 +154,5 @@ def test_unknown_preset_is_refused(tmp_path, capsys):
 def test_a_ground_truth_too_coarse_to_mean_anything_is_refused(
     tmp_path, capsys, flag, value, message
 ):
-    assert cartpole.main([flag, value, "--out", str(tmp_path)]) == 2
+    assert run_study(cartpole.SPEC, [flag, value, "--out", str(tmp_path)]) == 2
     assert message in capsys.readouterr().err and not any(tmp_path.iterdir())

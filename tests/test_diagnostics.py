@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from tensorboardX.proto import event_pb2
 
-from experiments import hovership
 from safevf_jax import load_learner
+from safevf_jax.studies import hovership
 from safevf_jax.study import intervals, live_log, plots, report
 from safevf_jax.study.config import StudyConfig
 from safevf_jax.study.metric_names import PERIOD as PERIOD_METRICS

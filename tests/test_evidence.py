@@ -21,6 +21,7 @@ import pytest
 from experiments import break_even as break_even_cli
 from experiments import compare as compare_cli
 from experiments import rerun as rerun_cli
+from safevf_jax.studies import builtin_spec
 from safevf_jax.study import report
 from safevf_jax.study.config import StudyConfig
 
@@ -351,7 +352,7 @@ def test_a_row_taken_from_another_table_is_caught(tmp_path):
 @pytest.mark.parametrize("folder", sorted(p.name for p in RUNS.iterdir() if p.is_dir()))
 def test_every_committed_study_json_loads_as_its_study_s_config(folder):
     saved = json.loads((RUNS / folder / "study.json").read_text())
-    spec = compare_cli.builtin_spec(saved["env"])
+    spec = builtin_spec(saved["env"])
     config = StudyConfig.from_dict(saved, spec.task_cls)
     for phase in ("lss", "tlss", "sacpa"):
         assert config.phase(phase).validate() is not None

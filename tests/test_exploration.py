@@ -170,7 +170,7 @@ def test_bad_ensemble_and_exploration_settings_are_refused(change, message):
 
 
 def test_a_study_whose_tl_ss_cannot_start_from_its_lss_networks_is_refused():
-    from experiments import hovership
+    from safevf_jax.studies import hovership
 
     config = hovership.SPEC.presets["smoke"]
     with pytest.raises(ValueError, match="critic_ensemble must match; lss 5, tlss 2"):

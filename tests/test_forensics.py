@@ -11,10 +11,10 @@ from probe_envs import OneStepEnv, ensemble_critic, linear_supervisor, supervisi
 
 from envs import pointmass
 from envs.pointmass import PointMass
-from experiments import pointmass as study
 from safevf_jax import acting, backups, forensics, sac, safety_filter
 from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
+from safevf_jax.studies import pointmass as study
 from safevf_jax.study import failure_causes
 from safevf_jax.supervisor import SupervisorRule
 from safevf_jax.train import make_train

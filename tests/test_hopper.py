@@ -15,8 +15,8 @@ import envs
 from envs import hopper
 from envs.hopper import SafeHopper
 from envs.safe_env import quiet_model_load
-from experiments import hopper as study
-from safevf_jax import forensics, load_supervisor
+from safevf_jax import forensics, load_supervisor, run_study
+from safevf_jax.studies import hopper as study
 from safevf_jax.study.failure_causes import CERTIFIED_CAUSES, WINDOWS
 
 STANDING = np.array([1.25, 0.0, 0.0, 0.0, 0.0] + [0.0] * 6, np.float32)
@@ -76,7 +76,10 @@ def test_the_study_learns_lss_from_wide_starts_and_the_task_from_standing():
 
 
 def test_an_unknown_backend_is_one_line_exit_2(tmp_path, capsys):
-    assert study.main(["--preset", "smoke", "--backend", "warp", "--out", str(tmp_path)]) == 2
+    assert (
+        run_study(study.SPEC, ["--preset", "smoke", "--backend", "warp", "--out", str(tmp_path)])
+        == 2
+    )
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "'warp'" in err and "generalized" in err
     assert not any(tmp_path.iterdir())
@@ -157,7 +160,7 @@ def test_the_smoke_study_saves_a_supervisor_that_samples_three_actuators(tmp_pat
         "task.start_steps=100", "--eval-every", "100", "--eval-steps", "50", "--test-len", "50",
         "--no-progress", "--no-tensorboard", "--out", str(tmp_path),
     ]  # fmt: skip
-    assert study.main(argv) == 0
+    assert run_study(study.SPEC, argv) == 0
     (run,) = tmp_path.iterdir()
     results = json.loads((run / "results.json").read_text())
     assert results["complete"] and len(results["tlss"]["failures"]) == 2

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import tiny
 
-from experiments import hovership
+from safevf_jax import run_study
+from safevf_jax.studies import hovership
 from safevf_jax.study import run_dir as run_dirs
 from safevf_jax.study.config import StudyConfig
 
@@ -85,7 +86,7 @@ def test_transfer_reuses_a_safety_checkpoint_for_a_new_goal(hovership_runs):
 def test_one_task_phase_alone(hovership_runs, tmp_path):
     study_dir, _ = hovership_runs
     argv = tiny.HOVERSHIP + ["--out", str(tmp_path), "--phase", "tlss"]
-    assert hovership.main(argv + ["--safety-checkpoint", str(study_dir)]) == 0
+    assert run_study(hovership.SPEC, argv + ["--safety-checkpoint", str(study_dir)]) == 0
     (run_dir,) = tmp_path.iterdir()
     results = json.loads((run_dir / "results.json").read_text())
     assert "tlss" in results and "sacpa" not in results and "lss" not in results
@@ -111,14 +112,15 @@ def test_one_task_phase_alone(hovership_runs, tmp_path):
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys):
-    assert hovership.main(argv + ["--out", str(tmp_path / "runs")]) == 2
+    assert run_study(hovership.SPEC, argv + ["--out", str(tmp_path / "runs")]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
 def test_missing_safety_checkpoint_is_refused(tmp_path, capsys):
-    code = hovership.main(
+    code = run_study(
+        hovership.SPEC,
         [
             "--phase",
             "transfer",
@@ -126,7 +128,7 @@ def test_missing_safety_checkpoint_is_refused(tmp_path, capsys):
             str(tmp_path / "nope"),
             "--out",
             str(tmp_path / "runs"),
-        ]
+        ],
     )
     assert code == 2
     assert "does not exist" in capsys.readouterr().err

@@ -1,13 +1,25 @@
 """The code's layout rules that a reader relies on."""
 
 import ast
+import inspect
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from safevf_jax import run_study
+
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("safevf_jax", "safevf_jax/study", "safevf_jax/truth", "envs", "experiments")
+PACKAGES = (
+    "safevf_jax",
+    "safevf_jax/study",
+    "safevf_jax/studies",
+    "safevf_jax/truth",
+    "envs",
+    "experiments",
+)
 
 
 def imported_names(path: Path):
@@ -68,6 +80,9 @@ def module_imports() -> dict[str, set[str]]:
     return graph
 
 
+STUDY_LAYER = ("safevf_jax.study.", "safevf_jax.study", "safevf_jax.studies")
+
+
 def test_imports_are_acyclic_and_the_library_never_imports_the_studies():
     graph = module_imports()
     # No module reaches itself through its imports.
@@ -80,8 +95,9 @@ def test_imports_are_acyclic_and_the_library_never_imports_the_studies():
                 seen.add(module)
                 frontier |= graph[module]
     for module, deps in graph.items():
-        if module.startswith("safevf_jax") and not module.startswith("safevf_jax.study"):
-            assert not {d for d in deps if d.startswith(("safevf_jax.study", "experiments"))}
+        # The study layer (safevf_jax.study, and the built-in studies on it) sits on the library.
+        if module.startswith("safevf_jax") and not module.startswith(STUDY_LAYER):
+            assert not {d for d in deps if d.startswith((*STUDY_LAYER, "experiments"))}, module
         if module.startswith(("safevf_jax", "envs")):
             assert not {d for d in deps if d.startswith("experiments")}, module
         # An env is physics: it needs nothing of the library that learns on it.
@@ -118,3 +134,39 @@ def test_no_function_is_over_80_lines_or_takes_over_5_positional_arguments():
     long = [name for name, f in functions() if f.end_lineno - f.lineno + 1 > MAX_FUNCTION_LINES]
     wide = [name for name, f in functions() if positional(f) > MAX_POSITIONAL]
     assert long == [] and wide == []
+
+
+class _Reached(Exception):
+    """Raised where a study first asks for its training program."""
+
+
+@pytest.mark.parametrize("phase", ["lss", "sacpa"])
+def test_a_study_reaches_make_train_within_four_calls_of_run_study(phase, tmp_path, monkeypatch):
+    from safevf_jax.studies import hovership
+    from safevf_jax.study import phases
+
+    calls = []
+
+    def reached(*args, **kwargs):
+        # stack()[0] is this function, which stands where make_train would.
+        calls.append([frame.function for frame in inspect.stack()].index("run_study"))
+        raise _Reached
+
+    monkeypatch.setattr(phases, "make_train", reached)
+    argv = ["--preset", "smoke", "--phase", phase, "--out", str(tmp_path), "--no-progress"]
+    with pytest.raises(_Reached):
+        run_study(hovership.SPEC, argv)
+    assert calls and calls[0] <= 4
+
+
+def test_a_test_imports_an_experiments_module_only_to_run_its_command_line():
+    for path in sorted((ROOT / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module == "experiments":
+                for alias in node.names:
+                    name = alias.asname or alias.name
+                    assert f"{name}.main" in path.read_text(), f"{path.name} imports {alias.name}"
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                "experiments."
+            ):
+                assert [a.name for a in node.names] == ["main"], f"{path.name}: {node.module}"

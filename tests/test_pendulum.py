@@ -18,9 +18,9 @@ import safevf_jax
 from envs import pendulum
 from envs.pendulum import SafePendulum
 from envs.safe_env import BACKENDS
-from experiments import pendulum as study
-from safevf_jax import load_supervisor
+from safevf_jax import load_supervisor, run_study
 from safevf_jax.checkpoint import ChunkCheckpoints
+from safevf_jax.studies import pendulum as study
 from safevf_jax.truth import checks, hj
 from safevf_jax.truth import pendulum as pendulum_truth
 
@@ -201,7 +201,7 @@ def test_a_goal_off_the_rail_is_refused():
 
 
 def test_the_study_imports_only_the_public_api_its_truth_and_envs():
-    tree = ast.parse((ROOT / "experiments" / "pendulum.py").read_text())
+    tree = ast.parse((ROOT / "safevf_jax" / "studies" / "pendulum.py").read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
@@ -221,7 +221,7 @@ def test_the_study_imports_only_the_public_api_its_truth_and_envs():
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("pendulum")
-    assert study.main(["--preset", "smoke", "--no-progress", "--out", str(out)]) == 0
+    assert run_study(study.SPEC, ["--preset", "smoke", "--no-progress", "--out", str(out)]) == 0
     (run_dir,) = out.iterdir()
     return run_dir
 
@@ -266,7 +266,7 @@ def test_smoke_study_writes_every_output(smoke_run):
     [(["--goal", "0.8"], "--goal 0.8"), (["--backend", "warp"], "--backend 'warp'")],
 )
 def test_bad_task_settings_are_refused(tmp_path, capsys, argv, message):
-    assert study.main(["--preset", "smoke", *argv, "--out", str(tmp_path)]) == 2
+    assert run_study(study.SPEC, ["--preset", "smoke", *argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not any(tmp_path.iterdir())

@@ -10,8 +10,8 @@ import pytest
 
 from envs import pointmass
 from envs.pointmass import PointMass, PointMassParams
-from experiments import pointmass as study
-from safevf_jax import load_supervisor
+from safevf_jax import load_supervisor, run_study
+from safevf_jax.studies import pointmass as study
 from safevf_jax.truth import grid
 from safevf_jax.truth import pointmass as pointmass_truth
 from safevf_jax.truth.sampling import exact_q_v
@@ -90,7 +90,7 @@ TINY = [
 
 @pytest.mark.slow
 def test_the_study_scores_its_saved_supervisor_against_the_exact_kernel(tmp_path):
-    assert study.main(TINY + ["--out", str(tmp_path)]) == 0
+    assert run_study(study.SPEC, TINY + ["--out", str(tmp_path)]) == 0
     (run,) = tmp_path.iterdir()
     lss = json.loads((run / "results.json").read_text())["lss"]
     states, actions = pointmass_truth.truth_sample()
@@ -108,7 +108,7 @@ def test_the_study_scores_its_saved_supervisor_against_the_exact_kernel(tmp_path
 
 def test_a_grid_too_large_for_two_actuators_is_one_line_exit_2(tmp_path, capsys):
     argv = TINY + ["--out", str(tmp_path), "--set", "lss.action_search=grid"]
-    assert study.main(argv) == 2
+    assert run_study(study.SPEC, argv) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "lss: action_grid_size=161" in err
     assert "action_search='sample'" in err
@@ -116,7 +116,7 @@ def test_a_grid_too_large_for_two_actuators_is_one_line_exit_2(tmp_path, capsys)
 
 
 def test_a_study_without_a_paper_preset_starts_from_its_first(capsys):
-    assert study.main(["--print-config"]) == 0
+    assert run_study(study.SPEC, ["--print-config"]) == 0
     assert json.loads(capsys.readouterr().out)["preset"] == "default"
 
 

@@ -10,8 +10,8 @@ import pytest
 
 from envs.cartpole import CartPoleParams
 from envs.hovership import HovershipParams, height_rate, transition
-from experiments import cartpole as cartpole_study
 from experiments import truth as truth_command
+from safevf_jax.studies import cartpole as cartpole_study
 from safevf_jax.truth import cartpole as cartpole_truth
 from safevf_jax.truth import checks, controllers, hj, protocol
 from safevf_jax.truth import hovership as hovership_truth

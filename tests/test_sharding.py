@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import tiny
 
-from safevf_jax import sharding
+from safevf_jax import run_study, sharding
 
 SCRIPT = textwrap.dedent("""
     import sys
@@ -97,11 +97,11 @@ def test_seeds_that_do_not_divide_over_the_devices_are_padded_and_dropped(tmp_pa
 
 
 def test_cpu_devices_after_jax_started_are_refused(tmp_path, capsys):
-    from experiments import hovership
+    from safevf_jax.studies import hovership
 
     jax.devices()
     argv = ["--seeds", "3", "--cpu-devices", "3", "--out", str(tmp_path)]
-    assert hovership.main(argv) == 2
+    assert run_study(hovership.SPEC, argv) == 2
     assert "--cpu-devices 3: this process already runs jax on 1 CPU devices" in (
         capsys.readouterr().err
     )

@@ -10,16 +10,16 @@ import pytest
 import tiny
 
 from envs.cartpole import CartPole
-from experiments import cartpole, hovership
-from safevf_jax import load_learner, networks
+from safevf_jax import load_learner, networks, run_study
 from safevf_jax.config import TrainConfig
+from safevf_jax.studies import cartpole, hovership
 from safevf_jax.study.cli import CONCERNS
 from safevf_jax.study.config import StudyConfig, start_mismatch
 
 
 def test_help_lists_every_train_config_field_with_its_value_and_meaning(capsys):
     with pytest.raises(SystemExit) as exit_:
-        hovership.main(["--help"])
+        run_study(hovership.SPEC, ["--help"])
     assert exit_.value.code == 0
     text = capsys.readouterr().out
     for name, doc in TrainConfig.docs().items():
@@ -40,7 +40,7 @@ def test_every_train_config_field_belongs_to_one_concern():
 
 def test_help_lists_the_fields_under_their_concerns(capsys):
     with pytest.raises(SystemExit):
-        hovership.main(["--help"])
+        run_study(hovership.SPEC, ["--help"])
     lines = [line.strip() for line in capsys.readouterr().out.splitlines()]
     headings = [lines.index(f"{concern}:") for concern in CONCERNS]
     assert headings == sorted(headings)
@@ -56,7 +56,7 @@ def test_print_config_is_the_resolved_config_as_json(capsys, tmp_path):
         "--set", "lss.hidden=[32,32]", "--set", "tlss.hidden=[32,32]",
         "--sweep", "lss.lr=1e-3,2e-3,3e-3", "--print-config", "--out", str(tmp_path),
     ]  # fmt: skip
-    assert hovership.main(argv) == 0
+    assert run_study(hovership.SPEC, argv) == 0
     printed = json.loads(capsys.readouterr().out)
     config = StudyConfig.from_dict(printed, hovership.HovershipTask)
     assert config.to_dict() == printed
@@ -73,7 +73,7 @@ def test_print_config_is_the_resolved_config_as_json(capsys, tmp_path):
 def test_set_reads_booleans_in_any_case_and_refuses_a_wrong_type(capsys, tmp_path):
     base = ["--preset", "smoke", "--print-config", "--out", str(tmp_path)]
     for text, value in (("false", False), ("FALSE", False), ("True", True)):
-        assert hovership.main([*base, "--set", f"tlss.safety_filter={text}"]) == 0
+        assert run_study(hovership.SPEC, [*base, "--set", f"tlss.safety_filter={text}"]) == 0
         printed = json.loads(capsys.readouterr().out)
         assert printed["tlss"]["safety_filter"] is value
     for setting, allowed in (
@@ -82,17 +82,17 @@ def test_set_reads_booleans_in_any_case_and_refuses_a_wrong_type(capsys, tmp_pat
         ("lss.alpha=abc", "must be a number"),
         ("tlss.filter_fallback=3", "a string"),
     ):
-        assert hovership.main([*base, "--set", setting]) == 2
+        assert run_study(hovership.SPEC, [*base, "--set", setting]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and allowed in err[0] and setting.split("=")[0] in err[0]
     # A float field takes an integer, as a float.
-    assert hovership.main([*base, "--set", "lss.alpha=2"]) == 0
+    assert run_study(hovership.SPEC, [*base, "--set", "lss.alpha=2"]) == 0
     assert json.loads(capsys.readouterr().out)["lss"]["alpha"] == 2.0
     assert not any(tmp_path.iterdir())
 
 
 def test_removed_flags_are_refused(capsys):
-    assert hovership.main(["--lss-lr", "1e-3"]) == 2
+    assert run_study(hovership.SPEC, ["--lss-lr", "1e-3"]) == 2
     assert "unrecognized arguments: --lss-lr" in capsys.readouterr().err
 
 

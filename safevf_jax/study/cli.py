@@ -272,18 +272,25 @@ def cli(main: Callable, argv=None) -> int:
     """Runs ``main(argv)``; bad input becomes one line on stderr and exit status 2.
 
     A process launched as one of a multi-host job joins it first: jax allows
-    that only before its first computation. There, any other error stops the
-    whole job at once (``sharding.stop_job``)."""
+    that only before its first computation."""
     joined = sharding.initialize_distributed()
     try:
         return main(argv)
-    except UsageError as err:
+    except Exception as err:
+        return failed(err, joined)
+
+
+def failed(err: Exception, joined: bool) -> int:
+    """The exit status of a command that raised ``err``: a UsageError is one
+    line on stderr and status 2. Any other error is raised again, and in a
+    multi-host job (``joined``) it first stops the whole job at once
+    (``sharding.stop_job``)."""
+    if isinstance(err, UsageError):
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except Exception as err:
-        if joined:
-            sharding.stop_job(err)
-        raise
+    if joined:
+        sharding.stop_job(err)
+    raise err
 
 
 def check_envs(spec, config: StudyConfig) -> None:

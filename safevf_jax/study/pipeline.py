@@ -1,9 +1,9 @@
 """A study end to end: LSS (unless a safety checkpoint is given), then TL-SS
 and SAC-PA, into a run folder, resumable after an interruption.
 
-A study module (``experiments.hovership``, ``experiments.cartpole``,
-``experiments.pendulum``) is a ``StudySpec``: its presets, its task settings
-and how to build its envs; ``run_study(spec, argv)`` is its command line.
+A study is a ``StudySpec`` (the built-in ones are in ``safevf_jax.studies``):
+its presets, its task settings and how to build its envs;
+``run_study(spec, argv)`` is its command line (``experiments.ENV``).
 """
 
 from __future__ import annotations
@@ -87,13 +87,6 @@ def say(text: str) -> None:
         print(text, flush=True)
 
 
-def run_study(spec: StudySpec, argv=None) -> int:
-    """The study's command line: parses ``argv`` (``sys.argv[1:]`` when None)
-    into a config, runs every phase into a run folder and returns the exit
-    status; bad input is one line on stderr and status 2."""
-    return cli.cli(lambda a: main(spec, a), argv)
-
-
 @dataclasses.dataclass(frozen=True)
 class RunFolder:
     """A run folder to go on in: its path, what its ``results.json`` holds
@@ -105,28 +98,33 @@ class RunFolder:
     done: dict
 
 
-def main(spec: StudySpec, argv=None) -> int:
-    config, options = cli.parse(spec, argv)
-    if options.print_config:
-        cli.print_config(config)
-        return 0
-    prefix = "--resume: " if options.resume is not None else ""
+def run_study(spec: StudySpec, argv=None) -> int:
+    """The study's command line: parses ``argv`` (``sys.argv[1:]`` when None)
+    into a config, runs every phase into a run folder and returns the exit
+    status. Bad input is one line on stderr and status 2; an interruption is
+    status 130, with the command that goes on."""
+    joined = sharding.initialize_distributed()
+    folder, prefix = None, ""
     try:
+        config, options = cli.parse(spec, argv)
+        if options.print_config:
+            cli.print_config(config)
+            return 0
+        prefix = "--resume: " if options.resume is not None else ""
         folder, lss = _open(spec, config, options)
-    except KeyboardInterrupt:
-        print("\ninterrupted before the run folder was made", file=sys.stderr)
-        return 130
-    except (checkpoint.CheckpointError, run_dir.RunDirError) as err:
-        raise UsageError(f"{prefix}{err}") from err
-    try:
         _run(spec, config, options, folder, lss)
+        return 0
     except KeyboardInterrupt:
-        command = f"{spec.command} --resume {shlex.quote(str(folder.path))}"
-        print(f"\ninterrupted; go on with:\n  {command}", file=sys.stderr, flush=True)
+        if folder is None:
+            print("\ninterrupted before the run folder was made", file=sys.stderr)
+        else:
+            command = f"{spec.command} --resume {shlex.quote(str(folder.path))}"
+            print(f"\ninterrupted; go on with:\n  {command}", file=sys.stderr, flush=True)
         return 130
     except (checkpoint.CheckpointError, run_dir.RunDirError) as err:
-        raise UsageError(f"{prefix}{err}") from err
-    return 0
+        return cli.failed(UsageError(f"{prefix}{err}"), joined)
+    except Exception as err:
+        return cli.failed(err, joined)
 
 
 def _open(spec: StudySpec, config: StudyConfig, options: Options):
