@@ -48,7 +48,9 @@ def viable_set_slices(
     same slices (``slice_truth``)."""
 
     def observe(x, th, th_dot):
-        return jax.vmap(truth.observe)(jnp.asarray(truth.at_rest(x, th, th_dot), jnp.float32))
+        return jax.vmap(truth.observe)(
+            jnp.asarray(truth.at_rest(x=x, theta=th, theta_dot=th_dot), jnp.float32)
+        )
 
     slices = viable_slices(supervisor, observe, slice_x, theta, theta_dot, theta_limit=theta_limit)
     if kernel is not None:

@@ -3,7 +3,7 @@
 The sample: ``per_stratum`` states in each of ``STRATA``, uniform over the
 truth's box (the headline: its fraction means the same in every env), inside
 the kernel, in its shell just outside, and where LSS's first random steps go;
-the 21 ``ACTIONS`` at each. Its states are drawn once per env and kernel
+the truth's ``actions`` at each. Its states are drawn once per env and kernel
 setting from a seeded generator, and stay fixed whatever grid labels them.
 
 A pair's label comes from its one-step successor s' in the env:
@@ -36,9 +36,8 @@ import numpy as np
 from safevf_jax import evaluation
 from safevf_jax.truth import hj
 from safevf_jax.truth.checks import survival
-from safevf_jax.truth.controllers import ACTIONS
 from safevf_jax.truth.kernel import Kernel
-from safevf_jax.truth.sampling import kernel_states, visited_states
+from safevf_jax.truth.sampling import env_actions, kernel_states, visited_states
 
 STRATA = ("uniform", "kernel", "shell", "visited")
 BRACKET_STATES = 250
@@ -51,9 +50,9 @@ SCHEME = "successor of each ACTION; certified by lqr, then synthesis and greedy 
 @dataclasses.dataclass(frozen=True)
 class Bracket:
     """A labelled fixed sample: ``states`` [N, d] (physical) in ``strata``
-    [N] (indices into ``STRATA``), each with the ``ACTIONS``; ``certified``
+    [N] (indices into ``STRATA``), each with the truth's ``actions``; ``certified``
     and ``nonviable`` (probably non-viable) [N, M]; ``obs`` [N, obs] and
-    ``actions`` [M, 1] as the env's critic reads them; the grids that drew
+    ``actions`` [M, A] as the env's critic reads them; the grids that drew
     (``points``) and labelled (``label_points``) it."""
 
     states: np.ndarray
@@ -96,7 +95,7 @@ def draw_states(truth, kernel: Kernel, per_stratum: int) -> tuple[np.ndarray, np
 
 @functools.partial(jax.jit, static_argnames="truth")
 def _successors(truth, states):
-    return jax.vmap(lambda s: truth.successors(s, jnp.asarray(ACTIONS)))(states)
+    return jax.vmap(lambda s: truth.successors(s, jnp.asarray(truth.actions)))(states)
 
 
 def _to_stderr(line: str) -> None:
@@ -107,7 +106,7 @@ def label(
     truth, states, kernel: Kernel, witnesses=(), steps: int | None = None, *, report=_to_stderr
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(certified, nonviable)`` [N, M] of every state's pairs with the
-    ``ACTIONS``, by ``kernel`` and the controllers of it and of
+    ``actions``, by ``kernel`` and the controllers of it and of
     ``witnesses`` (finer kernels), each run ``steps`` env steps
     (``checks.CHECK_SECONDS`` if None). Each controller's simulations take
     seconds to minutes: ``report(line)`` hears, after each, how many
@@ -163,7 +162,7 @@ def bracket(truth, points: int, horizon: float, label_points: int | None = None,
     states, strata = arrays["states"], arrays["strata"]
     certified, nonviable = arrays["certified"], arrays["nonviable"]
     obs = jax.vmap(truth.observe)(jnp.asarray(states))
-    actions = jnp.asarray(ACTIONS)[:, None]
+    actions = env_actions(truth)
     return Bracket(states, strata, certified, nonviable, obs, actions, points, label_points)
 
 

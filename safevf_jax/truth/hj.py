@@ -116,11 +116,12 @@ def viability_kernel(
 
 @dataclasses.dataclass(frozen=True)
 class BoxProblem:
-    """An env's avoid problem: ``ds/dt = rate(s, force, params)`` with one
-    force in [-force_scale, force_scale], failure where ``margin(s, params)
-    <= 0``, on a box of half-widths ``box`` centred on the origin, solved
-    with hj_reachability's ``accuracy``. ``name`` prefixes its cache files;
-    ``params``, a dataclass of float constants, is part of their key."""
+    """An env's avoid problem: ``ds/dt = rate(s, force, params)`` with
+    ``forces`` forces in [-force_scale, force_scale] (a scalar force for one,
+    [forces] beyond), failure where ``margin(s, params) <= 0``, on a box of
+    half-widths ``box`` centred on the origin, solved with hj_reachability's
+    ``accuracy``. ``name`` prefixes its cache files; ``params``, a dataclass
+    of float constants, is part of their key."""
 
     name: str
     params: object
@@ -129,17 +130,19 @@ class BoxProblem:
     force_scale: float
     box: tuple[float, ...]
     accuracy: str
+    forces: int = 1
 
 
 def solve_box(problem: BoxProblem, points: int, horizon: float) -> Kernel:
     """``problem``'s kernel on ``points`` per axis, solved for ``horizon``
     seconds, anew."""
     half = np.asarray(problem.box, np.float32)
+    one = problem.forces == 1
     return viability_kernel(
-        lambda s, u: problem.rate(s, u[0], problem.params),
+        lambda s, u: problem.rate(s, u[0] if one else u, problem.params),
         lambda s: problem.margin(s, problem.params),
-        control_lo=[-problem.force_scale],
-        control_hi=[problem.force_scale],
+        control_lo=[-problem.force_scale] * problem.forces,
+        control_hi=[problem.force_scale] * problem.forces,
         lo=-half,
         hi=half,
         shape=(points,) * len(half),
@@ -152,6 +155,8 @@ def box_kernel(problem: BoxProblem, points: int, horizon: float) -> Kernel:
     """``solve_box``'s kernel, solved once per description and kept in the
     cache (``cache_dir()``)."""
     key = description(problem.params, problem.box, points, horizon, problem.accuracy)
+    if problem.forces != 1:
+        key["forces"] = problem.forces
     return cached(problem.name, key, lambda: solve_box(problem, points, horizon))
 
 

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from safevf_jax.truth import hj
-from safevf_jax.truth.controllers import lqr_controller
+from safevf_jax.truth.controllers import action_grid, lqr_controller
 from safevf_jax.truth.kernel import Kernel
 
 
@@ -31,8 +31,9 @@ class KernelTruth:
         limits and the kernel's velocity bounds.
       dt: seconds per env step.
       points, horizon: the default grid's points per axis and seconds solved.
-      state_names: the kernel's coordinates in order, from ``x``, ``x_dot``,
-        ``theta``, ``theta_dot``: where ``at_rest`` puts the (θ, θ̇) slices.
+      state_names: the kernel's coordinates in order, by the names that
+        ``at_rest`` takes (a cart-pole's ``x``, ``x_dot``, ``theta``,
+        ``theta_dot``).
       lqr_weights, lqr_effort: the state and force weights of ``lqr``.
 
     A subclass supplies ``step`` and ``start``, and where the env steps more
@@ -61,18 +62,29 @@ class KernelTruth:
         self.points = points
         self.horizon = horizon
         self.state_names = tuple(state_names)
-        self.lqr = lqr_controller(self.force_rate, problem.force_scale, lqr_weights, lqr_effort)
+        # One actuator per force; Q_V's actions and the greedy controller's.
+        self.action_size = problem.forces
+        self.actions = action_grid(self.action_size)
+        self.lqr = lqr_controller(
+            self.force_rate, problem.force_scale, lqr_weights, lqr_effort, self.action_size
+        )
 
     def kernel(self, points: int, horizon: float) -> Kernel:
         """The kernel at ``points`` per axis over ``horizon`` seconds, solved
         once and cached."""
         return hj.box_kernel(self.problem, points, horizon)
 
-    def at_rest(self, x, theta, theta_dot):
-        """States [..., d] of the cart at rest at ``x``, its pole at ``theta``
-        turning at ``theta_dot``: every other coordinate 0."""
-        given = {"x": x, "theta": theta, "theta_dot": theta_dot}
-        return np.stack([given.get(name, np.zeros_like(x)) for name in self.state_names], -1)
+    def at_rest(self, **coordinates):
+        """States [...,  d] with the named coordinates (arrays of one shape,
+        by ``state_names``) and every other coordinate 0: for a cart-pole,
+        ``at_rest(x=..., theta=..., theta_dot=...)`` is the cart at rest."""
+        unknown = set(coordinates) - set(self.state_names)
+        if unknown:
+            raise ValueError(
+                f"{self.name}: no coordinate {sorted(unknown)}: has {self.state_names}"
+            )
+        zero = np.zeros_like(next(iter(coordinates.values())))
+        return np.stack([coordinates.get(name, zero) for name in self.state_names], -1)
 
     def force_rate(self, state, force):
         """ds/dt under ``force``, the kernel's continuous-time dynamics."""
@@ -103,7 +115,7 @@ class KernelTruth:
 
     def successors(self, state, actions):
         """``(next [M, d], failed [M])``: the env's one-step successors of
-        ``state`` under each of ``actions`` [M], Q_V's."""
+        ``state`` under each of ``actions`` [M] (or [M, A]), Q_V's."""
         carry = self.reset(state)
         nxt, failed = jax.vmap(lambda action: self.step(carry, action))(actions)
         return jax.vmap(self.state)(nxt), failed

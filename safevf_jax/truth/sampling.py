@@ -17,7 +17,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from safevf_jax.truth.controllers import ACTIONS
 from safevf_jax.truth.kernel import Kernel
 
 # States just outside the kernel: V in (-SHELL, 0].
@@ -57,9 +56,11 @@ def validate_truth_settings(points, horizon) -> None:
 
 
 @functools.partial(jax.jit, static_argnames="truth")
-def successor_values(truth, kernel: Kernel, states, actions=ACTIONS):
+def successor_values(truth, kernel: Kernel, states, actions=None):
     """V at each (state, action)'s one-step successor in the env, -1 where it
-    fails: [N, M]. ``states`` [N, d] float32."""
+    fails: [N, M]. ``states`` [N, d] float32; ``actions`` [M] (or [M, A]),
+    by default the truth's own."""
+    actions = truth.actions if actions is None else actions
 
     def one(state):
         nxt, failed = truth.successors(state, actions)
@@ -123,7 +124,7 @@ def visited_states(truth, rng, n: int, length: int = 1_000) -> np.ndarray:
 
 
 def sample_ground_truth(truth, points: int, horizon: float) -> GroundTruth:
-    """Q_V on a study's fixed sample of pairs: the 21 ``ACTIONS`` at each of
+    """Q_V on a study's fixed sample of pairs: the truth's ``actions`` at each of
     1,000 states inside the kernel, 1,000 in the shell just outside it, where
     Q̂_V's errors lie, and 2,000 that LSS's random first steps visit; seeded,
     so every run scores the same pairs."""
@@ -136,7 +137,12 @@ def sample_ground_truth(truth, points: int, horizon: float) -> GroundTruth:
     ])  # fmt: skip
     q_v = np.asarray(successor_values(truth, kernel, jnp.asarray(states, jnp.float32)) > 0)
     obs = jax.vmap(truth.observe)(jnp.asarray(states))
-    return GroundTruth(q_v, obs, jnp.asarray(ACTIONS)[:, None])
+    return GroundTruth(q_v, obs, env_actions(truth))
+
+
+def env_actions(truth) -> jax.Array:
+    """The truth's ``actions`` as the env takes them: [M, A]."""
+    return jnp.asarray(truth.actions).reshape(len(truth.actions), truth.action_size)
 
 
 def slice_kernel(truth, kernel: Kernel, slice_x, theta, theta_dot) -> np.ndarray:
@@ -145,6 +151,6 @@ def slice_kernel(truth, kernel: Kernel, slice_x, theta, theta_dot) -> np.ndarray
     th, th_dot = np.meshgrid(theta, theta_dot, indexing="ij")
     out = []
     for x in slice_x:
-        states = truth.at_rest(np.full_like(th, x), th, th_dot)
+        states = truth.at_rest(x=np.full_like(th, x), theta=th, theta_dot=th_dot)
         out.append(np.asarray(kernel.value(jnp.asarray(states, jnp.float32))) > 0)
     return np.stack(out)
