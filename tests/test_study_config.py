@@ -132,7 +132,9 @@ def test_the_smoke_presets_write_every_output(tmp_path):
         (cartpole, ("reward.png",)),
     ):
         out = tmp_path / module.ENV_NAME
-        assert run_study(module.SPEC, ["--preset", "smoke", "--no-progress", "--out", str(out)]) == 0
+        assert (
+            run_study(module.SPEC, ["--preset", "smoke", "--no-progress", "--out", str(out)]) == 0
+        )
         (run_dir,) = out.iterdir()
         results = json.loads((run_dir / "results.json").read_text())
         assert results["complete"] and len(results["tlss"]["failures"]) == 4
