@@ -155,6 +155,7 @@ def box_kernel(problem: BoxProblem, points: int, horizon: float) -> Kernel:
     """``solve_box``'s kernel, solved once per description and kept in the
     cache (``cache_dir()``)."""
     key = description(problem.params, problem.box, points, horizon, problem.accuracy)
+    # A one-force problem keeps the key it had, so its cached kernels still load.
     if problem.forces != 1:
         key["forces"] = problem.forces
     return cached(problem.name, key, lambda: solve_box(problem, points, horizon))
