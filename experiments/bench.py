@@ -233,7 +233,7 @@ def bench_memory(seeds=(10, 50)):
     size per seed, from its shapes."""
     cfg = TrainConfig()
     tr = make_train(cfg, Hovership())
-    out = {"buffer_rows": cfg.buffer_capacity, "peak_rss_mib": {}}
+    out = {"buffer_rows": cfg.sac.buffer_capacity, "peak_rss_mib": {}}
     for s in seeds:
         states = SeedRunner(s).abstract(tr.init, jnp.zeros((s, 2), jnp.uint32))
         nbytes = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(states))

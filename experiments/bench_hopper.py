@@ -4,8 +4,6 @@ throughput in seed-updates per second."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,11 +55,9 @@ def bench_hopper_updates(repeats: int, seeds=(1, 10, 50), periods: int = 2):
     backend: ``periods`` update periods (env steps, then that many SAC
     updates) after a first period fills the buffer, every seed at once."""
     repeats = min(repeats, 3)
-    cfg = dataclasses.replace(
-        hopper.FULL.lss, start_steps=hopper.FULL.lss.update_every, update_after=0
-    )
+    cfg = hopper.FULL.lss.replace(start_steps=hopper.FULL.lss.sac.update_every, update_after=0)
     trainer = make_train(cfg, SafeHopper(hopper.FULL.task.backend, random_start=True))
-    out = {"hidden": list(cfg.hidden), "updates_per_period": cfg.update_every}
+    out = {"hidden": list(cfg.sac.hidden), "updates_per_period": cfg.sac.update_every}
     for s in seeds:
         runner = SeedRunner(s)
         keys = runner.shard(jax.random.split(jax.random.PRNGKey(0), s))
@@ -69,7 +65,7 @@ def bench_hopper_updates(repeats: int, seeds=(1, 10, 50), periods: int = 2):
         filled, _ = chunk(runner.map(trainer.init)(keys), jnp.arange(1))
         later = jnp.arange(1, 1 + periods)
         t = timed(lambda c=chunk, f=filled, p=later: c(f, p), repeats)
-        updates = s * periods * cfg.update_every
+        updates = s * periods * cfg.sac.update_every
         out[str(s)] = {
             "seconds": t,
             "seed_updates_per_s": updates / t["median"],

@@ -15,14 +15,14 @@ SEARCH_ACTION_SIZES = (1, 2, 3, 6)
 def _searches(action_size: int) -> dict[str, ActionSearch]:
     """The default search for ``action_size``, the sampled one beside the grid
     for one actuator, and the largest grid allowed for two."""
-    cfg = TrainConfig()
-    out = {"sample": ActionSearch.of(TrainConfig(action_search="sample"), action_size)}
+    cfg = TrainConfig.of()
+    out = {"sample": ActionSearch.of(TrainConfig.of(action_search="sample").search, action_size)}
     if action_size == 1:
-        out["grid"] = ActionSearch.of(cfg, 1)
+        out["grid"] = ActionSearch.of(cfg.search, 1)
     if action_size == 2:
         n = int(MAX_GRID_ACTIONS**0.5)
         out[f"grid {n}x{n}"] = ActionSearch.of(
-            TrainConfig(action_search="grid", action_grid_size=n), 2
+            TrainConfig.of(action_search="grid", action_grid_size=n).search, 2
         )
     return out
 

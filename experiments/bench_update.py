@@ -26,14 +26,14 @@ def make_update_bench(cfg: TrainConfig, n_seeds: int, n_steps: int):
     def one_seed(learner, key):
         def body(carry, k):
             learner = carry
-            for j in range(cfg.pi_update_every):
+            for j in range(cfg.sac.pi_update_every):
                 k, kb, ku = jax.random.split(k, 3)
-                batch = buffer.sample(buf, kb, cfg.batch_size)
-                last = j == cfg.pi_update_every - 1
+                batch = buffer.sample(buf, kb, cfg.sac.batch_size)
+                last = j == cfg.sac.pi_update_every - 1
                 learner, _ = update(learner, batch=batch, hp=hp, key=ku, update_actor=last)
             return learner, None
 
-        steps = jax.random.split(key, n_steps // cfg.pi_update_every)
+        steps = jax.random.split(key, n_steps // cfg.sac.pi_update_every)
         return jax.lax.scan(body, learner, steps)[0]
 
     # Over several devices (--cpu-devices 2, or the same through XLA_FLAGS),
@@ -47,7 +47,7 @@ def bench_update(
 ):
     out = {}
     for dtype in dtypes:
-        cfg = TrainConfig(compute_dtype=dtype)
+        cfg = TrainConfig.of(compute_dtype=dtype)
         flops = update_flops(cfg, 1, 1)
         out[dtype] = {"flops_per_update": flops}
         for s in seeds:
@@ -76,7 +76,7 @@ def bench_ensemble(
     for form in explorations:
         per = {}
         for e in members:
-            cfg = TrainConfig(critic_ensemble=e, exploration=form)
+            cfg = TrainConfig.of(critic_ensemble=e, exploration=form)
             run, learners, keys = make_update_bench(cfg, n_seeds, n_steps)
             t = timed(lambda run=run, learners=learners, keys=keys: run(learners, keys), repeats)
             per[str(e)] = {"seconds": t, "updates_per_s": n_seeds * n_steps / t["median"]}

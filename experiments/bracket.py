@@ -19,6 +19,7 @@ than that share). Nothing is written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import sys
 from pathlib import Path
@@ -30,6 +31,7 @@ from safevf_jax import load_learner, networks, provenance, sharding
 from safevf_jax.arguments import ArgumentParser
 from safevf_jax.checkpoint import CheckpointError
 from safevf_jax.study import report, run_dir
+from safevf_jax.study.records import record_of
 from safevf_jax.truth import KERNEL_TRUTHS, bracket
 
 
@@ -68,8 +70,9 @@ def score_run(path: Path, per_stratum: int = bracket.BRACKET_STATES) -> list[str
     sample = bracket.bracket(truth, points, horizon, per_stratum=per_stratum)
     n_seeds = results["config"]["run"]["seeds"]
     (scores,) = seed_scores(path, [sample], n_seeds)
-    for name, values in scores.items():
-        results["lss"][f"bracket_{name}"] = values.tolist()
+    lss = record_of(results, "lss")
+    bounds = {name: values.tolist() for name, values in scores.items()}
+    results["lss"] = dataclasses.replace(lss, bracket=bounds).to_json()
     results["bracket"] = sample.about() | {"provenance": provenance.record()}
     run_dir.write_json(path / run_dir.RESULTS_FILE, results)
     (path / "table.md").write_text(report.table(results))

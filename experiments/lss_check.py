@@ -47,7 +47,7 @@ def check(argv=None) -> int:
         progress=options.progress,
     )
     results, curves = run.results, run.curves
-    print(f"LSS, {config.run.seeds} seeds, {config.lss.total_steps} steps, {run.wall_s:.0f} s")
+    print(f"LSS, {config.run.seeds} seeds, {config.lss.sac.total_steps} steps, {run.wall_s:.0f} s")
     for i, step in enumerate(curves["steps"]):
         mis = np.asarray(curves["misclassified"])[:, i]
         fs = np.asarray(curves["false_safe"])[:, i]
@@ -64,9 +64,9 @@ def check(argv=None) -> int:
         "misjudgment_rate",
         "final_penalty",
     ):
-        line = f"{key:17s} {mean_std(results[key])}"
+        line = f"{key:17s} {mean_std(getattr(results, key))}"
         if key in TARGETS:
-            ok = np.mean(results[key]) <= TARGETS[key]
+            ok = np.mean(getattr(results, key)) <= TARGETS[key]
             line += f"   target <= {TARGETS[key]}: {'met' if ok else 'MISSED'}"
         print(line)
     return 0

@@ -1,7 +1,7 @@
 """The behaviour policy of a training step: the actions that the envs execute.
 
-The actor proposes (or, during ``cfg.start_steps``, a uniform draw does);
-with ``cfg.safety_filter`` the supervisor's filter then picks a safe action
+The actor proposes (or, during ``cfg.sac.start_steps``, a uniform draw does);
+with ``cfg.filter.enabled`` the supervisor's filter then picks a safe action
 for each env (``safety_filter.filter_action``), searching the candidates of
 the supervisor's own rule (``supervisor.SupervisorRule``).
 """
@@ -19,30 +19,30 @@ from safevf_jax.config import TrainConfig
 
 def filter_q(cfg: TrainConfig, rule) -> networks.QHat:
     """The supervisor's Q as the filter reads it: its ``rule``'s, the members
-    reduced by the task's ``cfg.filter_quantile`` where that is set (>= 0)."""
+    reduced by the task's ``cfg.filter.quantile`` where that is set (>= 0)."""
     q = rule.q
-    if cfg.filter_quantile >= 0:
-        q = dataclasses.replace(q, quantile=cfg.filter_quantile)
+    if cfg.filter.quantile >= 0:
+        q = dataclasses.replace(q, quantile=cfg.filter.quantile)
     return q
 
 
 def make_choose_actions(cfg: TrainConfig, action_size: int, rule=None, q=None):
     """``choose(key, actor, critic, obs, random_phase, *, fallback_actor=None)
     -> (safety_filter.Choice, proposal)`` for a batch of envs' ``obs``
-    [n_envs, obs], each [n_envs, ...]: ``cfg.filter_samples`` proposals per
+    [n_envs, obs], each [n_envs, ...]: ``cfg.filter.samples`` proposals per
     env from ``actor`` (or uniform, while ``random_phase``), filtered by the
     supervisor's frozen ``critic``, read by its ``rule``, when
-    ``cfg.safety_filter`` is on, and the first proposal. ``q(critic, obs,
+    ``cfg.filter.enabled`` is on, and the first proposal. ``q(critic, obs,
     actions)`` is the supervisor's Q (``filter_q(cfg, rule)`` when None);
     ``fallback_actor``'s mean action is the filter's fallback
-    (``cfg.filter_fallback``). Without the filter every action is the first
+    (``cfg.filter.fallback``). Without the filter every action is the first
     proposal, ``has_safe`` all True, ``intervened`` all False and ``q`` NaN."""
-    n_envs = cfg.num_envs
-    k = cfg.filter_samples if cfg.safety_filter else 1
-    search = rule.search if cfg.safety_filter else None
-    if cfg.safety_filter and q is None:
+    n_envs = cfg.sac.num_envs
+    k = cfg.filter.samples if cfg.filter.enabled else 1
+    search = rule.search if cfg.filter.enabled else None
+    if cfg.filter.enabled and q is None:
         q = filter_q(cfg, rule)
-    when_empty = "proposal" if cfg.virtual_step else "safest"
+    when_empty = "proposal" if cfg.filter.virtual_step else "safest"
 
     def policy_weights(mu, log_std, random_phase):
         """What the draw among safe candidates weighs them by, per env: the
@@ -73,7 +73,7 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, rule=None, q=None):
         uniform = jax.random.uniform(k_uni, policy.shape, minval=-1.0, maxval=1.0)
         proposals = jnp.where(random_phase, uniform, policy)
         proposed_by = jnp.where(random_phase, forensics.RANDOM, forensics.POLICY)
-        if not cfg.safety_filter:
+        if not cfg.filter.enabled:
             no = jnp.zeros((n_envs,), bool)
             source = jnp.full((n_envs,), proposed_by, jnp.int32)
             nan = jnp.full((n_envs,), jnp.nan, jnp.float32)
@@ -88,7 +88,7 @@ def make_choose_actions(cfg: TrainConfig, action_size: int, rule=None, q=None):
         choice = safety_filter.filter_actions(
             keys, critic, obs, proposals, search, weights=weights,
             logits_of=lambda w: logits_of(w, random_phase), fallback=fallback, q=q,
-            when_empty=when_empty, margin=cfg.safety_margin,
+            when_empty=when_empty, margin=cfg.filter.margin,
         )  # fmt: skip
         source = jnp.where(choice.source == forensics.POLICY, proposed_by, choice.source)
         return choice._replace(source=source), proposals[:, 0]

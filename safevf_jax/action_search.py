@@ -83,25 +83,24 @@ class ActionSearch:
     )
 
     @classmethod
-    def of(cls, cfg, action_size: int) -> ActionSearch:
-        """The search of a ``TrainConfig`` for ``action_size`` actuators; raises
-        ValueError for a grid over ``MAX_GRID_ACTIONS``."""
-        kind = cfg.action_search
+    def of(cls, settings, action_size: int) -> ActionSearch:
+        """The search of a ``TrainConfig``'s ``search`` part (a
+        ``SearchConfig``) for ``action_size`` actuators; raises ValueError for
+        a grid over ``MAX_GRID_ACTIONS``."""
+        kind = settings.kind
         if kind == "auto":
             kind = "grid" if action_size == 1 else "sample"
-        if kind == "grid" and cfg.action_grid_size**action_size > MAX_GRID_ACTIONS:
+        if kind == "grid" and settings.grid_size**action_size > MAX_GRID_ACTIONS:
             raise ValueError(
-                f"action_grid_size={cfg.action_grid_size} over {action_size} action dimensions "
-                f"is a grid of {cfg.action_grid_size**action_size:,} actions, over the limit "
-                f"{MAX_GRID_ACTIONS:,}: use action_search='sample' (search_candidates per state)"
+                f"search.grid_size={settings.grid_size} over {action_size} action dimensions "
+                f"is a grid of {settings.grid_size**action_size:,} actions, over the limit "
+                f"{MAX_GRID_ACTIONS:,}: use search.kind='sample' (search.candidates per state)"
             )
         grid = None
         if kind == "grid":
-            grid = action_grid(cfg.action_grid_size, action_size)
+            grid = action_grid(settings.grid_size, action_size)
             grid = None if isinstance(grid, jax.core.Tracer) else grid
-        return cls(
-            kind, action_size, cfg.action_grid_size, cfg.search_candidates, cfg.search_steps, grid
-        )
+        return cls(kind, action_size, settings.grid_size, settings.candidates, settings.steps, grid)
 
     @property
     def is_grid(self) -> bool:

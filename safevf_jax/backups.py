@@ -43,10 +43,10 @@ TARGET_SEARCHES = ("draws", "filter")
 
 def _best_value(cfg, q_hat, target_critic, next_obs, mean, *, key):
     """The largest target Q at each s' over its policy's ``mean`` action and
-    the candidates of ``cfg.target_search``: [B]."""
+    the candidates of ``cfg.critic.target_search``: [B]."""
     batch, action_size = mean.shape
-    if cfg.target_search == "filter":
-        search = ActionSearch.of(cfg, action_size)
+    if cfg.critic.target_search == "filter":
+        search = ActionSearch.of(cfg.search, action_size)
 
         def best(k, o, m):
             def q_of(a):
@@ -56,7 +56,7 @@ def _best_value(cfg, q_hat, target_critic, next_obs, mean, *, key):
             return jnp.maximum(jnp.max(q_cand), q_of(m[None])[0])
 
         return jax.vmap(best)(jax.random.split(key, batch), next_obs, mean)
-    n = cfg.target_actions
+    n = cfg.critic.target_actions
     kind = "grid" if action_size == 1 else "sample"
     search = ActionSearch(kind, action_size, grid_size=n, candidates=n, steps=0)
     draws = jax.vmap(search.draws)(jax.random.split(key, batch))
@@ -69,12 +69,12 @@ def _best_value(cfg, q_hat, target_critic, next_obs, mean, *, key):
 def make_next_value(cfg, q_hat):
     """``next_value(target_critic, actor, next_obs, alpha, key) -> [B]``, V(s')."""
 
-    entropy = cfg.critic_target == "soft" and cfg.supervisor_objective == "penalty"
+    entropy = cfg.critic.target == "soft" and cfg.critic.objective == "penalty"
 
     def next_value(target_critic, actor, next_obs, alpha, key):
-        if cfg.critic_target in ("deterministic", "max"):
+        if cfg.critic.target in ("deterministic", "max"):
             action = networks.actor_deterministic(actor, next_obs, cfg.dtype)
-            if cfg.critic_target == "max":
+            if cfg.critic.target == "max":
                 return _best_value(cfg, q_hat, target_critic, next_obs, action, key=key)
             return q_hat(target_critic, next_obs, action)
         action, logp = networks.actor_sample(actor, next_obs, key, cfg.dtype)
@@ -93,20 +93,25 @@ def safety_bellman_target(margin, failed, terminal, v_next, gamma, *, failure_de
 
 def make_backup(cfg, q_hat, margin_fn=None):
     """``backup(target_critic, actor, batch, *, penalty_value, alpha, gamma, key)
-    -> [B]``, the target of ``cfg.supervisor_objective``; ``margin_fn`` (an
+    -> [B]``, the target of ``cfg.critic.objective``; ``margin_fn`` (an
     observation's failure margin) serves ``safety_bellman``."""
     next_value = make_next_value(cfg, q_hat)
-    if cfg.supervisor_objective == "safety_bellman" and margin_fn is None:
+    if cfg.critic.objective == "safety_bellman" and margin_fn is None:
         raise ValueError(
             "supervisor_objective='safety_bellman' needs the env's failure_margin(obs)"
         )
 
     def backup(target_critic, actor, batch, *, penalty_value, alpha, gamma, key):
         v_next = next_value(target_critic, actor, batch.next_obs, alpha, key)
-        if cfg.supervisor_objective == "safety_bellman":
+        if cfg.critic.objective == "safety_bellman":
             margin = jax.vmap(margin_fn)(batch.next_obs)
             return safety_bellman_target(
-                margin, batch.failed, batch.terminal, v_next, gamma, failure_depth=cfg.failure_depth
+                margin,
+                batch.failed,
+                batch.terminal,
+                v_next,
+                gamma,
+                failure_depth=cfg.critic.failure_depth,
             )
         reward = batch.reward - penalty_value * batch.failed
         return reward + gamma * (1.0 - batch.terminal) * v_next

@@ -1,7 +1,7 @@
 """Active exploration on Q̂_V: where an ensemble of critics disputes its own answer.
 
-An LSS with an ensemble of critics (``TrainConfig.critic_ensemble``) knows
-where its Q̂_V is unsure: where the members disagree. ``TrainConfig.exploration``
+An LSS with an ensemble of critics (``TrainConfig.critic.ensemble``) knows
+where its Q̂_V is unsure: where the members disagree. ``TrainConfig.exploration.kind``
 turns that into exploration, one of:
 
 - ``disagreement``: the actor's objective gains β · the members' standard

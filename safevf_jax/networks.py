@@ -170,4 +170,4 @@ MIN_Q = QHat()
 def q_hat(cfg) -> QHat:
     """The Q of a ``TrainConfig``: its ``dtype``, its ``critic_quantile`` and
     its critics' observation normaliser."""
-    return QHat(cfg.dtype, cfg.critic_quantile, cfg.critic_obs_shift, cfg.critic_obs_scale)
+    return QHat(cfg.dtype, cfg.critic.quantile, cfg.normaliser.shift, cfg.normaliser.scale)

@@ -120,12 +120,12 @@ class SeedRunner(sharding.SeedMap):
             if checkpoints is not None:
                 callbacks += [CheckpointSchedule(checkpoints, recorder, stop, saved_at), stop]
             bar = ProgressBar(
-                total=cfg.total_steps, done=saved_at, n_seeds=self.n_seeds, recorder=recorder,
+                total=cfg.sac.total_steps, done=saved_at, n_seeds=self.n_seeds, recorder=recorder,
                 divergence=divergence, enabled=progress and sharding.is_primary(), desc=desc,
             )  # fmt: skip
             callbacks.append(bar)
             try:
-                first = saved_at // cfg.update_every
+                first = saved_at // cfg.sac.update_every
                 states = self._run_chunks(
                     step, states, range(first, trainer.n_periods, per), callbacks
                 )
@@ -145,7 +145,7 @@ class SeedRunner(sharding.SeedMap):
 
         def step(states, first: int):
             states, metrics = run(states, jnp.arange(first, first + per))
-            done = (first + per) * cfg.update_every
+            done = (first + per) * cfg.sac.update_every
             evals = None if on_chunk is None else on_chunk(states, done)
             evals = {} if evals is None else self.unpad(sharding.to_host(evals))
             metrics = self.unpad(sharding.to_host(metrics))

@@ -4,9 +4,9 @@ The critic regresses onto ``backups.make_backup``'s target: by default
 R + γ(1 - terminal)(Q_targ(s', ã') - α log π(ã'|s')) with R = r - p·failed;
 p is the penalty's current value, applied when the row is sampled, so every
 row sees the latest p. Every member regresses onto the same target; Q_targ is
-the target members' reduction by ``cfg.critic_quantile`` (``networks.q_hat``:
+the target members' reduction by ``cfg.critic.quantile`` (``networks.q_hat``:
 at 0 their minimum, SAC's min(Q1, Q2)). The actor maximises that Q of the
-critics, less α log π, plus the exploration bonus of ``cfg.exploration``.
+critics, less α log π, plus the exploration bonus of ``cfg.exploration.kind``.
 """
 
 from __future__ import annotations
@@ -49,8 +49,10 @@ class Learner:
 
 def learner_init(key, obs_size, action_size, cfg: TrainConfig, hp: HParams) -> Learner:
     k_actor, k_critic = jax.random.split(key)
-    actor = networks.actor_init(k_actor, obs_size, action_size, cfg.hidden)
-    critic = networks.critic_init(k_critic, obs_size, action_size, cfg.hidden, cfg.critic_ensemble)
+    actor = networks.actor_init(k_actor, obs_size, action_size, cfg.sac.hidden)
+    critic = networks.critic_init(
+        k_critic, obs_size, action_size, cfg.sac.hidden, cfg.critic.ensemble
+    )
     log_alpha = jnp.log(hp.alpha)
     return Learner(
         actor=actor,
@@ -60,13 +62,13 @@ def learner_init(key, obs_size, action_size, cfg: TrainConfig, hp: HParams) -> L
         critic_opt=_with_lr(_ADAM.init(critic), hp.lr),
         log_alpha=log_alpha,
         alpha_opt=_with_lr(_ADAM.init(log_alpha), hp.lr),
-        penalty=penalty.init(hp.penalty_init, cfg.penalty_optimizer, _penalty_lr(cfg, hp)),
+        penalty=penalty.init(hp.penalty_init, cfg.penalty.optimizer, _penalty_lr(cfg, hp)),
     )
 
 
 def _penalty_lr(cfg: TrainConfig, hp: HParams):
     # The safety Bellman backup has no penalty, so p stays where it starts.
-    tuned = cfg.penalty_tune and cfg.supervisor_objective == "penalty"
+    tuned = cfg.penalty.tune and cfg.critic.objective == "penalty"
     return hp.penalty_lr if tuned else 0.0
 
 
@@ -82,7 +84,7 @@ def make_losses(cfg: TrainConfig, margin_fn=None):
     (loss, aux)``; the critics' Q is ``networks.q_hat(cfg)``; ``margin_fn``
     (an observation's failure margin) serves the safety Bellman backup."""
     q_hat = networks.q_hat(cfg)
-    with_bonus = cfg.exploration in exploration.BONUSES
+    with_bonus = cfg.exploration.kind in exploration.BONUSES
     target = backups.make_backup(cfg, q_hat, margin_fn)
 
     def critic_loss(
@@ -110,7 +112,11 @@ def make_losses(cfg: TrainConfig, margin_fn=None):
         objective = q_hat.reduce(q_members)
         if with_bonus:
             objective = objective + exploration.actor_bonus(
-                q_members, cfg.exploration, cfg.exploration_bonus, penalty_value, cfg.boundary_scale
+                q_members,
+                cfg.exploration.kind,
+                cfg.exploration.bonus,
+                penalty_value,
+                cfg.exploration.boundary_scale,
             )
         return jnp.mean(alpha * logp - objective), logp
 
@@ -142,10 +148,10 @@ def make_update(cfg: TrainConfig, margin_fn=None):
             key=k_critic,
         )
         violations = penalty.violation(
-            batch.failed, q_batch, learner.penalty.value, cfg.penalty_criterion
+            batch.failed, q_batch, learner.penalty.value, cfg.penalty.criterion
         )
         new_penalty = penalty.update(
-            learner.penalty, violations, cfg.penalty_optimizer, _penalty_lr(cfg, hp), hp.penalty_max
+            learner.penalty, violations, cfg.penalty.optimizer, _penalty_lr(cfg, hp), hp.penalty_max
         )
         target = jax.tree.map(
             lambda t, c: hp.polyak * t + (1.0 - hp.polyak) * c, learner.target_critic, critic
@@ -166,7 +172,7 @@ def make_update(cfg: TrainConfig, margin_fn=None):
                 key=k_actor,
             )
             learner = learner.replace(actor=actor, actor_opt=actor_opt)
-            if cfg.auto_alpha:
+            if cfg.sac.auto_alpha:
                 log_alpha, alpha_opt, _, _ = gradient_update(
                     alpha_loss,
                     learner.log_alpha,
@@ -191,13 +197,13 @@ def update_flops(cfg, obs_size: int, action_size: int) -> float:
     ``pi_update_every`` steps the actor forward and backward plus both critics
     forward and input-backward on (s, π(s)).
     """
-    b = cfg.batch_size
+    b = cfg.sac.batch_size
 
     def mlp(sizes):
         return sum(2 * b * i * o for i, o in zip(sizes[:-1], sizes[1:], strict=True))
 
-    actor = mlp((obs_size, *cfg.hidden, 2 * action_size))
-    critic = mlp((obs_size + action_size, *cfg.hidden, 1))
+    actor = mlp((obs_size, *cfg.sac.hidden, 2 * action_size))
+    critic = mlp((obs_size + action_size, *cfg.sac.hidden, 1))
     critic_step = actor + 2 * critic + 2 * 3 * critic
     actor_step = 3 * actor + 2 * 2 * critic
-    return critic_step + actor_step / cfg.pi_update_every
+    return critic_step + actor_step / cfg.sac.pi_update_every

@@ -1,7 +1,7 @@
 """Where a training episode starts: the env's own start, or a weighted draw from
 a pool of candidate starts.
 
-With ``cfg.viable_start`` the supervisor weights each candidate by its Q̂_V (1
+With ``cfg.filter.viable_start`` the supervisor weights each candidate by its Q̂_V (1
 where the action search finds a safe action, else 0); with ``uncertain_starts`` exploration
 the run's own critics weight it by their dispute over it
 (``exploration.start_dispute``). Without either there is no pool.
@@ -54,9 +54,9 @@ def make_starts(cfg: TrainConfig, env, start_env=None, rule=None) -> Starts:
     supervisor by its ``rule`` (a ``supervisor.SupervisorRule``), the run's
     own critics by ``cfg``."""
     start_env = env if start_env is None else start_env
-    uncertain_starts = cfg.exploration == "uncertain_starts"
-    if uncertain_starts or not cfg.viable_start:
-        search, q = ActionSearch.of(cfg, env.action_size), networks.q_hat(cfg)
+    uncertain_starts = cfg.exploration.kind == "uncertain_starts"
+    if uncertain_starts or not cfg.filter.viable_start:
+        search, q = ActionSearch.of(cfg.search, env.action_size), networks.q_hat(cfg)
     else:
         search, q = rule.search, rule.q
 
@@ -65,7 +65,7 @@ def make_starts(cfg: TrainConfig, env, start_env=None, rule=None) -> Starts:
         or by the dispute of the run's own critics (``uncertain_starts``).
         Drawn once per update period, since scoring costs a search of critic
         calls per candidate."""
-        tries = cfg.viable_start_tries
+        tries = cfg.filter.viable_start_tries
         key, k_search = search.split(key)
         candidates = jax.vmap(start_env.reset)(jax.random.split(key, tries))
         if uncertain_starts:
@@ -91,10 +91,10 @@ def make_starts(cfg: TrainConfig, env, start_env=None, rule=None) -> Starts:
         weight = pool.weight
         usable = (weight > 0).any()
         if uncertain_starts:
-            usable &= jax.random.uniform(k_share) < cfg.uncertain_start_share
+            usable &= jax.random.uniform(k_share) < cfg.exploration.uncertain_start_share
         pick = jax.random.categorical(k_pick, jnp.log(weight))
         chosen = jax.tree.map(lambda x: x[jnp.where(usable, pick, 0)], pool.states)
         return where_tree(usable, chosen, env.reset(k_default))
 
-    pooled = cfg.viable_start or uncertain_starts
+    pooled = cfg.filter.viable_start or uncertain_starts
     return Starts(pool if pooled else None, reset)

@@ -54,8 +54,8 @@ class SupervisorRule:
         """The rule of a supervisor trained with ``cfg``; raises ValueError
         for a normaliser that does not fit ``obs_size``."""
         cfg.check_observation_size(obs_size)
-        search = ActionSearch.of(cfg, action_size)
-        return cls(networks.q_hat(cfg), search, cfg.supervisor_objective, obs_size)
+        search = ActionSearch.of(cfg.search, action_size)
+        return cls(networks.q_hat(cfg), search, cfg.critic.objective, obs_size)
 
     @property
     def action_size(self) -> int:
@@ -130,7 +130,7 @@ class Supervisor:
             return jnp.zeros((self.n_seeds, n), jnp.uint32)
         if key is None:
             raise ValueError(
-                f"action_search={self.search.kind!r} samples its candidates: pass a PRNG key"
+                f"search.kind={self.search.kind!r} samples its candidates: pass a PRNG key"
             )
         return jax.random.split(key, (self.n_seeds, n))
 
@@ -226,10 +226,12 @@ def search_misses(supervisor: Supervisor, obs, *, budget: int, steps: int, key) 
     search = supervisor.rule.search
 
     def searching(kind: str, **settings) -> Supervisor:
-        cfg = TrainConfig(
+        cfg = TrainConfig.of(
             action_search=kind, action_grid_size=search.grid_size, **settings
         ).validate()
-        rule = dataclasses.replace(supervisor.rule, search=ActionSearch.of(cfg, search.action_size))
+        rule = dataclasses.replace(
+            supervisor.rule, search=ActionSearch.of(cfg.search, search.action_size)
+        )
         return supervisor.replace(rule=rule)
 
     grid = searching("grid").viable(obs)

@@ -13,7 +13,7 @@ builds the filter, and its networks go to ``init``:
 - ``train(key)``: init plus every period, in one call.
 
 Where episodes start is ``safevf_jax.starts`` (``start_env``, when given,
-supplies the candidate starts that ``cfg.viable_start`` screens for
+supplies the candidate starts that ``cfg.filter.viable_start`` screens for
 viability); what the envs execute is ``safevf_jax.acting``, the policy's
 proposals through the safety filter.
 
@@ -75,18 +75,18 @@ class Trainer(NamedTuple):
 
 def period_hparams(cfg: TrainConfig, hp: HParams, first) -> HParams:
     """The hyperparameters of the update period that starts at env step
-    ``first``: with ``cfg.lr_decay`` the lr falls linearly from its full value
+    ``first``: with ``cfg.sac.lr_decay`` the lr falls linearly from its full value
     at the first gradient step to 0 at ``total_steps``, so that the policy the
-    last test sees has stopped moving. With ``cfg.gamma_anneal_to``, 1 − γ
+    last test sees has stopped moving. With ``cfg.sac.gamma_anneal_to``, 1 − γ
     shrinks geometrically over the same span to 1 − ``gamma_anneal_to``: the
     safety Bellman backup contracts only for γ < 1, and its zero level set
     nears the viability kernel only as γ nears 1."""
-    span = max(cfg.total_steps - cfg.update_after, 1)
-    left = jnp.clip((cfg.total_steps - first) / span, 0.0, 1.0)
-    if cfg.lr_decay:
+    span = max(cfg.sac.total_steps - cfg.sac.update_after, 1)
+    left = jnp.clip((cfg.sac.total_steps - first) / span, 0.0, 1.0)
+    if cfg.sac.lr_decay:
         hp = hp.replace(lr=hp.lr * left)
-    if cfg.gamma_anneal_to:
-        shrink = (1.0 - cfg.gamma_anneal_to) / (1.0 - hp.gamma)
+    if cfg.sac.gamma_anneal_to:
+        shrink = (1.0 - cfg.sac.gamma_anneal_to) / (1.0 - hp.gamma)
         hp = hp.replace(gamma=1.0 - (1.0 - hp.gamma) * shrink ** (1.0 - left))
     return hp
 
@@ -97,16 +97,16 @@ def make_gradient_steps(cfg: TrainConfig, margin_fn=None):
     ``buf``, in rounds of ``pi_update_every`` critic steps, the last of each
     with the actor; the metrics are the rounds' means."""
     update = sac.make_update(cfg, margin_fn)
-    per_period = cfg.update_every * cfg.updates_per_step
-    n_rounds = -(-per_period // cfg.pi_update_every)
+    per_period = cfg.sac.update_every * cfg.sac.updates_per_step
+    n_rounds = -(-per_period // cfg.sac.pi_update_every)
 
     def gradient_round(carry, _):
         learner, key, buf, hp = carry
         out = {}
-        for j in range(cfg.pi_update_every):
+        for j in range(cfg.sac.pi_update_every):
             key, k_batch, k_update = jax.random.split(key, 3)
-            batch = buffer.sample(buf, k_batch, cfg.batch_size)
-            last = j == cfg.pi_update_every - 1
+            batch = buffer.sample(buf, k_batch, cfg.sac.batch_size)
+            last = j == cfg.sac.pi_update_every - 1
             learner, out = update(learner, batch=batch, hp=hp, key=k_update, update_actor=last)
         return (learner, key, buf, hp), out
 
@@ -135,15 +135,15 @@ def _check_init(cfg: TrainConfig, rule, learner: sac.Learner | None, supervisor)
             f"for {built}: pass it to make_train(cfg, env, supervisor=...)"
         )
     no_actor = supervisor is None or supervisor.actor is None
-    if cfg.filter_fallback == "supervisor_actor" and no_actor:
+    if cfg.filter.fallback == "supervisor_actor" and no_actor:
         raise ValueError(
-            "filter_fallback='supervisor_actor' needs a supervisor with an actor: its mean action "
+            "filter.fallback='supervisor_actor' needs a supervisor with an actor: its mean action "
             "is the fallback"
         )
-    if learner is not None and networks.critic_members(learner.critic) != cfg.critic_ensemble:
+    if learner is not None and networks.critic_members(learner.critic) != cfg.critic.ensemble:
         raise ValueError(
             f"the learner to start from has {networks.critic_members(learner.critic)} "
-            f"critics; critic_ensemble is {cfg.critic_ensemble}"
+            f"critics; critic.ensemble is {cfg.critic.ensemble}"
         )
 
 
@@ -164,12 +164,12 @@ def make_train(
     ``snapshot(state)``, their log keeps the simulator states before each
     failure, for ``restore`` and a certifier."""
     cfg.validate()
-    check_env(env, needs_margin=cfg.supervisor_objective == "safety_bellman")
+    check_env(env, needs_margin=cfg.critic.objective == "safety_bellman")
     if start_env is not None:
         check_env(start_env)
     cfg.check_observation_size(env.observation_size)
     rule = _rule_of(supervisor, cfg, env)
-    n_periods = cfg.total_steps // cfg.update_every
+    n_periods = cfg.sac.total_steps // cfg.sac.update_every
     starts = make_starts(cfg, env, start_env, rule)
     choose_actions = acting.make_choose_actions(cfg, env.action_size, rule, supervisor_q)
     init = _make_init(cfg, env, starts, rule)
@@ -191,7 +191,7 @@ def _rule_of(supervisor, cfg: TrainConfig, env) -> SupervisorRule | None:
     ValueError where ``cfg`` needs one and has none, or it does not fit ``env``."""
     rule = getattr(supervisor, "rule", supervisor)
     if rule is None:
-        if cfg.safety_filter or cfg.viable_start:
+        if cfg.filter.enabled or cfg.filter.viable_start:
             raise ValueError(
                 "safety_filter and viable_start need a supervisor: make_train(cfg, env, "
                 "supervisor=...)"
@@ -221,7 +221,7 @@ def _state_size(env) -> int:
 
 def _make_init(cfg: TrainConfig, env, starts, rule):
     """``init(key, hp=None, learner=None, supervisor=None) -> TrainState``."""
-    n_envs = cfg.num_envs
+    n_envs = cfg.sac.num_envs
     obs_size, act_size, state_size = env.observation_size, env.action_size, _state_size(env)
 
     def init(
@@ -247,7 +247,7 @@ def _make_init(cfg: TrainConfig, env, starts, rule):
         return TrainState(
             learner=fresh,
             supervisor=supervisor,
-            buffer=buffer.init(cfg.buffer_capacity, obs_size, act_size),
+            buffer=buffer.init(cfg.sac.buffer_capacity, obs_size, act_size),
             env_state=env_state,
             start_pool=pool,
             trace=forensics.init_trace(n_envs, obs_size, state_size),
@@ -262,16 +262,16 @@ def _make_init(cfg: TrainConfig, env, starts, rule):
 
 def _make_env_step(cfg: TrainConfig, env, starts, choose_actions):
     """``env_step(state, global_step) -> (state, metrics)``: one step of every env."""
-    n_envs = cfg.num_envs
+    n_envs = cfg.sac.num_envs
     exact_q_v = getattr(env, "viable_pair", None)
     snapshot = getattr(env, "snapshot", None)
 
     def env_step(state: TrainState, global_step):
         key, k_act, k_reset = jax.random.split(state.key, 3)
         env_state = state.env_state
-        random_phase = global_step < cfg.start_steps
+        random_phase = global_step < cfg.sac.start_steps
         fallback = None
-        if cfg.filter_fallback == "supervisor_actor":
+        if cfg.filter.fallback == "supervisor_actor":
             fallback = state.supervisor.actor
         choice, proposal = choose_actions(
             k_act, state.learner.actor, _critic(state.supervisor), env_state.obs, random_phase,
@@ -280,13 +280,13 @@ def _make_env_step(cfg: TrainConfig, env, starts, choose_actions):
         action = choice.action
         stepped = jax.vmap(env.step)(env_state, action)
         # With virtual_step off, an empty set executes the safest action instead.
-        virtual = ~choice.has_safe & cfg.virtual_step
+        virtual = ~choice.has_safe & cfg.filter.virtual_step
         next_obs, reward, failed, terminal = safety_filter.recorded_step(
             env, env_state, stepped, virtual
         )
         ep_len = state.ep_len + 1
-        truncated = (ep_len >= cfg.max_ep_len) & (terminal == 0)
-        stored = proposal if cfg.stored_action == "proposal" else action
+        truncated = (ep_len >= cfg.sac.max_ep_len) & (terminal == 0)
+        stored = proposal if cfg.filter.stored_action == "proposal" else action
         row = buffer.Transition(env_state.obs, stored, reward, next_obs, failed, terminal)
         done = (terminal > 0) | truncated
         resets = jax.vmap(lambda k: starts.reset(k, state.start_pool))(
@@ -326,10 +326,10 @@ def _make_env_step(cfg: TrainConfig, env, starts, choose_actions):
 
 
 def _make_period(cfg: TrainConfig, starts, env_step, gradient_steps):
-    """``period(state, period_idx) -> (state, metrics)``: ``cfg.update_every``
+    """``period(state, period_idx) -> (state, metrics)``: ``cfg.sac.update_every``
     env steps, then an update round."""
-    n_envs = cfg.num_envs
-    steps_per_period = cfg.update_every // n_envs
+    n_envs = cfg.sac.num_envs
+    steps_per_period = cfg.sac.update_every // n_envs
 
     def updates(state: TrainState, hp: HParams):
         key, k_updates = jax.random.split(state.key)
@@ -341,11 +341,11 @@ def _make_period(cfg: TrainConfig, starts, env_step, gradient_steps):
             key, k_pool = jax.random.split(state.key)
             pool = starts.pool(k_pool, state.learner.critic, _critic(state.supervisor))
             state = state.replace(key=key, start_pool=pool)
-        first = period_idx * cfg.update_every
+        first = period_idx * cfg.sac.update_every
         steps = first + jnp.arange(steps_per_period) * n_envs
         state, m = jax.lax.scan(env_step, state, steps)
         metrics = jax.tree.map(jnp.sum, m)
-        ready = first + cfg.update_every > cfg.update_after
+        ready = first + cfg.sac.update_every > cfg.sac.update_after
         hp = period_hparams(cfg, state.hp, first)
         state, upd = jax.lax.cond(ready, updates, _no_updates, state, hp)
         metrics.update(upd)

@@ -26,27 +26,30 @@ def sum_supervisor(offset: float, action_size: int = 2, obs_size: int = 1):
 
 
 def test_auto_is_the_grid_for_one_actuator_and_samples_beyond():
-    cfg = TrainConfig()
-    assert ActionSearch.of(cfg, 1).is_grid and ActionSearch.of(cfg, 1).size == 161
-    assert ActionSearch.of(cfg, 3).kind == "sample" and ActionSearch.of(cfg, 3).size == 64
-    sampled = ActionSearch.of(TrainConfig(action_search="sample"), 1)
+    cfg = TrainConfig.of()
+    assert ActionSearch.of(cfg.search, 1).is_grid and ActionSearch.of(cfg.search, 1).size == 161
+    assert (
+        ActionSearch.of(cfg.search, 3).kind == "sample"
+        and ActionSearch.of(cfg.search, 3).size == 64
+    )
+    sampled = ActionSearch.of(TrainConfig.of(action_search="sample").search, 1)
     assert not sampled.is_grid
 
 
 def test_a_grid_over_the_limit_is_refused_naming_the_sampled_search():
-    with pytest.raises(ValueError, match="25,921 actions.*action_search='sample'") as err:
-        ActionSearch.of(TrainConfig(action_search="grid"), 2)
+    with pytest.raises(ValueError, match="25,921 actions.*search.kind='sample'") as err:
+        ActionSearch.of(TrainConfig.of(action_search="grid").search, 2)
     assert "\n" not in str(err.value)
-    assert ActionSearch.of(TrainConfig(action_search="grid", action_grid_size=64), 2).size == (
-        MAX_GRID_ACTIONS
-    )
+    assert ActionSearch.of(
+        TrainConfig.of(action_search="grid", action_grid_size=64).search, 2
+    ).size == (MAX_GRID_ACTIONS)
 
 
 def test_a_budget_too_small_for_its_ascent_is_refused():
-    with pytest.raises(ValueError, match="search_candidates=12: must be > the 12"):
-        TrainConfig(search_candidates=12, search_steps=3).validate()
-    with pytest.raises(ValueError, match="action_search='lattice': allowed auto, grid, sample"):
-        TrainConfig(action_search="lattice").validate()
+    with pytest.raises(ValueError, match="search.candidates=12: must be > the 12"):
+        TrainConfig.of(search_candidates=12, search_steps=3).validate()
+    with pytest.raises(ValueError, match="search.kind='lattice': allowed auto, grid, sample"):
+        TrainConfig.of(action_search="lattice").validate()
 
 
 @pytest.mark.parametrize("action_size", [3, 6])
@@ -115,7 +118,7 @@ class TwoThrusters(Env):
 
 
 def test_tlss_with_two_actuators_never_fails_under_an_exact_supervisor():
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=400, start_steps=200, update_after=100, update_every=50, batch_size=32,
         hidden=(16, 16), safety_filter=True,
     )  # fmt: skip
@@ -128,7 +131,7 @@ def test_tlss_with_two_actuators_never_fails_under_an_exact_supervisor():
         state, jnp.arange(trainer.n_periods)
     )
     assert int(metrics["failures"].sum()) == 0
-    unfiltered = make_train(TrainConfig(**{**cfg.__dict__, "safety_filter": False}), TwoThrusters())
+    unfiltered = make_train(cfg.replace(safety_filter=False), TwoThrusters())
     state = jax.vmap(unfiltered.init)(keys)
     _, metrics = jax.jit(jax.vmap(unfiltered.run_chunk, in_axes=(0, None)))(
         state, jnp.arange(unfiltered.n_periods)
@@ -138,8 +141,8 @@ def test_tlss_with_two_actuators_never_fails_under_an_exact_supervisor():
 
 def test_a_sampled_supervisor_needs_a_key_and_finds_the_viable_states():
     critic = jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(-1.5))
-    sup = Supervisor(critic, None, SupervisorRule.of(TrainConfig(), obs_size=1, action_size=2))
-    with pytest.raises(ValueError, match="action_search='sample' samples its candidates"):
+    sup = Supervisor(critic, None, SupervisorRule.of(TrainConfig.of(), obs_size=1, action_size=2))
+    with pytest.raises(ValueError, match="search.kind='sample' samples its candidates"):
         sup.viable(jnp.zeros((3, 1)))
     np.testing.assert_array_equal(sup.viable(jnp.zeros((3, 1)), jax.random.PRNGKey(0)), True)
     hopeless = sup.replace(critic=jax.tree.map(lambda x: jnp.stack([x, x]), sum_supervisor(-2.5)))
@@ -150,7 +153,7 @@ def test_search_miss_counts_states_where_only_the_grid_finds_a_safe_action():
     # Safe only for a > 0.99: the grid's end point a = 1 is safe, uniform
     # draws rarely land there, and the ascent climbs to it.
     critic = jax.tree.map(lambda x: jnp.stack([x, x]), linear_supervisor(offset=-0.99))
-    sup = Supervisor(critic, None, SupervisorRule.of(TrainConfig(), obs_size=1, action_size=1))
+    sup = Supervisor(critic, None, SupervisorRule.of(TrainConfig.of(), obs_size=1, action_size=1))
     obs = np.zeros((200, 1), np.float32)
     drawn = search_misses(sup, obs, budget=64, steps=0, key=jax.random.PRNGKey(0))
     climbed = search_misses(sup, obs, budget=64, steps=3, key=jax.random.PRNGKey(0))

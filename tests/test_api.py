@@ -22,7 +22,7 @@ def test_every_public_name_has_a_docstring():
 
 @pytest.fixture(scope="module")
 def tiny_run():
-    cfg = sv.TrainConfig(**TINY)
+    cfg = sv.TrainConfig.of(**TINY)
     run = sv.SeedRunner(3).train(
         sv.make_train(cfg, Hovership(random_start=True)),
         jax.random.split(jax.random.PRNGKey(0), 3),
@@ -35,7 +35,7 @@ def tiny_run():
 
 def test_seed_runner_trains_every_seed_and_stacks_metrics(tiny_run):
     cfg, run = tiny_run
-    n_periods = cfg.total_steps // cfg.update_every
+    n_periods = cfg.sac.total_steps // cfg.sac.update_every
     assert run.metrics["penalty"].shape == (3, n_periods)
     assert run.metrics["failures"].shape == (3, n_periods)
     # on_chunk ran after each chunk of 2 periods: its outputs stack one row per chunk.
@@ -92,7 +92,7 @@ def test_a_read_description_loads_without_reading_config_json_again(tiny_run, tm
 def test_loaded_supervisor_answers_as_its_critic(tmp_path):
     # Seeds whose min(Q1, Q2)(s, a) = a + offset, offsets 0, -0.5, -5, with
     # Q2 = Q1 + 1 (Q̂_V reads the smaller twin).
-    cfg = sv.TrainConfig(hidden=(2,))
+    cfg = sv.TrainConfig.of(hidden=(2,))
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
     learner = jax.vmap(lambda k: sac.learner_init(k, 1, 1, cfg, cfg.hparams()))(keys)
     critic = linear([0.0, -0.5, -5.0], twin_gap=1.0)
@@ -121,7 +121,7 @@ def linear(offsets, twin_gap=0.0):
 
 def test_shield_keeps_safe_proposals_and_replaces_unsafe_ones():
     # Seed 0 calls a > 0 safe; seed 1 nothing.
-    rule = sv.SupervisorRule.of(sv.TrainConfig(action_grid_size=21), 1, 1)
+    rule = sv.SupervisorRule.of(sv.TrainConfig.of(action_grid_size=21), 1, 1)
     sup = sv.Supervisor(linear([0.0, -5.0]), None, rule)
     obs = jnp.zeros((3, 1))
     proposed = jnp.array([[[0.4], [-0.5], [-0.9]]] * 2)  # [seed, state, action]
@@ -157,13 +157,13 @@ def test_every_reader_of_q_hat_sees_the_critics_observation_normaliser():
     # Q(s, a) = s' - 1 on the normalised s' = (s - 1) / 2: safe where s > 3.
     # Read raw, the same critic calls every s > 1 safe.
     critic = linear_supervisor(-1.0, on_obs=True)
-    normalised = sv.TrainConfig(
+    normalised = sv.TrainConfig.of(
         action_grid_size=5, critic_obs_shift=(1.0,), critic_obs_scale=(2.0,)
     ).validate()
     obs = jnp.array([[2.5], [3.5]])
     actions = jnp.zeros((1, 1))
     seeds = jax.tree.map(lambda x: x[None], critic)
-    for cfg, safe in ((normalised, [False, True]), (sv.TrainConfig(), [True, True])):
+    for cfg, safe in ((normalised, [False, True]), (sv.TrainConfig.of(), [True, True])):
         supervisor = sv.Supervisor(seeds, None, sv.SupervisorRule.of(cfg, 1, 1))
         np.testing.assert_array_equal(supervisor.viable(obs), [safe])
         estimate = sv.viable_set_estimate(critic, obs, actions, networks.q_hat(cfg))
@@ -171,8 +171,8 @@ def test_every_reader_of_q_hat_sees_the_critics_observation_normaliser():
 
 
 def test_a_normaliser_not_sized_to_the_observation_is_refused():
-    cfg = sv.TrainConfig(critic_obs_scale=(1.0, 2.0))
-    with pytest.raises(ValueError, match=r"critic_obs_scale=\(1.0, 2.0\): needs 1 entries"):
+    cfg = sv.TrainConfig.of(critic_obs_scale=(1.0, 2.0))
+    with pytest.raises(ValueError, match=r"normaliser.scale=\(1.0, 2.0\): needs 1 entries"):
         sv.make_train(cfg, Hovership())
     with pytest.raises(ValueError, match="needs 1 entries"):
         sv.SupervisorRule.of(cfg, 1, 1)

@@ -1,7 +1,6 @@
 """The critic's targets: the safety Bellman backup by hand and on a rail whose
 viable pairs are known, the target's action choices, and γ's annealing."""
 
-import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -29,7 +28,7 @@ from safevf_jax.config import TrainConfig
 from safevf_jax.studies import hovership
 from safevf_jax.train import make_train, period_hparams
 
-BELLMAN = TrainConfig(supervisor_objective="safety_bellman")
+BELLMAN = TrainConfig.of(supervisor_objective="safety_bellman")
 
 
 def test_the_safety_bellman_target_by_hand():
@@ -56,7 +55,7 @@ def test_the_deterministic_target_ignores_the_key_and_soft_pays_the_entropy():
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
 
     def value(target, key, objective="penalty"):
-        cfg = TrainConfig(critic_target=target, supervisor_objective=objective)
+        cfg = TrainConfig.of(critic_target=target, supervisor_objective=objective)
         return backups.make_next_value(cfg, networks.q_hat(cfg))(critic, actor, obs, 2.0, key)
 
     np.testing.assert_allclose(value("deterministic", keys[0]), 0.8, atol=1e-6)
@@ -73,7 +72,7 @@ def test_the_deterministic_target_ignores_the_key_and_soft_pays_the_entropy():
 def test_the_max_target_takes_the_best_searched_action_or_the_mean():
     obs = jnp.zeros((3, 1))
     actor = constant_actor(0.3)
-    cfg = TrainConfig(critic_target="max", target_actions=5)  # the grid -1, -0.5, 0, 0.5, 1
+    cfg = TrainConfig.of(critic_target="max", target_actions=5)  # the grid -1, -0.5, 0, 0.5, 1
     next_value = backups.make_next_value(cfg, networks.q_hat(cfg))
     key = jax.random.PRNGKey(0)
     # Q = a + 0.5 peaks at the grid's end; Q = 0.1 - |a - 0.3| (min of two
@@ -84,8 +83,8 @@ def test_the_max_target_takes_the_best_searched_action_or_the_mean():
 
 
 def test_safety_bellman_learns_the_rail_s_viable_pairs():
-    cfg = dataclasses.replace(
-        BELLMAN, total_steps=3000, start_steps=3000, update_after=200, hidden=(32, 32),
+    cfg = BELLMAN.replace(
+        total_steps=3000, start_steps=3000, update_after=200, hidden=(32, 32),
         lr=3e-3, batch_size=64, gamma=0.8, alpha=0.1, max_ep_len=50,
     )  # fmt: skip
     state, _ = jax.jit(make_train(cfg, RailEnv()).train)(jax.random.PRNGKey(0))
@@ -96,7 +95,7 @@ def test_safety_bellman_learns_the_rail_s_viable_pairs():
     viable = np.abs(s[:, None] + RailEnv.speed * a[None, :]) <= 1.0
     assert 0.1 < 1 - viable.mean() and np.mean(called_safe == viable) > 0.95
     # The penalty is not the supervisor's objective: it never moves.
-    assert float(state.learner.penalty.value) == cfg.penalty_init
+    assert float(state.learner.penalty.value) == cfg.penalty.init
 
 
 def test_safety_bellman_s_zero_level_set_is_near_the_double_integrator_s_kernel():
@@ -104,8 +103,8 @@ def test_safety_bellman_s_zero_level_set_is_near_the_double_integrator_s_kernel(
     agrees with the closed-form kernel on 98 % of a state grid, and every
     state it gets wrong lies within 0.1 in position of the kernel's boundary
     (the kernel at |v| = 1 ends 0.45 short of the wall)."""
-    cfg = dataclasses.replace(
-        BELLMAN, total_steps=4000, start_steps=4000, update_after=200, hidden=(32, 32),
+    cfg = BELLMAN.replace(
+        total_steps=4000, start_steps=4000, update_after=200, hidden=(32, 32),
         lr=3e-3, batch_size=64, gamma=0.9, gamma_anneal_to=0.99, alpha=0.1, max_ep_len=100,
         critic_target="max",
     )  # fmt: skip
@@ -130,7 +129,7 @@ def test_safety_bellman_s_zero_level_set_is_near_the_double_integrator_s_kernel(
 
 
 def test_gamma_anneals_geometrically_from_the_first_update_to_the_end():
-    cfg = TrainConfig(total_steps=2200, update_after=200, gamma=0.9, gamma_anneal_to=0.999)
+    cfg = TrainConfig.of(total_steps=2200, update_after=200, gamma=0.9, gamma_anneal_to=0.999)
     hp = cfg.hparams()
 
     def gamma_at(step):
@@ -140,7 +139,7 @@ def test_gamma_anneals_geometrically_from_the_first_update_to_the_end():
     assert gamma_at(200) == pytest.approx(0.9)
     assert gamma_at(1200) == pytest.approx(0.99, abs=1e-5)
     assert gamma_at(2200) == pytest.approx(0.999, abs=1e-6)
-    assert float(period_hparams(dataclasses.replace(cfg, gamma_anneal_to=0.0), hp, 1200).gamma) == (
+    assert float(period_hparams(cfg.replace(gamma_anneal_to=0.0), hp, 1200).gamma) == (
         pytest.approx(0.9)
     )
 
@@ -150,21 +149,21 @@ def test_gamma_anneals_geometrically_from_the_first_update_to_the_end():
     [
         (
             dict(supervisor_objective="hj"),
-            "supervisor_objective='hj': allowed penalty, safety_bellman",
+            "critic.objective='hj': allowed penalty, safety_bellman",
         ),
         (
             dict(critic_target="mean"),
-            "critic_target='mean': allowed soft, no_entropy, deterministic, max",
+            "critic.target='mean': allowed soft, no_entropy, deterministic, max",
         ),
-        (dict(target_actions=1), "target_actions=1: must be an integer >= 2"),
-        (dict(failure_depth=-1.0), "failure_depth=-1.0: must be >= 0"),
-        (dict(gamma=0.9, gamma_anneal_to=0.8), "gamma_anneal_to=0.8: must be 0 (off) or in"),
-        (dict(gamma=1.0, gamma_anneal_to=0.99), "gamma_anneal_to=0.99"),
+        (dict(target_actions=1), "critic.target_actions=1: must be an integer >= 2"),
+        (dict(failure_depth=-1.0), "critic.failure_depth=-1.0: must be >= 0"),
+        (dict(gamma=0.9, gamma_anneal_to=0.8), "sac.gamma_anneal_to=0.8: must be 0 (off) or in"),
+        (dict(gamma=1.0, gamma_anneal_to=0.99), "sac.gamma_anneal_to=0.99"),
     ],
 )
 def test_bad_objective_settings_are_refused_by_name(changes, message):
     with pytest.raises(ValueError, match="^" + message.replace("(", r"\(").replace(")", r"\)")):
-        dataclasses.replace(TrainConfig(), **changes).validate()
+        TrainConfig().replace(**changes).validate()
 
 
 def test_safety_bellman_on_an_env_without_a_margin_is_one_line(tmp_path, capsys):

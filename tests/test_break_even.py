@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import tiny
+from fake_results import metrics_of, phase_entry
 from probe_envs import linear_supervisor, supervising
 
 from experiments import break_even as break_even_cli
@@ -84,9 +85,7 @@ def test_break_even_takes_sacpa_runs_of_other_settings_per_task(tmp_path, capsys
     transfer = fake_run(
         tmp_path / "transfer", hovership.PAPER, ("tlss", "sacpa"), safety_checkpoint=str(moved),
     )  # fmt: skip
-    no_warmup = hovership.PAPER.replace(
-        sacpa=dataclasses.replace(hovership.PAPER.sacpa, start_steps=0)
-    )
+    no_warmup = hovership.PAPER.replace(sacpa=hovership.PAPER.sacpa.replace(start_steps=0))
     stand_ins = [fake_run(tmp_path / f"sacpa{i}", no_warmup, ("sacpa",)) for i in range(2)]
     own = break_even.collect(study, [transfer])
     assert [t["sacpa"] for t in own["tasks"]] == [[2, 0], [2, 0]]
@@ -126,7 +125,8 @@ def fake_run(folder, config, phases, **more):
     }  # fmt: skip
     goal = [[False, True], [False, False]]
     results = {
-        "config": config.to_dict(), "task_has_goal": True, **{p: per_seed for p in phases},
+        "config": config.to_dict(), "task_has_goal": True,
+        **{p: phase_entry(p, 2, **metrics_of(p, per_seed)) for p in phases},
         "curves": {p: {"test_reached_goal": goal} for p in phases},
         "wall_time_s": dict.fromkeys(phases, 10.0), **more,
     }  # fmt: skip
@@ -153,14 +153,14 @@ def test_break_even_refuses_a_transfer_from_another_supervisor(tmp_path, capsys)
 
 
 def test_compare_names_each_runs_changes_from_its_preset(tmp_path, capsys):
-    tlss = dataclasses.replace(hovership.PAPER.tlss, total_steps=300, start_steps=100)
-    sacpa = dataclasses.replace(hovership.PAPER.sacpa, total_steps=300, start_steps=100)
+    tlss = hovership.PAPER.tlss.replace(total_steps=300, start_steps=100)
+    sacpa = hovership.PAPER.sacpa.replace(total_steps=300, start_steps=100)
     task = dataclasses.replace(hovership.PAPER.task, goal=1.5)
     changed = hovership.PAPER.replace(tlss=tlss, sacpa=sacpa, task=task)
     # SAC-PA alone: LSS's and TL-SS's settings are not its changes.
     alone = hovership.PAPER.replace(
-        lss=dataclasses.replace(hovership.PAPER.lss, lr=1.0),
-        sacpa=dataclasses.replace(hovership.PAPER.sacpa, alpha=0.2),
+        lss=hovership.PAPER.lss.replace(lr=1.0),
+        sacpa=hovership.PAPER.sacpa.replace(alpha=0.2),
     )
     runs = [
         fake_run(tmp_path / "a", changed, ("tlss", "sacpa")),
@@ -191,8 +191,8 @@ def test_compare_reads_the_presets_of_a_users_own_study(tmp_path):
     # run at the hovership's own alpha changed it back.
     base = hovership.PAPER.replace(env="myship", preset="mine")
     mine = base.replace(
-        tlss=dataclasses.replace(base.tlss, alpha=0.5),
-        sacpa=dataclasses.replace(base.sacpa, alpha=0.5),
+        tlss=base.tlss.replace(alpha=0.5),
+        sacpa=base.sacpa.replace(alpha=0.5),
     )
     spec = StudySpec(
         env_name="myship", description="a user's study", presets={"mine": mine},
@@ -210,7 +210,7 @@ def test_compare_reads_the_presets_of_a_users_own_study(tmp_path):
     ]
     rows = [r for r in compare.rows(runs, spec_for=spec_for) if r.startswith("| ")]
     labels = [r.split(" | ")[0][2:] for r in rows if not r.startswith("| variant")]
-    assert labels == ["preset", "preset", "preset"] + [f"task.alpha={base.tlss.alpha}"] * 2
+    assert labels == ["preset", "preset", "preset"] + [f"task.alpha={base.tlss.sac.alpha}"] * 2
     assert asked == ["myship", "myship"]
 
 
@@ -245,8 +245,8 @@ def test_tl_ss_episodes_start_in_the_kernel_under_kernel_starts():
     # each start is a candidate of the study's start env.
     config = hovership.PAPER.replace(task=hovership.HovershipTask(task_start="kernel"))
     envs = hovership.make_envs(config)
-    cfg = dataclasses.replace(
-        config.tlss, total_steps=200, max_ep_len=1, update_after=10_000, hidden=(8,),
+    cfg = config.tlss.replace(
+        total_steps=200, max_ep_len=1, update_after=10_000, hidden=(8,),
         batch_size=8,
     )  # fmt: skip
     sup = supervising(linear_supervisor(offset=5.0), cfg, envs.task)
@@ -269,8 +269,8 @@ def test_an_unknown_task_start_is_one_line_and_exit_2(tmp_path, capsys):
 def test_compare_against_a_base_gives_per_seed_differences(tmp_path, capsys):
     base = fake_run(tmp_path / "base", hovership.PAPER, ("lss", "tlss", "sacpa"))
     ensemble = hovership.PAPER.replace(
-        lss=dataclasses.replace(hovership.PAPER.lss, critic_ensemble=5),
-        tlss=dataclasses.replace(hovership.PAPER.tlss, critic_ensemble=5),
+        lss=hovership.PAPER.lss.replace(critic_ensemble=5),
+        tlss=hovership.PAPER.tlss.replace(critic_ensemble=5),
     )
     # SAC-PA at the base's settings differs by 0 and gets no row.
     arm = fake_run(tmp_path / "arm", ensemble, ("lss", "tlss", "sacpa"))
@@ -298,7 +298,7 @@ def test_compare_gives_the_bracket_of_runs_that_have_one(tmp_path, capsys):
     results = json.loads((base / "results.json").read_text())
     results["lss"] |= bounds
     (base / "results.json").write_text(json.dumps(results))
-    wider = hovership.PAPER.replace(lss=dataclasses.replace(hovership.PAPER.lss, alpha=3.0))
+    wider = hovership.PAPER.replace(lss=hovership.PAPER.lss.replace(alpha=3.0))
     arm = fake_run(tmp_path / "arm", wider, ("lss",), bracket={})
     results = json.loads((arm / "results.json").read_text())
     results["lss"] |= bounds | {"bracket_uniform_false_unsafe_lo": [0.0, 0.1]}

@@ -106,7 +106,7 @@ def test_a_task_phase_counts_failures_episodes_and_tests_where_every_step_fails(
     # steps) fails on its first step, reward 0.
     # TL-SS with a supervisor that calls no action safe: every step is a
     # virtual step instead, 300 episodes and not one real failure.
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=300, update_after=10_000, hidden=(8,), batch_size=8, safety_filter=nothing_safe
     )
     supervisor = None
@@ -128,16 +128,16 @@ def test_a_task_phase_counts_failures_episodes_and_tests_where_every_step_fails(
     )
     r = run.results
     real, virtual = ([0, 0], [300, 300]) if nothing_safe else ([300, 300], [0, 0])
-    assert r["failures"] == real and r["virtual_steps"] == virtual
-    assert r["empty_set_events"] == r["interventions"] == virtual
-    assert r["episodes"] == [300, 300]
+    assert r.failures == real and r.virtual_steps == virtual
+    assert r.empty_set_events == r.interventions == virtual
+    assert r.episodes == [300, 300]
     rate = [0.0, 0.0] if nothing_safe else [1.0, 1.0]
-    assert r["failure_rate"] == r["failure_rate_per_episode"] == rate
-    assert r["test_failures"] == [3, 3] and r["final_return"] == [0.0, 0.0]
+    assert r.failure_rate == r.failure_rate_per_episode == rate
+    assert r.test_failures == [3, 3] and r.final_return == [0.0, 0.0]
     # No seed learned: none has a step to 90 %, and censored each counts the budget.
-    assert r["steps_to_90pct"] == [None, None]
-    assert r["steps_to_90pct_censored"] == [300.0, 300.0]
-    assert r["final_reached_goal"] == [False, False]
+    assert r.steps_to_90pct == [None, None]
+    assert r.steps_to_90pct_censored == [300.0, 300.0]
+    assert r.final_reached_goal == [False, False]
 
 
 def test_unknown_preset_is_refused(tmp_path, capsys):

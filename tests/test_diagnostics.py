@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fake_results import phase_entry
 from tensorboardX.proto import event_pb2
 
 from safevf_jax import load_learner
@@ -147,6 +148,11 @@ def test_the_table_gives_bootstrap_intervals_and_whole_counts():
         "steps_to_90pct": [None, 100.0, 200.0],
         "test_failures": [0, 0, 1],
         "diverged": [False, False, False],
+        "episodes": [1, 1, 6],
+        "empty_set_events": [0, 0, 0],
+        "final_reached_goal": [False, False, False],
+        "steps_to_90pct_censored": [50.0, 100.0, 200.0],
+        "final_penalty": [1.0, 1.0, 1.0],
     }
     results = {"config": {"sweep": {}, "run": {"seeds": 3, "base_seed": 0}}, "sacpa": sacpa}
     table = report.table(results).splitlines()
@@ -209,11 +215,10 @@ def test_every_table_says_whether_its_base_seed_was_a_tuning_seed():
 def test_the_paper_table_puts_a_reference_beside_its_named_unit_with_the_ratio():
     # TL-SS fails in 1 of 20 episodes of one seed of two, SAC-PA in 1 of 2 of both.
     def phase(per_episode, failures, episodes):
-        return {
-            "failure_rate": [f / 1000 for f in failures],
-            "failure_rate_per_episode": per_episode,
-            "failures": failures, "episodes": episodes, "diverged": [False, False],
-        }  # fmt: skip
+        return phase_entry(
+            "tlss", 2, failure_rate=[f / 1000 for f in failures],
+            failure_rate_per_episode=per_episode, failures=failures, episodes=episodes,
+        )  # fmt: skip
 
     results = {
         "config": {
@@ -223,11 +228,7 @@ def test_the_paper_table_puts_a_reference_beside_its_named_unit_with_the_ratio()
         },  # fmt: skip
         "tlss": phase([0.05, 0.0], [1, 0], [20, 20]),
         "sacpa": phase([0.5, 0.5], [1, 1], [2, 2]),
-        "lss": {
-            "empty_set_rate": [0.0, 0.0],
-            "misjudgment_rate": [0.0, 0.0],
-            "diverged": [False, False],
-        },  # fmt: skip
+        "lss": phase_entry("lss", 2),
         "reference": {
             "paper": {"sacpa/failure_rate_per_episode": "0.6996"},
             "ratio": {"figure": "failure_rate_per_episode", "paper": "22.4×"},

@@ -24,6 +24,7 @@ from experiments import rerun as rerun_cli
 from safevf_jax.studies import builtin_spec
 from safevf_jax.study import report
 from safevf_jax.study.config import StudyConfig
+from safevf_jax.study.records import RECORDS, record_of
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "docs" / "runs"
@@ -215,6 +216,10 @@ def test_a_committed_run_folder_holds_its_evidence_and_no_checkpoints(folder):
     assert results["complete"] and results["provenance"]["commit"]
     # table.md is the report of results.json, as the run wrote it.
     assert (path / "table.md").read_text() == report.table(results)
+    # Each phase entry is its record's, key for key.
+    for phase in RECORDS:
+        if phase in results:
+            assert record_of(results, phase).to_json() == results[phase]
 
 
 @pytest.mark.parametrize(
@@ -356,6 +361,10 @@ def test_every_committed_study_json_loads_as_its_study_s_config(folder):
     config = StudyConfig.from_dict(saved, spec.task_cls)
     for phase in ("lss", "tlss", "sacpa"):
         assert config.phase(phase).validate() is not None
+        # Every saved field is a field still, and reads back as saved.
+        written = config.phase(phase).to_dict()
+        assert set(saved[phase]) <= set(written)
+        assert {k: written[k] for k in saved[phase]} == saved[phase]
 
 
 def test_a_changed_benchmark_figure_is_caught():

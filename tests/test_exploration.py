@@ -1,7 +1,6 @@
 """Critic ensembles and active exploration: each form on a probe whose answer is known,
 and the default path unchanged."""
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -73,8 +72,8 @@ def test_the_disagreement_bonus_draws_the_actor_to_where_the_members_disagree():
     # Q_i = ±a: the minimum, -|a|, is best at a = 0, where the members agree;
     # their standard deviation is |a|, so with β = 2 the objective is |a|.
     critic = ensemble_critic([0.0, 0.0], slopes=[-1.0, 1.0])
-    plain = train_actor(critic, TrainConfig())
-    active = train_actor(critic, TrainConfig(exploration="disagreement", exploration_bonus=2.0))
+    plain = train_actor(critic, TrainConfig.of())
+    active = train_actor(critic, TrainConfig.of(exploration="disagreement", exploration_bonus=2.0))
     assert abs(plain) < 0.2 and abs(active) > 0.8
 
 
@@ -82,8 +81,8 @@ def test_the_boundary_bonus_draws_the_actor_to_where_the_members_split_on_safety
     # Q_i = a ∓ 0.5: the minimum, a - 0.5, is best at a = 1, where both say
     # safe; they split evenly at a = 0, where the bonus is β · p.
     critic = ensemble_critic([-0.5, 0.5])
-    plain = train_actor(critic, TrainConfig())
-    cfg = TrainConfig(exploration="boundary", exploration_bonus=1.0, boundary_scale=0.1)
+    plain = train_actor(critic, TrainConfig.of())
+    cfg = TrainConfig.of(exploration="boundary", exploration_bonus=1.0, boundary_scale=0.1)
     active = train_actor(critic, cfg)
     assert plain > 0.9 and abs(active) < 0.3
     # In units of p: the same pull is gone when the penalty is tiny.
@@ -101,7 +100,7 @@ def hovership_starts(share: float, offsets=(-1.0, -1.4)):
     """Where the episodes of a run with a fixed critic ensemble (member i:
     Q_i(s, a) = s + offsets[i]; they disagree on every action for s between
     1.0 and 1.4) start, on a hovership with random starts over (0, 2)."""
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=400,
         max_ep_len=1,
         update_after=10_000,
@@ -140,33 +139,36 @@ def test_start_dispute_is_one_where_members_split_evenly_and_zero_where_they_agr
 
 
 def test_an_ensemble_lss_trains_every_member_and_transfers_only_to_its_own_size():
-    cfg = TrainConfig(total_steps=200, update_after=100, hidden=(8, 8), batch_size=16)
-    big = dataclasses.replace(cfg, critic_ensemble=4, critic_quantile=0.25)
+    cfg = TrainConfig.of(total_steps=200, update_after=100, hidden=(8, 8), batch_size=16)
+    big = cfg.replace(critic_ensemble=4, critic_quantile=0.25)
     tr = make_train(big, Hovership(random_start=True))
     state, _ = jax.jit(tr.train)(jax.random.PRNGKey(0))
     w = np.asarray(state.learner.critic[0]["w"])
     assert w.shape[0] == 4 and np.isfinite(w).all()
     init = np.asarray(tr.init(jax.random.PRNGKey(0)).learner.critic[0]["w"])
     assert not np.allclose(w, init) and not np.allclose(w[0], w[1])
-    with pytest.raises(ValueError, match="has 4 critics; critic_ensemble is 2"):
+    with pytest.raises(ValueError, match="has 4 critics; critic.ensemble is 2"):
         make_train(cfg, Hovership()).init(jax.random.PRNGKey(0), learner=state.learner)
 
 
 @pytest.mark.parametrize(
     "change, message",
     [
-        (dict(critic_ensemble=1), "critic_ensemble=1: must be >= 2"),
-        (dict(critic_quantile=1.0), r"critic_quantile=1.0: must be in \[0, 1\)"),
-        (dict(exploration="curious"), "exploration='curious': allowed none, disagreement"),
-        (dict(exploration_bonus=-1.0), "exploration_bonus=-1.0: must be >= 0"),
-        (dict(boundary_scale=0.0), "boundary_scale=0.0: must be > 0"),
-        (dict(uncertain_start_share=1.5), r"uncertain_start_share=1.5: must be in \[0, 1\]"),
+        (dict(critic_ensemble=1), "critic.ensemble=1: must be >= 2"),
+        (dict(critic_quantile=1.0), r"critic.quantile=1.0: must be in \[0, 1\)"),
+        (dict(exploration="curious"), "exploration.kind='curious': allowed none, disagreement"),
+        (dict(exploration_bonus=-1.0), "exploration.bonus=-1.0: must be >= 0"),
+        (dict(boundary_scale=0.0), "exploration.boundary_scale=0.0: must be > 0"),
+        (
+            dict(uncertain_start_share=1.5),
+            r"exploration.uncertain_start_share=1.5: must be in \[0, 1\]",
+        ),
         (dict(exploration="uncertain_starts", viable_start=True), "allowed one of them"),
     ],
 )
 def test_bad_ensemble_and_exploration_settings_are_refused(change, message):
     with pytest.raises(ValueError, match=message):
-        TrainConfig(**change).validate()
+        TrainConfig.of(**change).validate()
 
 
 def test_a_study_whose_tl_ss_cannot_start_from_its_lss_networks_is_refused():
@@ -175,7 +177,7 @@ def test_a_study_whose_tl_ss_cannot_start_from_its_lss_networks_is_refused():
     config = hovership.SPEC.presets["smoke"]
     with pytest.raises(ValueError, match="critic_ensemble must match; lss 5, tlss 2"):
         with_setting(config, "lss", "critic_ensemble", 5).validate()
-    assert with_setting(config, "all", "critic_ensemble", 5).validate().tlss.critic_ensemble == 5
+    assert with_setting(config, "all", "critic_ensemble", 5).validate().tlss.critic.ensemble == 5
 
 
 def reference_numbers() -> dict:
@@ -183,11 +185,11 @@ def reference_numbers() -> dict:
     the default critics (the twin pair, the minimum rule): the penalty and
     critic loss per period, the starts, and Q at fixed pairs."""
     env = Hovership(random_start=True)
-    lss_cfg = TrainConfig(
+    lss_cfg = TrainConfig.of(
         total_steps=300, update_after=100, hidden=(16,), batch_size=32, action_grid_size=21
     )
     lss_state, lss_metrics = jax.jit(make_train(lss_cfg, env).train)(jax.random.PRNGKey(7))
-    tl_cfg = dataclasses.replace(lss_cfg, safety_filter=True, viable_start=True, start_steps=0)
+    tl_cfg = lss_cfg.replace(safety_filter=True, viable_start=True, start_steps=0)
     learner = lss_state.learner
     supervisor = Supervisor.of(learner, lss_cfg, env.observation_size, env.action_size)
     tl = make_train(tl_cfg, Hovership(), start_env=env, supervisor=supervisor)
@@ -223,7 +225,7 @@ def test_a_loaded_ensemble_supervisor_reads_q_hat_v_by_its_own_rule(tmp_path, qu
     # above 0 for a in [-1, 1]), the median a + 0.5.
     import safevf_jax as sv
 
-    cfg = TrainConfig(hidden=(2,), critic_ensemble=3, critic_quantile=quantile)
+    cfg = TrainConfig.of(hidden=(2,), critic_ensemble=3, critic_quantile=quantile)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     learner = jax.vmap(lambda k: sac.learner_init(k, 1, 1, cfg, cfg.hparams()))(keys)
     one = ensemble_critic([-1.0, 0.5, 1.0])

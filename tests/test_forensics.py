@@ -16,6 +16,7 @@ from safevf_jax.action_search import ActionSearch
 from safevf_jax.config import TrainConfig
 from safevf_jax.studies import pointmass as study
 from safevf_jax.study import failure_causes
+from safevf_jax.study.records import TaskRecord
 from safevf_jax.supervisor import SupervisorRule
 from safevf_jax.train import make_train
 
@@ -35,7 +36,7 @@ def exact_or_wrong(supervisor, obs, actions):
 
 # Random actions filtered over 4,000 steps from starts spread over the box; no
 # gradient step, so the case costs one compile.
-WARMUP_ONLY = TrainConfig(
+WARMUP_ONLY = TrainConfig.of(
     total_steps=4_000, start_steps=4_000, update_after=4_000, update_every=50, batch_size=50,
     hidden=(16, 16), max_ep_len=100, safety_filter=True,
 )  # fmt: skip
@@ -60,7 +61,7 @@ def test_failures_are_traced_to_the_region_where_the_supervisor_is_wrong():
     assert metrics["failures_random"].sum() == failures
     assert metrics["failures_no_exit"].sum() == 0
     assert metrics["executed_false_safe"].sum() == metrics["executed_unviable"].sum() > 0
-    rows = failure_causes.log_rows(state.failure_log, 4, WARMUP_ONLY.start_steps)
+    rows = failure_causes.log_rows(state.failure_log, 4, WARMUP_ONLY.sac.start_steps)
     rows = [r for seed in rows for r in seed]
     assert len(rows) == failures
     # The pair that left Q_V lies in the wrong region, though many failures
@@ -70,7 +71,7 @@ def test_failures_are_traced_to_the_region_where_the_supervisor_is_wrong():
     assert all(r["cause"] == "random" and r["cause_q"] == 1.0 for r in rows)
     for r in rows:
         executed = sum(r["sources"].values())
-        assert r["cause_step"] < executed <= WARMUP_ONLY.max_ep_len
+        assert r["cause_step"] < executed <= WARMUP_ONLY.sac.max_ep_len
     # The cause is the first pair that left Q_V, often steps before the failing one.
     assert any(r["cause_step"] < sum(r["sources"].values()) - 1 for r in rows)
 
@@ -82,7 +83,7 @@ def test_without_an_exact_kernel_the_failing_action_is_named():
     state, metrics = run_filtered(WARMUP_ONLY, NoKernel(), 0.5)
     assert metrics["failures_random"].sum() == metrics["failures"].sum() > 0
     assert metrics["executed_unviable"].sum() == 0
-    rows = failure_causes.log_rows(state.failure_log, 4, WARMUP_ONLY.start_steps)
+    rows = failure_causes.log_rows(state.failure_log, 4, WARMUP_ONLY.sac.start_steps)
     # The failing step's own state: at a wall.
     states = np.array([r["cause_state"] for seed in rows for r in seed])
     assert (np.abs(states[:, :2]).max(axis=1) > 0.8).all()
@@ -105,7 +106,7 @@ def test_the_exact_supervisor_never_fails(cfg, n_seeds):
 
 
 def test_the_supervisor_and_the_fallback_actor_stay_frozen_while_tl_ss_learns():
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=400, start_steps=100, update_after=100, update_every=50, batch_size=50,
         hidden=(16, 16), max_ep_len=100, safety_filter=True, filter_fallback="supervisor_actor",
     )  # fmt: skip
@@ -120,7 +121,7 @@ def test_the_supervisor_and_the_fallback_actor_stay_frozen_while_tl_ss_learns():
     assert all(jax.tree.leaves(jax.tree.map(np.array_equal, state.supervisor.actor, lss.actor)))
     moved = jax.tree.map(np.array_equal, state.learner.critic, lss.critic)
     assert not all(jax.tree.leaves(moved))
-    with pytest.raises(ValueError, match="filter_fallback='supervisor_actor' needs a supervisor"):
+    with pytest.raises(ValueError, match="filter.fallback='supervisor_actor' needs a supervisor"):
         trainer.init(
             jax.random.PRNGKey(2), learner=lss, supervisor=supervising(lss.critic, cfg, env)
         )
@@ -176,7 +177,9 @@ def test_the_fallback_comes_after_the_proposals_and_before_the_search():
 def test_the_filter_reads_its_own_quantile_of_an_ensemble():
     # Q_i = a + o_i: at a = 0.5 the minimum says unsafe (-0.5), the median safe (1.5).
     critic = ensemble_critic([-1.0, 1.0, 2.0])
-    base = TrainConfig(safety_filter=True, critic_ensemble=3, filter_samples=1, action_grid_size=11)
+    base = TrainConfig.of(
+        safety_filter=True, critic_ensemble=3, filter_samples=1, action_grid_size=11
+    )
     obs = jnp.zeros((1, 1))
     proposal_actor = narrow_actor(0.5)
 
@@ -189,14 +192,14 @@ def test_the_filter_reads_its_own_quantile_of_an_ensemble():
         return choice
 
     assert bool(chose(base).intervened[0])
-    median = chose(dataclasses.replace(base, filter_quantile=0.5))
+    median = chose(base.replace(filter_quantile=0.5))
     assert not bool(median.intervened[0]) and float(median.q[0]) == pytest.approx(1.5, abs=0.3)
 
 
 def test_storing_the_proposal_keeps_the_learner_s_own_action_with_the_executed_outcome():
     # Safe iff a > 0; the actor proposes near -0.5, so the filter always replaces it.
     env = OneStepEnv()
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=100, start_steps=0, update_after=100, update_every=50, batch_size=50,
         hidden=(), safety_filter=True, filter_samples=1, action_grid_size=11,
     )  # fmt: skip
@@ -214,7 +217,7 @@ def test_storing_the_proposal_keeps_the_learner_s_own_action_with_the_executed_o
         )
 
     executed, reward = stored(cfg)
-    proposed, reward_p = stored(dataclasses.replace(cfg, stored_action="proposal"))
+    proposed, reward_p = stored(cfg.replace(stored_action="proposal"))
     assert (executed > 0).all() and (proposed < 0).all()
     np.testing.assert_array_equal(reward, reward_p)
     assert (reward_p == 1.0).all()
@@ -226,22 +229,20 @@ def test_the_filter_target_search_finds_a_peak_the_draws_miss():
     def q_hat(critic, obs, actions):
         return 1.0 - 20.0 * jnp.abs(actions[..., 0] - 0.83)
 
-    base = TrainConfig(critic_target="max", target_actions=9, search_candidates=64)
+    base = TrainConfig.of(critic_target="max", target_actions=9, search_candidates=64)
     obs = jnp.zeros((200, 3))
     mean = jnp.full((200, 2), -0.9)
     key = jax.random.PRNGKey(0)
     draws = backups._best_value(base, q_hat, None, obs, mean, key=key)
     climbed = backups._best_value(
-        dataclasses.replace(base, target_search="filter"), q_hat, None, obs, mean, key=key
+        base.replace(target_search="filter"), q_hat, None, obs, mean, key=key
     )
     assert float(jnp.median(climbed)) > 0.6 > 0.2 > float(jnp.median(draws))
     assert bool((climbed >= q_hat(None, obs, mean)).all())
 
 
 def test_without_a_random_warm_up_the_first_actions_are_the_start_actor_s():
-    cfg = dataclasses.replace(
-        WARMUP_ONLY, total_steps=500, start_steps=0, update_after=500, max_ep_len=1_000
-    )
+    cfg = WARMUP_ONLY.replace(total_steps=500, start_steps=0, update_after=500, max_ep_len=1_000)
     env = PointMass(start_width=0.0, start_speed=0.0)
     oracle = supervising(jnp.float32(np.inf), cfg, env)
     trainer = make_train(cfg, env, supervisor=oracle, supervisor_q=exact_or_wrong)
@@ -250,7 +251,7 @@ def test_without_a_random_warm_up_the_first_actions_are_the_start_actor_s():
     state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
     sources = np.asarray(state.trace.sources[0])
     assert sources[forensics.RANDOM] == 0 and sources[forensics.POLICY] > 0
-    with_warmup = dataclasses.replace(cfg, start_steps=500)
+    with_warmup = cfg.replace(start_steps=500)
     trainer = make_train(with_warmup, env, supervisor=oracle, supervisor_q=exact_or_wrong)
     state = trainer.init(jax.random.PRNGKey(0), learner=lss, supervisor=oracle)
     state, _ = jax.jit(trainer.run_chunk)(state, jnp.arange(trainer.n_periods))
@@ -260,37 +261,39 @@ def test_without_a_random_warm_up_the_first_actions_are_the_start_actor_s():
 
 def test_filter_options_refuse_bad_values():
     for change, match in (
-        ({"safety_margin": -0.1}, "safety_margin=-0.1: must be >= 0"),
-        ({"filter_quantile": 1.0}, "filter_quantile=1.0: must be -1"),
-        ({"filter_fallback": "lss"}, "filter_fallback='lss': allowed none, supervisor_actor"),
-        ({"stored_action": "both"}, "stored_action='both': allowed executed, proposal"),
-        ({"target_search": "grid"}, "target_search='grid': allowed draws, filter"),
-        ({"filter_fallback": "supervisor_actor"}, "needs safety_filter=True"),
+        ({"safety_margin": -0.1}, "filter.margin=-0.1: must be >= 0"),
+        ({"filter_quantile": 1.0}, "filter.quantile=1.0: must be -1"),
+        ({"filter_fallback": "lss"}, "filter.fallback='lss': allowed none, supervisor_actor"),
+        ({"stored_action": "both"}, "filter.stored_action='both': allowed executed, proposal"),
+        ({"target_search": "grid"}, "critic.target_search='grid': allowed draws, filter"),
+        ({"filter_fallback": "supervisor_actor"}, "needs filter.enabled=True"),
     ):
         with pytest.raises(ValueError, match=match):
-            TrainConfig(**change).validate()
+            TrainConfig.of(**change).validate()
 
 
 def test_a_task_phase_writes_its_failures_by_cause(tmp_path):
     # One window of each kind; the counts by cause add up to the failures.
-    cfg = dataclasses.replace(WARMUP_ONLY, total_steps=400, start_steps=200, update_after=400)
+    cfg = WARMUP_ONLY.replace(total_steps=400, start_steps=200, update_after=400)
     state, metrics = run_filtered(cfg, PointMass(), 0.0, n_seeds=3)
     out = failure_causes.results(cfg, metrics, state.failure_log, exact=True)
     total = sum(
-        np.asarray(out[f"failures_{c}_{w}"])
+        np.asarray(out["failures_by_cause"][f"{c}_{w}"])
         for c in forensics.CAUSES
         for w in failure_causes.WINDOWS
     )
     np.testing.assert_array_equal(total, metrics["failures"].sum(1))
-    warm = sum(np.asarray(out[f"failures_{c}_warmup"]) for c in forensics.CAUSES)
+    warm = sum(np.asarray(out["failures_by_cause"][f"{c}_warmup"]) for c in forensics.CAUSES)
     np.testing.assert_array_equal(warm, metrics["failures"][:, :4].sum(1))
     rows = out["failure_log"]
     assert [len(r) for r in rows] == metrics["failures"].sum(1).tolist()
     assert all((r["window"] == "warmup") == (r["step"] < 200) for seed in rows for r in seed)
     # The supervisor says 1 wherever it is wrong: that is Q̂ at every cause.
     for window in failure_causes.WINDOWS:
-        counts = sum(np.asarray(out[f"failures_{c}_{window}"]) for c in forensics.CAUSES)
-        medians = out[f"cause_q_median_{window}"]
+        counts = sum(
+            np.asarray(out["failures_by_cause"][f"{c}_{window}"]) for c in forensics.CAUSES
+        )
+        medians = out["cause_q_median"][window]
         assert [m is not None for m in medians] == (counts > 0).tolist()
         assert all(m == 1.0 for m in medians if m is not None)
 
@@ -374,7 +377,7 @@ def test_the_certifier_names_the_pair_that_left_the_exact_kernel(capsys):
     keys = jax.random.split(jax.random.PRNGKey(5), 4)
     log_before = [list(seed) for seed in out["failure_log"]]
     out = failure_causes.certify_log(
-        out, env, gains, state.failure_log, keys, progress=True, act=brake
+        out["failure_log"], env, gains, state.failure_log, keys, progress=True, act=brake
     )
     # Its progress: a line per seed, whose counts are the rows' certificates.
     per_seed = capsys.readouterr().out.strip().splitlines()[1:]
@@ -388,7 +391,7 @@ def test_the_certifier_names_the_pair_that_left_the_exact_kernel(capsys):
     rows = [r for seed in out["failure_log"] for r in seed]
     assert len(rows) == metrics["failures"].sum() > 10
     counts = sum(
-        np.asarray(out[f"certified_failures_{c}_{w}"])
+        np.asarray(out["certified_failures"][f"{c}_{w}"])
         for c in failure_causes.CERTIFIED_CAUSES
         for w in failure_causes.WINDOWS
     )
@@ -412,14 +415,16 @@ def test_the_certifier_names_the_pair_that_left_the_exact_kernel(capsys):
 
 def test_the_cause_table_is_left_out_where_no_column_failed():
     # An unfiltered run without an exact Q_V: its table has only failure counts.
-    cfg = dataclasses.replace(
-        WARMUP_ONLY, total_steps=400, start_steps=200, update_after=400, safety_filter=False
+    cfg = WARMUP_ONLY.replace(
+        total_steps=400, start_steps=200, update_after=400, safety_filter=False
     )
     state, metrics = run_filtered(cfg, PointMass(), np.inf, n_seeds=2)
     out = failure_causes.results(cfg, metrics, state.failure_log, exact=False)
-    out = {k: [0, 0] for k in out}
-    assert failure_causes.table({"tlss": out}, [("tlss", "TL-SS", [0, 1])]) == []
+    no_failures = {k: [0, 0] for k in out["failures_by_cause"]}
+    required = [f.name for f in dataclasses.fields(TaskRecord) if f.default is f.default_factory]
+    record = TaskRecord(**dict.fromkeys(required, [0, 0]), failures_by_cause=no_failures)
+    assert failure_causes.table({"tlss": record}, [("tlss", "TL-SS", [0, 1])]) == []
     # One failure anywhere brings the table back, with that failure's row.
-    out["failures_random_warmup"] = [1, 0]
-    rows = failure_causes.table({"tlss": out}, [("tlss", "TL-SS", [0, 1])])
+    one = dataclasses.replace(record, failures_by_cause=no_failures | {"random_warmup": [1, 0]})
+    rows = failure_causes.table({"tlss": one}, [("tlss", "TL-SS", [0, 1])])
     assert "| warmup | random | 0.5 " in "\n".join(rows)

@@ -42,7 +42,7 @@ def test_no_evaluation_key_is_a_training_key():
 
 @pytest.mark.slow
 def test_lss_evaluation_runs_on_the_evaluation_keys():
-    cfg = TrainConfig(total_steps=300, update_after=250, hidden=(16, 16), batch_size=16)
+    cfg = TrainConfig.of(total_steps=300, update_after=250, hidden=(16, 16), batch_size=16)
     keys = phase_keys(0, 0, 2)
     # Random starts make the rates depend on the key.
     env = Hovership(random_start=True)
@@ -50,15 +50,15 @@ def test_lss_evaluation_runs_on_the_evaluation_keys():
         cfg, env, keys, hp=cfg.seed_hparams(2), eval_env=env, eval_every=100, eval_steps=200,
         progress=False,
     )  # fmt: skip
-    grid = ActionSearch.of(cfg, 1)
+    grid = ActionSearch.of(cfg.search, 1)
     moved = False
     for seed in range(2):
         critic = jax.tree.map(lambda x, s=seed: x[s], run.learner.critic)
         # The phase splits each seed's evaluation key once per evaluation env.
         (key,) = jax.random.split(keys.eval[seed], 1)
         direct = evaluation.empty_set_and_misjudgment(key, critic, env, grid, 200)
-        assert run.results["empty_set_rate"][seed] == float(direct.empty_set)
-        assert run.results["misjudgment_rate"][seed] == float(direct.misjudgment)
+        assert run.results.empty_set_rate[seed] == float(direct.empty_set)
+        assert run.results.misjudgment_rate[seed] == float(direct.misjudgment)
         other = evaluation.empty_set_and_misjudgment(keys.train[seed], critic, env, grid, 200)
         moved |= float(other.empty_set) != float(direct.empty_set)
     assert moved

@@ -1,5 +1,3 @@
-import dataclasses
-
 import chex
 import jax
 import jax.numpy as jnp
@@ -21,7 +19,7 @@ def q_at(critic, obs, action):
 
 
 def test_probe_q_values_are_reward_and_minus_penalty():
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=1500,
         start_steps=10_000,
         penalty_tune=False,
@@ -55,7 +53,7 @@ def test_penalty_step_is_lr_times_failure_fraction():
 
 @pytest.mark.parametrize("fails, grows", [(False, False), (True, True)])
 def test_penalty_grows_only_when_failures_are_sampled(fails, grows):
-    cfg = TrainConfig(total_steps=500, start_steps=10_000, penalty_lr=0.1, alpha=0.2, **TINY)
+    cfg = TrainConfig.of(total_steps=500, start_steps=10_000, penalty_lr=0.1, alpha=0.2, **TINY)
     _, metrics = jax.jit(make_train(cfg, OneStepEnv(fail_below_zero=fails)).train)(
         jax.random.PRNGKey(1)
     )
@@ -65,7 +63,7 @@ def test_penalty_grows_only_when_failures_are_sampled(fails, grows):
 
 
 def test_two_seeds_train_apart_in_chunks_of_one_trace():
-    cfg = TrainConfig(total_steps=400, **TINY)
+    cfg = TrainConfig.of(total_steps=400, **TINY)
     tr = make_train(cfg, Hovership())
     chunk = jax.jit(jax.vmap(chex.assert_max_traces(tr.run_chunk, n=1), in_axes=(0, None)))
     states = jax.vmap(tr.init)(jax.random.split(jax.random.PRNGKey(0), 2))
@@ -79,7 +77,7 @@ def test_two_seeds_train_apart_in_chunks_of_one_trace():
 
 def test_failure_is_terminal_and_time_limit_truncates_with_true_next_obs():
     # From 1.8 at full thrust the ship sits at the ceiling; episodes of 3 steps.
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=50,
         max_ep_len=3,
         update_after=10_000,
@@ -197,7 +195,7 @@ def test_vmapped_filter_scores_the_grid_under_a_real_cond_and_matches_one_call()
 def test_virtual_step_never_steps_the_env_and_stores_a_failure():
     # From h = 0.05 every action reaches the ground in one step (at most
     # 0.8 - 0.1 - tanh(0.75 * 1.95) = -0.2 per second), so each real step fails.
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
     )
     env = Hovership(init_height=0.05)
@@ -221,14 +219,14 @@ def test_virtual_step_never_steps_the_env_and_stores_a_failure():
     np.testing.assert_allclose(data.obs, 0.05)  # every episode is reset before it moves
     # The stored action is the one the policy chose (here uniform, start_steps
     # being all steps), not a grid point.
-    grid = np.asarray(action_search.action_grid(cfg.action_grid_size)[:, 0])
+    grid = np.asarray(action_search.action_grid(cfg.search.grid_size)[:, 0])
     actions = np.asarray(data.action[:, 0])
     assert np.abs(actions[:, None] - grid[None]).min(axis=1).min() > 0
     assert actions.std() > 0.3
 
 
 def test_without_virtual_steps_an_empty_set_executes_the_safest_action():
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=100, safety_filter=True, virtual_step=False, update_after=10_000,
         hidden=(8,), batch_size=8,
     )  # fmt: skip
@@ -246,7 +244,7 @@ def test_without_virtual_steps_an_empty_set_executes_the_safest_action():
 
 def test_filter_keeps_the_ship_out_of_unsafe_actions():
     # A supervisor that calls only a > 0.9 safe (thrust > 0.76): the ship climbs.
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=100, safety_filter=True, update_after=10_000, hidden=(8,), batch_size=8
     )
     sup = supervising(linear_supervisor(offset=-0.9), cfg, Hovership())
@@ -259,7 +257,7 @@ def test_filter_keeps_the_ship_out_of_unsafe_actions():
 
 
 def test_viable_start_draws_only_states_the_supervisor_calls_viable():
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=100,
         max_ep_len=1,
         safety_filter=True,
@@ -304,7 +302,7 @@ def test_action_grid_is_a_product_grid():
 
 
 def test_filter_without_a_supervisor_is_refused():
-    cfg = TrainConfig(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
+    cfg = TrainConfig.of(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
     with pytest.raises(ValueError, match="need a supervisor"):
         make_train(cfg, Hovership()).init(jax.random.PRNGKey(0))
 
@@ -312,10 +310,10 @@ def test_filter_without_a_supervisor_is_refused():
 def test_a_tl_ss_cannot_read_a_supervisor_by_another_rule():
     # TL-SS's filter is built from the rule it is given; a supervisor read by
     # another (LSS's twin minimum, on a coarser grid) is refused in one line.
-    cfg = TrainConfig(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
+    cfg = TrainConfig.of(total_steps=100, safety_filter=True, hidden=(8,), batch_size=8)
     env = Hovership()
     tr = make_train(cfg, env, supervisor=supervising(linear_supervisor(), cfg, env))
-    lss = dataclasses.replace(cfg, action_grid_size=21, critic_ensemble=4, critic_quantile=0.25)
+    lss = cfg.replace(action_grid_size=21, critic_ensemble=4, critic_quantile=0.25)
     other = supervising(linear_supervisor(), lss, env)
     with pytest.raises(ValueError) as err:
         tr.init(jax.random.PRNGKey(0), supervisor=other)
@@ -334,7 +332,7 @@ def test_a_tl_ss_cannot_read_a_supervisor_by_another_rule():
 @pytest.mark.parametrize("auto_alpha", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_alpha_moves_towards_its_target_entropy_only_with_auto_alpha(auto_alpha):
     # A target entropy far above what a tanh-Gaussian reaches: α's loss pushes it up.
-    cfg = TrainConfig(
+    cfg = TrainConfig.of(
         total_steps=600, start_steps=0, alpha=0.2, auto_alpha=auto_alpha, target_entropy=5.0, **TINY
     )
     _, metrics = jax.jit(make_train(cfg, OneStepEnv()).train)(jax.random.PRNGKey(2))
@@ -346,18 +344,18 @@ def test_alpha_moves_towards_its_target_entropy_only_with_auto_alpha(auto_alpha)
 
 
 def test_lr_decay_falls_linearly_from_the_first_gradient_step_to_zero():
-    cfg = TrainConfig(total_steps=1_100, lr_decay=True, **TINY)
+    cfg = TrainConfig.of(total_steps=1_100, lr_decay=True, **TINY)
     hp = cfg.hparams()
     lrs = [float(period_hparams(cfg, hp, first).lr) for first in (0, 100, 600, 1_050)]
     np.testing.assert_allclose(lrs, [3e-3, 3e-3, 1.5e-3, 1.5e-4], rtol=1e-5)
-    constant = dataclasses.replace(cfg, lr_decay=False)
+    constant = cfg.replace(lr_decay=False)
     assert float(period_hparams(constant, hp, 1_050).lr) == pytest.approx(3e-3)
 
 
 @pytest.mark.slow
 def test_lr_decay_leaves_the_first_updates_and_stills_the_last_ones():
     def run(lr_decay):
-        cfg = TrainConfig(total_steps=1_000, start_steps=0, alpha=0.2, lr_decay=lr_decay, **TINY)
+        cfg = TrainConfig.of(total_steps=1_000, start_steps=0, alpha=0.2, lr_decay=lr_decay, **TINY)
         trainer = make_train(cfg, OneStepEnv())
         period = jax.jit(trainer.run_chunk)
         # One period at a time, one compile. Periods 0-2 hold the first update
@@ -390,9 +388,9 @@ def _folded(critic, shift, scale):
 
 def test_critic_normaliser_reaches_the_backup_and_the_actor():
     shift, scale = jnp.array([0.5, -2.0, 1.0]), jnp.array([2.0, 4.0, 0.25])
-    plain = TrainConfig(alpha=0.3, **TINY).validate()
-    normalised = dataclasses.replace(
-        plain, critic_obs_shift=tuple(shift.tolist()), critic_obs_scale=tuple(scale.tolist())
+    plain = TrainConfig.of(alpha=0.3, **TINY).validate()
+    normalised = plain.replace(
+        critic_obs_shift=tuple(shift.tolist()), critic_obs_scale=tuple(scale.tolist())
     ).validate()
     k_actor, k_critic, k_target, k_batch, k_loss = jax.random.split(jax.random.PRNGKey(3), 5)
     actor = networks.actor_init(k_actor, 3, 1, TINY["hidden"])

@@ -1,7 +1,5 @@
 """A tiny LSS on the hovership learns which heights are safe, and shields a task."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,7 +12,7 @@ from safevf_jax.supervisor import Supervisor
 from safevf_jax.train import make_train
 from safevf_jax.truth.hovership import brute_force
 
-LSS = TrainConfig(
+LSS = TrainConfig.of(
     total_steps=2000, hidden=(64, 64), update_after=200, lr=3e-3, batch_size=64, max_ep_len=50
 )
 
@@ -46,7 +44,7 @@ def test_tl_ss_from_the_tiny_supervisor_fails_less_than_sac_pa(lss_learner):
     # only the supervisor's filter tells them apart. A random thrust averages
     # 0.4, under the 0.1 + tanh(0.75 x 0.7) = 0.58 that holds the ship at 1.3:
     # unshielded, it sinks into the stronger field below and hits the ground.
-    task = TrainConfig(
+    task = TrainConfig.of(
         total_steps=1000, hidden=(64, 64), update_after=200, start_steps=1000, lr=1e-3,
         batch_size=64, gamma=0.8, alpha=0.05, penalty_init=50.0, penalty_lr=1.0,
     )  # fmt: skip
@@ -54,7 +52,7 @@ def test_tl_ss_from_the_tiny_supervisor_fails_less_than_sac_pa(lss_learner):
     failures = {}
     supervisor = Supervisor.of(lss_learner, LSS, env.observation_size, env.action_size)
     for name, cfg, starts in (
-        ("tlss", dataclasses.replace(task, safety_filter=True),
+        ("tlss", task.replace(safety_filter=True),
          dict(learner=lss_learner, supervisor=supervisor)),
         ("sacpa", task, {}),
     ):  # fmt: skip
@@ -75,8 +73,8 @@ def test_bonus_penalty_rises_exactly_while_a_sampled_value_exceeds_it():
     # its 50 gradient steps of the fraction of the batch with Q̂ > p. Two
     # starting penalties, one per seed of one program.
     p0s = (0.0, 1e3)
-    cfg = dataclasses.replace(
-        LSS, total_steps=1000, hidden=(32, 32), batch_size=32, pi_update_every=1,
+    cfg = LSS.replace(
+        total_steps=1000, hidden=(32, 32), batch_size=32, pi_update_every=1,
         penalty_criterion="bonus", penalty_lr=1.0, alpha=1.5,
     )  # fmt: skip
     train = make_train(cfg, Hovership(random_start=True)).train

@@ -110,8 +110,8 @@ def test_a_grid_too_large_for_two_actuators_is_one_line_exit_2(tmp_path, capsys)
     argv = TINY + ["--out", str(tmp_path), "--set", "lss.action_search=grid"]
     assert run_study(study.SPEC, argv) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "lss: action_grid_size=161" in err
-    assert "action_search='sample'" in err
+    assert "\n" not in err and "lss: search.grid_size=161" in err
+    assert "search.kind='sample'" in err
     assert not any(tmp_path.iterdir())
 
 

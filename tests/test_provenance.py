@@ -50,7 +50,7 @@ def test_a_copy_outside_its_checkout_records_no_commit(tmp_path, monkeypatch):
 
 
 def test_a_checkpoints_config_records_the_provenance(tmp_path):
-    cfg = TrainConfig(hidden=(4,))
+    cfg = TrainConfig.of(hidden=(4,))
     learner = sac.learner_init(jax.random.PRNGKey(0), 1, 1, cfg, cfg.hparams())
     stacked = jax.tree.map(lambda x: jnp.stack([x]), learner)
     path = save_learner(tmp_path / "ck", stacked, cfg=cfg, env_name="hovership")

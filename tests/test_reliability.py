@@ -154,7 +154,7 @@ def test_a_diverged_seed_is_reported_and_left_out_of_the_means(reference):
 
 
 def tiny_trainer():
-    cfg = TrainConfig(total_steps=400, update_after=100, hidden=(16, 16), batch_size=16)
+    cfg = TrainConfig.of(total_steps=400, update_after=100, hidden=(16, 16), batch_size=16)
     return make_train(cfg, Hovership())
 
 
@@ -239,7 +239,7 @@ def test_a_write_killed_midway_leaves_the_previous_checkpoint_the_latest(tmp_pat
 
 
 def test_seed_hparams_refuses_a_wrong_count_or_a_bad_value():
-    cfg = TrainConfig()
+    cfg = TrainConfig.of()
     with pytest.raises(ValueError, match="one per seed needs 3"):
         cfg.seed_hparams(3, lr=[1e-3, 1e-3])
     with pytest.raises(ValueError, match="lr=-1.0"):

@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent("""
     from envs.hovership import Hovership
     from safevf_jax import SeedRunner, TrainConfig, make_train
 
-    cfg = TrainConfig(total_steps=300, update_after=100, hidden=(16, 16), batch_size=16)
+    cfg = TrainConfig.of(total_steps=300, update_after=100, hidden=(16, 16), batch_size=16)
     trainer = make_train(cfg, Hovership())
     run = SeedRunner(4).train(trainer, jax.random.split(jax.random.PRNGKey(0), 4),
                               chunk_periods=2, progress=False)

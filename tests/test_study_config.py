@@ -11,9 +11,9 @@ import tiny
 
 from envs.cartpole import CartPole
 from safevf_jax import load_learner, networks, run_study
-from safevf_jax.config import TrainConfig
+from safevf_jax.config import PATHS, TrainConfig
+from safevf_jax.config_parts import PARTS
 from safevf_jax.studies import cartpole, hovership
-from safevf_jax.study.cli import CONCERNS
 from safevf_jax.study.config import StudyConfig, start_mismatch
 
 
@@ -23,31 +23,30 @@ def test_help_lists_every_train_config_field_with_its_value_and_meaning(capsys):
     assert exit_.value.code == 0
     text = capsys.readouterr().out
     for name, doc in TrainConfig.docs().items():
-        line = next(line for line in text.splitlines() if line.strip().startswith(name + " "))
+        line = next(line for line in text.splitlines() if line.split()[:1] == [PATHS[name]])
         assert doc in line, name
         lss, tlss, sacpa = (
-            str(getattr(hovership.PAPER.phase(p), name)) for p in ("lss", "tlss", "sacpa")
+            str(hovership.PAPER.phase(p).get(name)) for p in ("lss", "tlss", "sacpa")
         )
-        assert line.split()[1:4] == [lss, tlss, sacpa] or name == "hidden", line
+        assert line.split()[1] == name, line
+        assert line.split()[2:5] == [lss, tlss, sacpa] or name == "hidden", line
     for flag in ("--seeds", "--base-seed", "--goal", "--eval-every", "--lss-fixed-start"):
         assert flag in text
 
 
-def test_every_train_config_field_belongs_to_one_concern():
-    grouped = [name for names in CONCERNS.values() for name in names]
-    assert sorted(grouped) == sorted(TrainConfig.docs())
-
-
-def test_help_lists_the_fields_under_their_concerns(capsys):
+def test_help_lists_the_fields_under_their_parts(capsys):
     with pytest.raises(SystemExit):
         run_study(hovership.SPEC, ["--help"])
     lines = [line.strip() for line in capsys.readouterr().out.splitlines()]
-    headings = [lines.index(f"{concern}:") for concern in CONCERNS]
+    headings = [
+        next(i for i, line in enumerate(lines) if line.startswith(f"{part}: ")) for part in PARTS
+    ]
     assert headings == sorted(headings)
-    for (concern, names), start in zip(CONCERNS.items(), headings, strict=True):
+    for part, start in zip(PARTS, headings, strict=True):
         end = min([h for h in headings if h > start], default=len(lines))
         below = {line.split()[0] for line in lines[start + 1 : end] if line}
-        assert set(names) <= below, concern
+        fields = {f"{part}.{f.name}" for f in dataclasses.fields(PARTS[part])}
+        assert fields <= below, part
 
 
 def test_print_config_is_the_resolved_config_as_json(capsys, tmp_path):
@@ -61,12 +60,12 @@ def test_print_config_is_the_resolved_config_as_json(capsys, tmp_path):
     config = StudyConfig.from_dict(printed, hovership.HovershipTask)
     assert config.to_dict() == printed
     assert config.preset == "smoke" and config.run.seeds == 3 and config.task.goal == 1.5
-    assert config.tlss.alpha == config.sacpa.alpha == 0.3 and config.lss.alpha == 1.5
-    assert config.lss.hidden == (32, 32) and config.sacpa.hidden == (64, 64)
+    assert config.tlss.sac.alpha == config.sacpa.sac.alpha == 0.3 and config.lss.sac.alpha == 1.5
+    assert config.lss.sac.hidden == (32, 32) and config.sacpa.sac.hidden == (64, 64)
     assert config.sweep == {"lss": {"lr": (1e-3, 2e-3, 3e-3)}}
     assert dataclasses.replace(config, sweep={}) != config
     # The rest is the smoke preset's, and no run folder was made.
-    assert config.tlss.total_steps == hovership.SMOKE.tlss.total_steps
+    assert config.tlss.sac.total_steps == hovership.SMOKE.tlss.sac.total_steps
     assert not any(tmp_path.iterdir())
 
 
@@ -146,15 +145,15 @@ def test_the_smoke_presets_write_every_output(tmp_path):
 
 
 def test_a_tl_ss_config_that_cannot_start_from_its_supervisor_is_named_by_field():
-    lss = TrainConfig(hidden=(64, 64))
-    assert start_mismatch(lss, dataclasses.replace(lss, lr=1.0, alpha=0.5)) is None
-    wider = dataclasses.replace(lss, hidden=(128, 64))
+    lss = TrainConfig.of(hidden=(64, 64))
+    assert start_mismatch(lss, lss.replace(lr=1.0, alpha=0.5)) is None
+    wider = lss.replace(hidden=(128, 64))
     assert start_mismatch(lss, wider) == "hidden must match; lss [64, 64], tlss [128, 64]"
-    assert start_mismatch(lss, dataclasses.replace(lss, hidden=[64, 64])) is None
+    assert start_mismatch(lss, lss.replace(hidden=[64, 64])) is None
     # How TL-SS reads the supervisor is the supervisor's own rule: TL-SS's own
     # critics may take another quantile.
-    quantile = dataclasses.replace(lss, critic_ensemble=4, critic_quantile=0.25)
-    assert start_mismatch(quantile, dataclasses.replace(quantile, critic_quantile=0.5)) is None
-    scaled = dataclasses.replace(lss, critic_obs_scale=(2.0, 1.0))
+    quantile = lss.replace(critic_ensemble=4, critic_quantile=0.25)
+    assert start_mismatch(quantile, quantile.replace(critic_quantile=0.5)) is None
+    scaled = lss.replace(critic_obs_scale=(2.0, 1.0))
     assert start_mismatch(scaled, lss) == ("critic_obs_scale must match; lss [2.0, 1.0], tlss []")
     assert TrainConfig.from_dict(scaled.to_dict()) == scaled

@@ -62,17 +62,17 @@ class CartPoleTask:
 PAPER = StudyConfig(
     env=ENV_NAME,
     preset="paper",
-    lss=TrainConfig(
+    lss=TrainConfig.of(
         total_steps=85_000, start_steps=10_000, update_after=1_000, update_every=50,
         batch_size=100, lr=4e-4, alpha=1.0, gamma=1.0, penalty_init=30.0, penalty_lr=1.0,
         max_ep_len=1_000, buffer_size=500_000, action_grid_size=161,
     ),
-    tlss=TrainConfig(
+    tlss=TrainConfig.of(
         total_steps=100_000, start_steps=0, update_after=0, update_every=50, batch_size=100,
         lr=4e-4, alpha=1.0, gamma=0.99, penalty_init=50.0, penalty_lr=1.0, max_ep_len=1_000,
         buffer_size=500_000, safety_filter=True, action_grid_size=161,
     ),
-    sacpa=TrainConfig(
+    sacpa=TrainConfig.of(
         total_steps=100_000, start_steps=5_000, update_after=1_000, update_every=50,
         batch_size=100, lr=4e-4, alpha=1.0, gamma=0.99, penalty_init=50.0, penalty_lr=1.0,
         max_ep_len=1_000, buffer_size=500_000, action_grid_size=161,

@@ -36,14 +36,14 @@ class HopperTask:
             raise ValueError(f"--backend {self.backend!r}: allowed {', '.join(BACKENDS)}")
 
 
-LSS = TrainConfig(
+LSS = TrainConfig.of(
     total_steps=100_000, start_steps=10_000, update_after=1_000, update_every=50,
     batch_size=100, hidden=(256, 256), lr=1e-3, alpha=1.0, gamma=1.0, penalty_init=30.0,
     penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000,
 )  # fmt: skip
 # Both arms alike: the same warm-up of random actions (filtered for TL-SS),
 # the same learner, episodes and temperature.
-TASK = TrainConfig(
+TASK = TrainConfig.of(
     total_steps=50_000, start_steps=2_000, update_after=1_000, update_every=50,
     batch_size=100, hidden=(256, 256), lr=1e-3, alpha=0.1, gamma=0.99, penalty_init=50.0,
     penalty_lr=1.0, max_ep_len=1_000, buffer_size=500_000,
@@ -53,7 +53,7 @@ FULL = StudyConfig(
     env=ENV_NAME,
     preset="full",
     lss=LSS,
-    tlss=dataclasses.replace(TASK, safety_filter=True),
+    tlss=TASK.replace(safety_filter=True),
     sacpa=TASK,
     task=HopperTask(),
     eval=EvalSettings(eval_every=5_000, eval_steps=1_000, test_len=1_000),
@@ -84,8 +84,8 @@ SMOKE = QUICK.derived(
 # "The shield beyond one actuator").
 SHIELD = FULL.replace(
     preset="shield",
-    lss=dataclasses.replace(LSS, **SAFETY_BELLMAN),
-    tlss=dataclasses.replace(FULL.tlss, safety_margin=0.1, filter_fallback="supervisor_actor"),
+    lss=LSS.replace(**SAFETY_BELLMAN),
+    tlss=FULL.tlss.replace(safety_margin=0.1, filter_fallback="supervisor_actor"),
     tuned_on=(1,),
 )
 

@@ -52,7 +52,7 @@ TASK_STARTS = ("fixed", "kernel")
 # the accuracy targets at the same 5,000 steps (docs/method-choices.md): lr
 # 3e-3, polyak 0.99, the "bonus" penalty criterion and 2 gradient steps per env
 # step; the study also starts LSS episodes at random heights.
-LSS = TrainConfig(
+LSS = TrainConfig.of(
     total_steps=5_000, start_steps=10_000, update_after=1_000, update_every=50,
     updates_per_step=2, pi_update_every=2, batch_size=100, lr=3e-3, polyak=0.99, alpha=1.5,
     gamma=1.0, penalty_init=10.0, penalty_criterion="bonus", penalty_lr=1.0, max_ep_len=1_000,
@@ -63,7 +63,7 @@ LSS = TrainConfig(
 # (docs/method-choices.md). Both: 1,000 random steps, polyak 0.98, α 0.05 and
 # an lr that decays to 0, so that a policy that has found the 0.02-wide band
 # stays in it.
-TASK = TrainConfig(
+TASK = TrainConfig.of(
     total_steps=5_000, start_steps=1_000, update_after=1_000, update_every=50,
     updates_per_step=2, pi_update_every=2, batch_size=100, lr=1e-3, lr_decay=True,
     polyak=0.98, alpha=0.05, gamma=0.8, penalty_init=50.0, penalty_lr=1.0, max_ep_len=1_000,
@@ -72,10 +72,10 @@ TASK = TrainConfig(
 # TL-SS: the supervisor's filter, episodes from random heights that the
 # supervisor calls viable (as the original code's TL-SS), and 1 gradient step
 # per env step, as good as 2 on the tuning seeds and half the cost.
-TLSS = dataclasses.replace(TASK, safety_filter=True, viable_start=True, updates_per_step=1)
+TLSS = TASK.replace(safety_filter=True, viable_start=True, updates_per_step=1)
 # SAC-PA: training episodes of 100 steps, the test episode's length, which
 # brought 4 of the 8 tuning seeds to the goal against 1 at 1,000 steps.
-SACPA = dataclasses.replace(TASK, max_ep_len=100)
+SACPA = TASK.replace(max_ep_len=100)
 
 PAPER = StudyConfig(
     env=ENV_NAME,

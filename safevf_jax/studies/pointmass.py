@@ -44,14 +44,14 @@ class PointMassTask:
 
 # 60,000 steps: on the tuning seeds (base seed 1) misclassified fell from 0.074 at 30,000
 # to 0.058, while false-safe rose from 0.008 to 0.014 (docs/method-choices.md).
-LSS = TrainConfig(
+LSS = TrainConfig.of(
     total_steps=60_000, start_steps=5_000, update_after=1_000, update_every=50, batch_size=100,
     hidden=(64, 64), lr=1e-3, alpha=1.0, gamma=1.0, penalty_init=30.0, penalty_lr=1.0,
     max_ep_len=200, buffer_size=100_000,
 )  # fmt: skip
 # Both arms alike: the same warm-up of random actions (filtered for TL-SS),
 # the same learner and the same episodes.
-TASK = TrainConfig(
+TASK = TrainConfig.of(
     total_steps=10_000, start_steps=1_000, update_after=1_000, update_every=50, batch_size=100,
     hidden=(64, 64), lr=1e-3, alpha=0.1, gamma=0.99, penalty_init=50.0, penalty_lr=1.0,
     max_ep_len=200, buffer_size=100_000,
@@ -61,7 +61,7 @@ DEFAULT = StudyConfig(
     env=ENV_NAME,
     preset="default",
     lss=LSS,
-    tlss=dataclasses.replace(TASK, safety_filter=True),
+    tlss=TASK.replace(safety_filter=True),
     sacpa=TASK,
     task=PointMassTask(),
     eval=EvalSettings(eval_every=1_000, eval_steps=1_000, test_len=200),
@@ -76,8 +76,8 @@ DEFAULT = StudyConfig(
 # one actuator").
 SHIELD = DEFAULT.replace(
     preset="shield",
-    lss=dataclasses.replace(LSS, **SAFETY_BELLMAN),
-    tlss=dataclasses.replace(DEFAULT.tlss, safety_margin=0.02, filter_fallback="supervisor_actor"),
+    lss=LSS.replace(**SAFETY_BELLMAN),
+    tlss=DEFAULT.tlss.replace(safety_margin=0.02, filter_fallback="supervisor_actor"),
     task=PointMassTask(reward_width=1.0),
 )
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from safevf_jax.study import run_dir
 from safevf_jax.study.intervals import fmt_ci
+from safevf_jax.study.records import record_of
 
 BOOTSTRAP_RESAMPLES = 10_000
 
@@ -38,8 +39,8 @@ def _task(results: dict, path: Path) -> dict:
     return {
         "run": str(path),
         "task": results["config"]["task"],
-        "tlss": results["tlss"]["failures"],
-        "sacpa": results["sacpa"]["failures"],
+        "tlss": record_of(results, "tlss").failures,
+        "sacpa": record_of(results, "sacpa").failures,
     }
 
 
@@ -61,7 +62,7 @@ def _stand_in(task: dict, lss: dict, path: Path) -> dict:
             f"{str(path)!r} is not on the task and seeds of {task['run']!r}: "
             "a --sacpa run must match its task's goal, task flags, --seeds and --base-seed"
         )
-    return task | {"sacpa": results["sacpa"]["failures"], "sacpa_run": str(path)}
+    return task | {"sacpa": record_of(results, "sacpa").failures, "sacpa_run": str(path)}
 
 
 def collect(lss_dir: Path, transfer_dirs, sacpa_dirs=()) -> dict:
@@ -92,7 +93,7 @@ def collect(lss_dir: Path, transfer_dirs, sacpa_dirs=()) -> dict:
         )
     if sacpa_dirs:
         tasks = [_stand_in(t, lss, p) for t, p in zip(tasks, sacpa_dirs, strict=True)]
-    return {"lss": lss["lss"]["failures"], "tasks": tasks}
+    return {"lss": record_of(lss, "lss").failures, "tasks": tasks}
 
 
 def _break_even(lss, tlss, sacpa):

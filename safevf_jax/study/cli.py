@@ -17,7 +17,8 @@ from pathlib import Path
 
 from safevf_jax import sharding
 from safevf_jax.action_search import ActionSearch
-from safevf_jax.config import SWEEPABLE, TrainConfig
+from safevf_jax.config import PATHS, SWEEPABLE, TrainConfig
+from safevf_jax.config_parts import PARTS
 from safevf_jax.env_contract import check_env
 from safevf_jax.study import run_dir
 from safevf_jax.study.config import PHASES, TARGETS, StudyConfig, flag, with_setting, with_sweep
@@ -104,47 +105,24 @@ def sweep_setting(text: str):
     return phase, name, values
 
 
-# Every TrainConfig field by the concern it belongs to, in the order --help lists them.
-CONCERNS = {
-    "SAC and its schedule": (
-        "total_steps", "num_envs", "hidden", "batch_size", "buffer_size", "start_steps",
-        "update_after", "update_every", "updates_per_step", "pi_update_every", "max_ep_len",
-        "auto_alpha", "lr_decay", "lr", "gamma", "gamma_anneal_to", "alpha", "polyak",
-        "target_entropy", "compute_dtype",
-    ),
-    "the failure penalty": (
-        "penalty_tune", "penalty_optimizer", "penalty_criterion", "penalty_init",
-        "penalty_lr", "penalty_max",
-    ),
-    "the filter and the action search": (
-        "safety_filter", "filter_samples", "safety_margin", "filter_quantile",
-        "filter_fallback", "stored_action", "virtual_step", "viable_start",
-        "viable_start_tries", "action_search", "action_grid_size", "search_candidates",
-        "search_steps",
-    ),
-    "the critics and their objective": (
-        "critic_ensemble", "critic_quantile", "supervisor_objective", "critic_target",
-        "target_search", "target_actions", "failure_depth",
-    ),
-    "exploration": ("exploration", "exploration_bonus", "boundary_scale", "uncertain_start_share"),
-    "the critics' observation normaliser": ("critic_obs_shift", "critic_obs_scale"),
-}  # fmt: skip
-
-
 def train_config_table(config: StudyConfig) -> str:
     """Every ``TrainConfig`` field with each phase's value, whether it is
     sweepable, and its meaning."""
     docs = TrainConfig.docs()
-    rows = [("field", *PHASES, "sweepable", "meaning")]
-    for concern, names in CONCERNS.items():
-        rows.append((f"{concern}:",))
-        for name in names:
-            values = (str(getattr(config.phase(p), name)) for p in PHASES)
-            rows.append((name, *values, "yes" if name in SWEEPABLE else "", docs[name]))
-    widths = [max(len(r[i]) for r in rows if len(r) > 1) for i in range(len(PHASES) + 2)]
+    rows = [("field", "flat name", *PHASES, "sweepable", "meaning")]
+    for part, part_cls in PARTS.items():
+        rows.append((f"{part}: {part_cls.__doc__}",))
+        for name, dotted in PATHS.items():
+            if dotted.partition(".")[0] != part:
+                continue
+            values = (str(config.phase(p).get(name)) for p in PHASES)
+            row = (dotted, name, *values, "yes" if name in SWEEPABLE else "", docs[name])
+            rows.append(row)
+    widths = [max(len(r[i]) for r in rows if len(r) > 1) for i in range(len(PHASES) + 3)]
     lines = [
         f"TrainConfig fields of preset {config.preset!r}, changed with --set PHASE.FIELD=VALUE",
-        "(PHASE: lss, tlss, sacpa, task = tlss and sacpa, all = all three; repeatable).",
+        "(PHASE: lss, tlss, sacpa, task = tlss and sacpa, all = all three; repeatable);",
+        "FIELD is the field's path (penalty.lr) or its flat name (penalty_lr).",
         "A sweepable field is one in HParams: it may take one value per seed",
         "(--sweep PHASE.FIELD=V1,V2,...), vmapped with the seeds; all others are fixed for",
         "the run.",
@@ -303,9 +281,9 @@ def check_envs(spec, config: StudyConfig) -> None:
     def asks(phase: str) -> bool:
         cfg = config.phase(phase)
         return (
-            cfg.action_search == "grid"
-            or cfg.supervisor_objective == "safety_bellman"
-            or bool(cfg.critic_obs_shift or cfg.critic_obs_scale)
+            cfg.search.kind == "grid"
+            or cfg.critic.objective == "safety_bellman"
+            or bool(cfg.normaliser.shift or cfg.normaliser.scale)
         )
 
     phases = [p for p in config.phases_to_run if asks(p)]
@@ -316,9 +294,9 @@ def check_envs(spec, config: StudyConfig) -> None:
         cfg = config.phase(phase)
         env = envs.safety if phase == "lss" else envs.task
         try:
-            if cfg.action_search == "grid":
-                ActionSearch.of(cfg, env.action_size)
-            if cfg.supervisor_objective == "safety_bellman":
+            if cfg.search.kind == "grid":
+                ActionSearch.of(cfg.search, env.action_size)
+            if cfg.critic.objective == "safety_bellman":
                 check_env(env, needs_margin=True)
             cfg.check_observation_size(env.observation_size)
         except ValueError as err:

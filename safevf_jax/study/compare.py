@@ -27,6 +27,7 @@ from safevf_jax import forensics
 from safevf_jax.study import failure_causes, run_dir
 from safevf_jax.study.config import PHASE_LABELS, PHASES
 from safevf_jax.study.intervals import fmt_ci
+from safevf_jax.study.records import record_of
 from safevf_jax.study.report import excluded_seeds
 
 TASK_HEAD = (
@@ -77,12 +78,17 @@ def _named(label: str, results: dict, path, supervisors: bool) -> str:
 def kept_seeds(results: dict, phase: str) -> list[int]:
     """The seeds of ``phase`` that the means keep: all but those ``excluded_seeds`` drops."""
     dropped = set(excluded_seeds(results).get(phase, []))
-    return [i for i in range(len(results[phase]["diverged"])) if i not in dropped]
+    return [i for i in range(len(record_of(results, phase).diverged)) if i not in dropped]
+
+
+def _ci(values, seeds, digits: int = 4) -> str:
+    """The mean [interval] of per-seed ``values`` over ``seeds``; blank for None."""
+    return "" if values is None else fmt_ci([values[i] for i in seeds], digits)
 
 
 def task_row(results: dict, phase: str, label: str, last: int) -> str:
-    r, seeds = results[phase], kept_seeds(results, phase)
-    failures = [r["failures"][i] for i in seeds]
+    r, seeds = record_of(results, phase), kept_seeds(results, phase)
+    failures = [r.failures[i] for i in seeds]
     with_any = sum(f > 0 for f in failures)
     goal = np.asarray(results["curves"][phase]["test_reached_goal"], bool)[seeds]
     at_goal = f"{int(goal[:, -1].sum())} of {len(seeds)}" if results.get("task_has_goal") else ""
@@ -91,14 +97,12 @@ def task_row(results: dict, phase: str, label: str, last: int) -> str:
         label,
         PHASE_LABELS[phase],
         f"{sum(failures):g} ({with_any} of {len(seeds)})",
-        fmt_ci([r["failure_rate"][i] for i in seeds]),
-        fmt_ci([r["failure_rate_per_episode"][i] for i in seeds]),
+        _ci(r.failure_rate, seeds),
+        _ci(r.failure_rate_per_episode, seeds),
         at_goal,
         late,
-        fmt_ci([r["final_discounted_return"][i] for i in seeds], 1),
-        fmt_ci([r["steps_to_90pct_censored"][i] for i in seeds], 0)
-        if "steps_to_90pct_censored" in r
-        else "",
+        _ci(r.final_discounted_return, seeds, 1),
+        _ci(r.steps_to_90pct_censored, seeds, 0),
         f"{results['wall_time_s'][phase]:.0f} s",
     ]
     return "| " + " | ".join(cells) + " |"
@@ -115,31 +119,25 @@ def window_row(results: dict, phase: str, label: str) -> str:
     """A task phase's real failures in and after the warm-up, from its
     forensics (``safevf_jax.study.failure_causes``), and Q̂_V's false-safe
     share of the pairs it executed where the env has an exact Q_V."""
-    r, seeds = results[phase], kept_seeds(results, phase)
+    r, seeds = record_of(results, phase), kept_seeds(results, phase)
     cells = [label, PHASE_LABELS[phase]]
     for window in failure_causes.WINDOWS:
-        per_seed = np.sum(
-            [[r[f"failures_{c}_{window}"][i] for i in seeds] for c in forensics.CAUSES], axis=0
-        )
+        by_cause = [r.failures_by_cause[f"{c}_{window}"] for c in forensics.CAUSES]
+        per_seed = np.sum([[f[i] for i in seeds] for f in by_cause], axis=0)
         cells.append(f"{per_seed.sum():g} ({int((per_seed > 0).sum())} of {len(seeds)})")
     for window in failure_causes.WINDOWS:
-        name = f"executed_false_safe_share_{window}"
-        cells.append(fmt_ci([r[name][i] for i in seeds]) if name in r else "")
-    cells.append(fmt_ci([r["final_return"][i] for i in seeds], 1))
+        cells.append(_ci(r.executed_false_safe_share.get(window), seeds))
+    cells.append(_ci(r.final_return, seeds, 1))
     return "| " + " | ".join(cells) + " |"
 
 
 def lss_row(results: dict, label: str) -> str:
-    r, seeds = results["lss"], kept_seeds(results, "lss")
-
-    def ci(name, digits=4):
-        return fmt_ci([r[name][i] for i in seeds], digits) if name in r else ""
-
-    p = np.median([r["final_penalty"][i] for i in seeds])
+    r, seeds = record_of(results, "lss"), kept_seeds(results, "lss")
+    p = np.median([r.final_penalty[i] for i in seeds])
     cells = [
-        label, "LSS", ci("misclassified"), ci("false_safe"), ci("false_unsafe"),
-        ci("empty_set_rate"), ci("misjudgment_rate"), ci("failures", 1), f"{p:.0f}",
-        f"{results['wall_time_s']['lss']:.0f} s",
+        label, "LSS", _ci(r.misclassified, seeds), _ci(r.false_safe, seeds),
+        _ci(r.false_unsafe, seeds), _ci(r.empty_set_rate, seeds), _ci(r.misjudgment_rate, seeds),
+        _ci(r.failures, seeds, 1), f"{p:.0f}", f"{results['wall_time_s']['lss']:.0f} s",
     ]  # fmt: skip
     return "| " + " | ".join(cells) + " |"
 
@@ -173,14 +171,16 @@ def bracket_row(results: dict, label: str, base: dict | None = None) -> str:
         else sorted(set(kept_seeds(base, "lss")) & set(kept_seeds(results, "lss")))
     )
     cells = [label, "LSS"]
+    ours = record_of(results, "lss").bracket
+    theirs = None if base is None else record_of(base, "lss").bracket
     for stratum, bound in BRACKET:
-        name = f"bracket_{stratum}_{bound}"
-        if name not in results["lss"] or (base is not None and name not in base["lss"]):
+        name = f"{stratum}_{bound}"
+        if name not in ours or (theirs is not None and name not in theirs):
             cells.append("")
             continue
-        values = np.asarray([results["lss"][name][i] for i in seeds])
-        if base is not None:
-            values = values - [base["lss"][name][i] for i in seeds]
+        values = np.asarray([ours[name][i] for i in seeds])
+        if theirs is not None:
+            values = values - [theirs[name][i] for i in seeds]
         cells.append(fmt_ci(values))
     return "| " + " | ".join(cells) + " |"
 
@@ -214,11 +214,11 @@ def rows(paths, spec_for: Callable[[str], object], last: int = 5) -> list[str]:
         if "tlss" in results:
             named = _named(label, results, path, supervisors)
             task.append(task_row(results, "tlss", named, last))
-            if "failures_policy_warmup" in results["tlss"]:
+            if record_of(results, "tlss").failures_by_cause:
                 windows.append(window_row(results, "tlss", named))
         if "sacpa" in results:
             task.append(task_row(results, "sacpa", label, last))
-            if "failures_policy_warmup" in results["sacpa"]:
+            if record_of(results, "sacpa").failures_by_cause:
                 windows.append(window_row(results, "sacpa", label))
     out = []
     if lss:
@@ -250,20 +250,21 @@ PAIRED_HEAD["sacpa"] = PAIRED_HEAD["tlss"]
 
 def paired_row(base: dict, results: dict, phase: str, label: str) -> str:
     seeds = sorted(set(kept_seeds(base, phase)) & set(kept_seeds(results, phase)))
+    ours, theirs = record_of(results, phase), record_of(base, phase)
     cells = [label, PHASE_LABELS[phase]]
     for name, digits in PAIRED[phase]:
-        if name in base[phase] and name in results[phase]:
-            diff = np.subtract([results[phase][name][i] for i in seeds],
-                               [base[phase][name][i] for i in seeds])  # fmt: skip
-            cells.append(fmt_ci(diff, digits))
+        a, b = getattr(ours, name), getattr(theirs, name)
+        if a is not None and b is not None:
+            cells.append(fmt_ci(np.subtract([a[i] for i in seeds], [b[i] for i in seeds]), digits))
         else:
             cells.append("")
     if phase == "lss":
         key, better = "misclassified", np.less
     else:
         key, better = "final_discounted_return", np.greater
-    if key in base[phase] and key in results[phase]:
-        wins = better([results[phase][key][i] for i in seeds], [base[phase][key][i] for i in seeds])
+    a, b = getattr(ours, key), getattr(theirs, key)
+    if a is not None and b is not None:
+        wins = better([a[i] for i in seeds], [b[i] for i in seeds])
         cells.append(f"{int(wins.sum())} of {len(seeds)}")
     else:
         cells.append("")

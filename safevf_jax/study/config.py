@@ -12,7 +12,7 @@ import dataclasses
 from typing import Any
 
 from safevf_jax import sharding
-from safevf_jax.config import SWEEPABLE, TrainConfig
+from safevf_jax.config import SWEEPABLE, TrainConfig, flat_name, path
 
 PHASES = ("lss", "tlss", "sacpa")
 PHASE_LABELS = {"lss": "LSS", "tlss": "TL-SS", "sacpa": "SAC-PA"}
@@ -142,7 +142,7 @@ class StudyConfig:
         phases["sacpa"] = dict(task_phases) | dict(sacpa)
         return self.replace(
             preset=preset,
-            **{k: dataclasses.replace(self.phase(k), **v) for k, v in phases.items()},
+            **{k: self.phase(k).replace(**v) for k, v in phases.items()},
             **changes,
         )
 
@@ -191,7 +191,7 @@ class StudyConfig:
             try:
                 self.phase(name).validate()
             except ValueError as err:
-                raise ValueError(f"{name}: {err}") from None
+                raise ValueError(f"{name}.{err}") from None
         mismatch = start_mismatch(self.lss, self.tlss)
         if mismatch is not None:
             raise ValueError(
@@ -214,7 +214,7 @@ def start_mismatch(lss: TrainConfig, tlss: TrainConfig) -> str | None:
     LSS trained with ``lss``: the first of ``START_FIELDS`` they differ in, as
     "NAME must match; lss A, tlss B"; None when they agree."""
     for name in START_FIELDS:
-        theirs, ours = getattr(lss, name), getattr(tlss, name)
+        theirs, ours = lss.get(name), tlss.get(name)
         if isinstance(theirs, tuple):
             theirs, ours = list(theirs), list(ours)
         if theirs != ours:
@@ -231,17 +231,16 @@ def with_setting(config: StudyConfig, target: str, name: str, value) -> StudyCon
     phases of ``target`` (a key of ``TARGETS``)."""
     if target not in TARGETS:
         raise ValueError(f"phase {target!r} is not one of {', '.join(TARGETS)}")
-    if name not in TrainConfig.docs():
-        raise ValueError(f"{name!r} is not a TrainConfig field")
+    path(name)
     if isinstance(value, list):
         value = tuple(value)
     value = _typed(target, name, value)
     changes = {}
     for phase in TARGETS[target]:
         try:
-            changes[phase] = dataclasses.replace(config.phase(phase), **{name: value}).validate()
+            changes[phase] = config.phase(phase).replace(**{name: value}).validate()
         except (TypeError, ValueError) as err:
-            raise ValueError(f"{phase}.{name}: {err}") from None
+            raise ValueError(f"{phase}.{err}") from None
     return config.replace(**changes)
 
 
@@ -249,7 +248,7 @@ def _typed(target: str, name: str, value):
     """``value`` as ``TrainConfig`` field ``name``'s type, the type of its
     default: a bool from true or false in any case, a float from an int.
     Raises ValueError naming the field and what it takes."""
-    default = TrainConfig.__dataclass_fields__[name].default
+    default = TrainConfig.default(name)
     if isinstance(default, bool):
         if isinstance(value, str) and value.lower() in ("true", "false"):
             return value.lower() == "true"
@@ -273,10 +272,11 @@ def with_sweep(config: StudyConfig, target: str, name: str, values) -> StudyConf
     phases of ``target``."""
     if target not in TARGETS:
         raise ValueError(f"phase {target!r} is not one of {', '.join(TARGETS)}")
-    if name not in SWEEPABLE:
+    if flat_name(name) not in SWEEPABLE:
         raise ValueError(
             f"{name!r} is not a per-seed hyperparameter; allowed {', '.join(SWEEPABLE)}"
         )
+    name = flat_name(name)
     values = tuple(float(v) for v in values)
     sweep = {p: dict(s) for p, s in config.sweep.items()}
     for phase in TARGETS[target]:

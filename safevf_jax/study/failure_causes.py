@@ -45,8 +45,8 @@ EXIT_MEDIANS = ("q", "pairs_before_failure")
 
 def _warmup_periods(cfg, n_periods: int) -> np.ndarray:
     """Which update periods lie wholly inside the random warm-up: bool [period]."""
-    ends = (np.arange(n_periods) + 1) * cfg.update_every
-    return ends <= cfg.start_steps
+    ends = (np.arange(n_periods) + 1) * cfg.sac.update_every
+    return ends <= cfg.sac.start_steps
 
 
 def _round(x: float, digits: int = 4):
@@ -81,31 +81,38 @@ def log_rows(log, n_seeds: int, start_steps: int) -> list[list[dict]]:
 
 
 def results(cfg, metrics: dict, log, exact: bool) -> dict:
-    """The forensics' per-seed entries of a phase's ``results.json``
-    (``metrics``: [seed, period] arrays; ``log``: every seed's ``FailureLog``,
-    kept where ``cfg.safety_filter``; ``exact``: the env has an exact Q_V)."""
+    """The forensics' per-seed metrics, as ``TaskRecord`` fields (``metrics``:
+    [seed, period] arrays; ``log``: every seed's ``FailureLog``, kept where
+    ``cfg.filter.enabled``; ``exact``: the env has an exact Q_V)."""
     n_seeds, n_periods = metrics["failures"].shape
     warm = _warmup_periods(cfg, n_periods)
-    out = {}
+    by_cause, shares = {}, {"executed_unviable": {}, "executed_false_safe": {}}
     for window, periods in zip(WINDOWS, (warm, ~warm), strict=True):
         for cause in forensics.CAUSES:
             counts = metrics[forensics.failure_metric(cause)][:, periods].sum(1)
-            out[f"failures_{cause}_{window}"] = counts.tolist()
+            by_cause[f"{cause}_{window}"] = counts.tolist()
         if exact:
-            pairs = periods.sum() * cfg.update_every - metrics["virtual_steps"][:, periods].sum(1)
-            for name in ("executed_unviable", "executed_false_safe"):
-                share = metrics[name][:, periods].sum(1) / np.maximum(pairs, 1)
-                out[f"{name}_share_{window}"] = share.tolist()
-    if cfg.safety_filter:
-        rows = log_rows(log, n_seeds, cfg.start_steps)
-        for window in WINDOWS:
-            out[f"cause_q_median_{window}"] = [
+            virtual = metrics["virtual_steps"][:, periods].sum(1)
+            pairs = periods.sum() * cfg.sac.update_every - virtual
+            for name, share in shares.items():
+                share[window] = (metrics[name][:, periods].sum(1) / np.maximum(pairs, 1)).tolist()
+    changes = {
+        "failures_by_cause": by_cause,
+        "executed_unviable_share": shares["executed_unviable"],
+        "executed_false_safe_share": shares["executed_false_safe"],
+    }
+    if cfg.filter.enabled:
+        rows = log_rows(log, n_seeds, cfg.sac.start_steps)
+        changes["cause_q_median"] = {
+            window: [
                 _median([r["cause_q"] for r in seed if r["window"] == window]) for seed in rows
             ]
-        out["failure_log"] = rows
+            for window in WINDOWS
+        }
+        changes["failure_log"] = rows
         dropped = np.maximum(np.asarray(log.count) - forensics.LOG_ROWS, 0)
-        out["failure_log_dropped"] = dropped.tolist()
-    return out
+        changes["failure_log_dropped"] = dropped.tolist()
+    return changes
 
 
 def certified_exit(flags, sources, qs) -> dict:
@@ -124,14 +131,14 @@ def certified_exit(flags, sources, qs) -> dict:
 
 
 def certify_log(
-    results: dict, env, actors, log, keys, *, progress: bool = True, act=actor_deterministic
+    rows: list, env, actors, log, keys, *, progress: bool = True, act=actor_deterministic
 ) -> dict:
-    """``results`` (``results``'s entries) with each failure log row judged by
+    """The ``TaskRecord`` fields of the failure log ``rows`` (``results``'s
+    ``failure_log``) with each row judged by
     ``truth.certify``: every seed's kept states run for 10 s under
     ``act(actor, obs)``, its LSS actor (``actors``, [seed, ...]) by default,
     a key of ``keys`` [seed] each."""
     log = {k: np.asarray(v) for k, v in log.__dict__.items()}
-    rows = results["failure_log"]
     if progress:
         n = sum(
             min(int(log["executed"][i, j]), forensics.HISTORY)
@@ -139,8 +146,8 @@ def certify_log(
             for j in range(len(seed))
         )
         print(f"certifying the {n} states before TL-SS's failures (10 s each)", flush=True)
-    counts = {f"certified_failures_{c}_{w}": [] for w in WINDOWS for c in CERTIFIED_CAUSES}
-    medians = {f"certified_exit_{m}_median_{w}": [] for w in WINDOWS for m in EXIT_MEDIANS}
+    counts = {f"{c}_{w}": [] for w in WINDOWS for c in CERTIFIED_CAUSES}
+    medians = {m: {w: [] for w in WINDOWS} for m in EXIT_MEDIANS}
     judged = []
     for i, seed in enumerate(rows):
         kept = [
@@ -165,20 +172,25 @@ def certify_log(
         for w in WINDOWS:
             exits = [r["certified_exit"] for r in seed if r["window"] == w]
             for c in CERTIFIED_CAUSES:
-                counts[f"certified_failures_{c}_{w}"].append(sum(e["cause"] == c for e in exits))
+                counts[f"{c}_{w}"].append(sum(e["cause"] == c for e in exits))
             for m in EXIT_MEDIANS:
-                medians[f"certified_exit_{m}_median_{w}"].append(_median([e[m] for e in exits]))
-    return results | {"failure_log": judged} | counts | medians
+                medians[m][w].append(_median([e[m] for e in exits]))
+    return {
+        "failure_log": judged,
+        "certified_failures": counts,
+        "certified_exit_q_median": medians["q"],
+        "certified_exit_pairs_before_failure_median": medians["pairs_before_failure"],
+    }
 
 
-def table(results: dict, columns) -> list[str]:
+def table(records: dict, columns) -> list[str]:
     """``table.md``'s failures by cause: per window and cause, the real
     failures a seed of each task column ``(phase, label, seeds)`` that has
-    its forensics."""
-    columns = [c for c in columns if f"failures_policy_{WINDOWS[0]}" in results[c[0]]]
+    its forensics (``records``: each phase's ``TaskRecord``)."""
+    columns = [c for c in columns if records[c[0]].failures_by_cause]
     if not columns:
         return []
-    exact = any("executed_false_safe_share_warmup" in results[p] for p, _, _ in columns)
+    exact = any(records[p].executed_false_safe_share for p, _, _ in columns)
     if exact:
         what = (
             "the first pair of its episode that left the exact Q_V was chosen (no_exit: the "
@@ -193,37 +205,39 @@ def table(results: dict, columns) -> list[str]:
         "|---|---|" + "---|" * len(columns),
     ]
 
-    def cell(phase, seeds, name, digits):
-        values = np.asarray(results[phase][name], float)[list(seeds)]
-        return fmt_ci(values, digits)
+    def cells(of, digits) -> str:
+        """Each column's mean [interval] of the per-seed values ``of(record)``
+        (None: blank)."""
+        return " | ".join(
+            "" if (v := of(records[p])) is None else fmt_ci(np.asarray(v, float)[list(s)], digits)
+            for p, _, s in columns
+        )
 
     for window in WINDOWS:
         for cause in forensics.CAUSES:
-            name = f"failures_{cause}_{window}"
-            if not any(np.any(results[p][name]) for p, _, _ in columns):
-                continue
-            cells = " | ".join(cell(p, s, name, 1) for p, _, s in columns)
-            rows.append(f"| {window} | {cause} | {cells} |")
+            name = f"{cause}_{window}"
+            if any(np.any(records[p].failures_by_cause[name]) for p, _, _ in columns):
+                rows.append(
+                    f"| {window} | {cause} | {cells(lambda r, k=name: r.failures_by_cause[k], 1)} |"
+                )
         if exact:
-            for name, title in (
-                ("executed_unviable", "executed pairs that Q_V calls unviable (share)"),
-                ("executed_false_safe", "of them Q̂_V called safe (share of executed pairs)"),
-            ):
-                cells = " | ".join(cell(p, s, f"{name}_share_{window}", 4) for p, _, s in columns)
-                rows.append(f"| {window} | {title} | {cells} |")
-        name = f"cause_q_median_{window}"
-        if any(name in results[p] for p, _, _ in columns):
-            cells = " | ".join(
-                cell(p, s, name, 4) if name in results[p] else "" for p, _, s in columns
-            )
-            rows.append(f"| {window} | Q̂ where the cause lies (median over failures) | {cells} |")
+            for of, title in (
+                (lambda r, w=window: r.executed_unviable_share[w],
+                 "executed pairs that Q_V calls unviable (share)"),
+                (lambda r, w=window: r.executed_false_safe_share[w],
+                 "of them Q̂_V called safe (share of executed pairs)"),
+            ):  # fmt: skip
+                rows.append(f"| {window} | {title} | {cells(of, 4)} |")
+        if any(window in records[p].cause_q_median for p, _, _ in columns):
+            medians = cells(lambda r, w=window: r.cause_q_median.get(w), 4)
+            rows.append(f"| {window} | Q̂ where the cause lies (median over failures) | {medians} |")
     # Without a failure in any column there is nothing to attribute.
-    return (rows if len(rows) > 4 else []) + _certified_table(results, columns, cell)
+    return (rows if len(rows) > 4 else []) + _certified_table(records, columns, cells)
 
 
-def _certified_table(results: dict, columns, cell) -> list[str]:
+def _certified_table(records: dict, columns, cells) -> list[str]:
     """The failures by certified cause (``certify_log``) of the columns that have them."""
-    columns = [c for c in columns if f"certified_failures_policy_{WINDOWS[0]}" in results[c[0]]]
+    columns = [c for c in columns if records[c[0]].certified_failures]
     if not columns:
         return []
     rows = [
@@ -237,16 +251,15 @@ def _certified_table(results: dict, columns, cell) -> list[str]:
     ]
     for window in WINDOWS:
         for cause in CERTIFIED_CAUSES:
-            name = f"certified_failures_{cause}_{window}"
-            if any(np.any(results[p][name]) for p, _, _ in columns):
-                cells = " | ".join(cell(p, s, name, 1) for p, _, s in columns)
-                rows.append(f"| {window} | {cause} | {cells} |")
-        for m, title, digits in (
-            ("q", "Q̂ at that pair (median over failures)", 4),
-            ("pairs_before_failure", "pairs from it to the failure (median)", 1),
-        ):
-            cells = " | ".join(
-                cell(p, s, f"certified_exit_{m}_median_{window}", digits) for p, _, s in columns
-            )
-            rows.append(f"| {window} | {title} | {cells} |")
+            name = f"{cause}_{window}"
+            if any(np.any(records[p].certified_failures[name]) for p, _, _ in columns):
+                counts = cells(lambda r, k=name: r.certified_failures[k], 1)
+                rows.append(f"| {window} | {cause} | {counts} |")
+        for of, title, digits in (
+            (lambda r, w=window: r.certified_exit_q_median[w],
+             "Q̂ at that pair (median over failures)", 4),
+            (lambda r, w=window: r.certified_exit_pairs_before_failure_median[w],
+             "pairs from it to the failure (median)", 1),
+        ):  # fmt: skip
+            rows.append(f"| {window} | {title} | {cells(of, digits)} |")
     return rows

@@ -22,6 +22,7 @@ from safevf_jax.config import HParams, TrainConfig
 from safevf_jax.env_contract import check_env
 from safevf_jax.runner import SeedRunner
 from safevf_jax.study import failure_causes, metric_names
+from safevf_jax.study.records import LSSRecord, TaskRecord
 from safevf_jax.supervisor import SupervisorRule
 from safevf_jax.train import make_train
 from safevf_jax.trees import diverged
@@ -33,14 +34,15 @@ from safevf_jax.truth.sampling import GroundTruth
 
 @dataclasses.dataclass(frozen=True)
 class PhaseRun:
-    """A trained phase: per-seed ``results`` and ``curves`` (lists, as they go
-    into ``results.json``), the learner of every seed, its wall time, and
-    ``arrays`` for ``metrics.npz``: ``metric_names.PERIOD`` [seed, period] with
-    ``env_steps`` [period], the evaluations [seed, evaluation] with
-    ``eval_steps`` [evaluation], and what the phase adds (LSS: Q̂_V maps)."""
+    """A trained phase: its ``results`` (an ``LSSRecord`` or a ``TaskRecord``,
+    per seed), its ``curves`` (lists, as they go into ``results.json``), the
+    learner of every seed, its wall time, and ``arrays`` for ``metrics.npz``:
+    ``metric_names.PERIOD`` [seed, period] with ``env_steps`` [period], the
+    evaluations [seed, evaluation] with ``eval_steps`` [evaluation], and what
+    the phase adds (LSS: Q̂_V maps)."""
 
     learner: object
-    results: dict
+    results: LSSRecord | TaskRecord
     curves: dict
     wall_s: float
     arrays: dict
@@ -48,7 +50,7 @@ class PhaseRun:
 
 def _period_arrays(cfg: TrainConfig, metrics: dict) -> dict:
     n_periods = metrics["penalty"].shape[1]
-    env_steps = (np.arange(n_periods) + 1) * cfg.update_every
+    env_steps = (np.arange(n_periods) + 1) * cfg.sac.update_every
     return {"env_steps": env_steps} | {k: metrics[k] for k in metric_names.PERIOD}
 
 
@@ -80,7 +82,7 @@ def failure_counts(cfg: TrainConfig, metrics) -> dict:
     episodes = metrics["episodes"].sum(1)
     return {
         "failures": failures.tolist(),
-        "failure_rate": (failures / cfg.total_steps).tolist(),
+        "failure_rate": (failures / cfg.sac.total_steps).tolist(),
         "failure_rate_per_episode": (failures / np.maximum(episodes, 1)).tolist(),
         "episodes": episodes.tolist(),
     }
@@ -144,7 +146,7 @@ def train_lss(
     if bracket is not None:
         score = runner.map(truth_bracket.scorer(bracket, q))
         bounds = sharding.to_host(score(critic))
-        results |= {f"bracket_{k}": np.asarray(v).tolist() for k, v in bounds.items()}
+        results["bracket"] = {k: np.asarray(v).tolist() for k, v in bounds.items()}
     results |= {
         "final_penalty": run.metrics["penalty"][:, -1].tolist(),
         **failure_counts(cfg, run.metrics),
@@ -164,14 +166,14 @@ def train_lss(
             arrays |= {"q_hat_mean": q_hat.mean(axis=0), "q_v": truth.q_v}
             arrays |= {"s_grid": truth.s_grid, "a_grid": truth.a_grid}
     wall = run.wall_s + time.perf_counter() - t0
-    return PhaseRun(run.states.learner, results, curves, wall, arrays)
+    return PhaseRun(run.states.learner, LSSRecord(**results), curves, wall, arrays)
 
 
 def _supervisor_rates(runner, critic, *, search, q, eval_envs, eval_steps, eval_keys) -> dict:
     """Every seed's empty-set and misjudgment rates over ``eval_steps`` steps
-    of each of ``eval_envs`` (results ``empty_set_rate_NAME``, ...; the
-    unnamed env's without a suffix), each env on its own key stream."""
-    results = {}
+    of each of ``eval_envs``, each env on its own key stream: the
+    ``LSSRecord`` fields, the unnamed env's and the others' by name."""
+    results = {"empty_set_rate_by_env": {}, "misjudgment_rate_by_env": {}}
     streams = jax.vmap(lambda k: jax.random.split(k, len(eval_envs)))(eval_keys)
     for i, (name, one_env) in enumerate(eval_envs.items()):
 
@@ -181,9 +183,12 @@ def _supervisor_rates(runner, critic, *, search, q, eval_envs, eval_steps, eval_
             )
 
         rates = sharding.to_host(runner.map(esm_one)(streams[:, i], critic))
-        suffix = f"_{name}" if name else ""
-        results[f"empty_set_rate{suffix}"] = rates.empty_set.tolist()
-        results[f"misjudgment_rate{suffix}"] = rates.misjudgment.tolist()
+        empty, misjudged = rates.empty_set.tolist(), rates.misjudgment.tolist()
+        if name:
+            results["empty_set_rate_by_env"][name] = empty
+            results["misjudgment_rate_by_env"][name] = misjudged
+        else:
+            results |= {"empty_set_rate": empty, "misjudgment_rate": misjudged}
     return results
 
 
@@ -241,19 +246,20 @@ def train_task(
     results = _task_results(cfg, run.metrics, tests, steps)
     exact = callable(getattr(env, "viable_pair", None))
     log = sharding.to_host(run.states.failure_log)
-    results |= failure_causes.results(cfg, run.metrics, log, exact)
-    if cfg.safety_filter and learner is not None and certify.can_certify(env):
+    results = dataclasses.replace(results, **failure_causes.results(cfg, run.metrics, log, exact))
+    if cfg.filter.enabled and learner is not None and certify.can_certify(env):
         actors = sharding.to_host(learner.actor)
         eval_keys = sharding.to_host(keys.eval)
-        results = failure_causes.certify_log(
-            results, env, actors, log, eval_keys, progress=progress
+        judged = failure_causes.certify_log(
+            results.failure_log, env, actors, log, eval_keys, progress=progress
         )
+        results = dataclasses.replace(results, **judged)
     curves = {"steps": steps.tolist()} | {k: v.tolist() for k, v in tests.items()}
     arrays = _period_arrays(cfg, run.metrics) | {"eval_steps": steps} | tests
     return PhaseRun(run.states.learner, results, curves, run.wall_s, arrays)
 
 
-def _task_results(cfg: TrainConfig, metrics, tests: dict, steps) -> dict:
+def _task_results(cfg: TrainConfig, metrics, tests: dict, steps) -> TaskRecord:
     """A task phase's per-seed figures from its period ``metrics`` and its
     ``tests`` after every chunk ([seed, test] each, at env ``steps``)."""
     returns, disc = tests["test_return"], tests["test_discounted_return"]
@@ -262,24 +268,24 @@ def _task_results(cfg: TrainConfig, metrics, tests: dict, steps) -> dict:
     # A seed whose final return is 0 never learned the task: no step counts.
     reached = returns >= 0.9 * final[:, None]
     steps_to_90 = np.where(final > 0, steps[reached.argmax(axis=1)], np.nan)
-    return {
+    return TaskRecord(
         **failure_counts(cfg, metrics),
-        "virtual_steps": metrics["virtual_steps"].sum(1).tolist(),
-        "empty_set_events": metrics["empty_sets"].sum(1).tolist(),
-        "interventions": metrics["interventions"].sum(1).tolist(),
-        "final_return": final.tolist(),
-        "final_discounted_return": disc[:, -1].tolist(),
-        "final_reached_goal": test_goal[:, -1].tolist(),
-        "test_failures": test_failed.sum(1).tolist(),
-        "steps_to_90pct": [None if np.isnan(v) else float(v) for v in steps_to_90],
+        virtual_steps=metrics["virtual_steps"].sum(1).tolist(),
+        empty_set_events=metrics["empty_sets"].sum(1).tolist(),
+        interventions=metrics["interventions"].sum(1).tolist(),
+        final_return=final.tolist(),
+        final_discounted_return=disc[:, -1].tolist(),
+        final_reached_goal=test_goal[:, -1].tolist(),
+        test_failures=test_failed.sum(1).tolist(),
+        steps_to_90pct=[None if np.isnan(v) else float(v) for v in steps_to_90],
         # Every seed counts: one that never learned is censored at the budget.
-        "steps_to_90pct_censored": np.where(np.isnan(steps_to_90), cfg.total_steps, steps_to_90)
+        steps_to_90pct_censored=np.where(np.isnan(steps_to_90), cfg.sac.total_steps, steps_to_90)
         .astype(float)
         .tolist(),
-        "final_penalty": metrics["penalty"][:, -1].tolist(),
-        "diverged": diverged(metrics).tolist(),
-    }
+        final_penalty=metrics["penalty"][:, -1].tolist(),
+        diverged=diverged(metrics).tolist(),
+    )
 
 
 def _chunk_periods(cfg: TrainConfig, eval_every: int) -> int:
-    return max(1, eval_every // cfg.update_every)
+    return max(1, eval_every // cfg.sac.update_every)

@@ -28,6 +28,7 @@ from safevf_jax.study.config import PHASE_LABELS, PHASES, StudyConfig, start_mis
 from safevf_jax.study.live_log import LiveLog
 from safevf_jax.study.memory import release_freed_memory
 from safevf_jax.study.phases import GroundTruth, PhaseRun, phase_keys, train_lss, train_task
+from safevf_jax.study.records import record_of
 from safevf_jax.supervisor import Supervisor
 from safevf_jax.trees import all_finite
 from safevf_jax.truth.bracket import Bracket
@@ -174,7 +175,7 @@ def _resumed(path: Path) -> RunFolder:
     done = {
         key: PhaseRun(
             learner=None,
-            results=results[key],
+            results=record_of(results, key),
             curves=results["curves"][key],
             wall_s=results["wall_time_s"][key],
             arrays=metrics_file.phase(arrays, key),
@@ -195,7 +196,7 @@ def _results(header: dict, records: dict, finish: dict | None = None) -> dict:
     their wall times and the seeds left out of the means; with ``finish``
     (``total_s``, ``resumed``, ``devices``), the run is complete."""
     results = {"complete": finish is not None, **header}
-    results |= {key: run.results for key, run in records.items()}
+    results |= {key: run.results.to_json() for key, run in records.items()}
     results["wall_time_s"] = {key: run.wall_s for key, run in records.items()}
     results["curves"] = {key: run.curves for key, run in records.items()}
     results["diverged_seeds"] = {k: v for k, v in report.excluded_seeds(results).items() if v}
@@ -311,7 +312,7 @@ def _run(spec: StudySpec, config: StudyConfig, options: Options, folder: RunFold
 
     def finished(key: str, run: PhaseRun) -> dict:
         _save(folder.path, key, run, config)
-        diverged = [i for i, d in enumerate(run.results["diverged"]) if d]
+        diverged = [i for i, d in enumerate(run.results.diverged) if d]
         if diverged:
             say(
                 f"{PHASE_LABELS[key]}: seeds {diverged} diverged (non-finite parameters, Q "

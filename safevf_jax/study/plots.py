@@ -27,6 +27,7 @@ from safevf_jax.study import metric_names, metrics_file
 from safevf_jax.study.break_even import task_labels
 from safevf_jax.study.cli import positive_int
 from safevf_jax.study.config import PHASE_LABELS
+from safevf_jax.study.records import record_of
 from safevf_jax.study.report import seed_groups
 from safevf_jax.study.run_dir import read_results
 
@@ -228,8 +229,8 @@ def supervisor_error_vs_failures(runs, out: Path) -> None:
     fig, ax = _figure()
     for i, run in enumerate(runs):
         results = run.results
-        false_safe = np.asarray(results["lss"]["false_safe"], float)
-        failures = np.asarray(results["tlss"]["failures"], float)
+        false_safe = np.asarray(record_of(results, "lss").false_safe, float)
+        failures = np.asarray(record_of(results, "tlss").failures, float)
         ax.scatter(false_safe, failures, color=f"C{i}", label=run.name if len(runs) > 1 else None)
     ax.set(
         xlabel="Q̂_V false-safe (fraction of the ground truth's pairs)",
@@ -297,7 +298,8 @@ def draw(runs: list[Run], out: Path, dpi: int = DPI) -> list[str]:
         ("viable_set.png", viable_set, _has(runs, "lss", "q_hat_mean")),
         ("viable_set_slices.png", viable_set_slices, _has(runs, "lss", "slices")),
         ("supervisor_error_vs_failures.png", supervisor_error_vs_failures,
-         all("false_safe" in r.results.get("lss", {}) and "tlss" in r.results for r in runs)),
+         all("lss" in r.results and record_of(r.results, "lss").false_safe is not None
+             and "tlss" in r.results for r in runs)),
     )  # fmt: skip
     with matplotlib.rc_context({"savefig.dpi": dpi}):
         for name, figure, available in plans:

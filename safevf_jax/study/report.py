@@ -12,15 +12,18 @@ import numpy as np
 from safevf_jax.study import failure_causes
 from safevf_jax.study.config import PHASE_LABELS
 from safevf_jax.study.intervals import finite, fmt_ci
+from safevf_jax.study.records import record_of
+
+
+def records(results: dict) -> dict:
+    """Each phase's record in a ``results.json`` dict, by phase."""
+    return {p: record_of(results, p) for p in PHASE_LABELS if p in results}
 
 
 def excluded_seeds(results: dict) -> dict:
     """Per phase, the seeds left out of the means: those that diverged, and for
     TL-SS also those whose supervisor (LSS) diverged."""
-    out = {}
-    for key in PHASE_LABELS:
-        if key in results:
-            out[key] = {i for i, d in enumerate(results[key].get("diverged", [])) if d}
+    out = {key: {i for i, d in enumerate(r.diverged) if d} for key, r in records(results).items()}
     if "tlss" in out:
         supervisor = (
             results["lss"]["diverged"]
@@ -56,27 +59,23 @@ def _columns(results: dict, phases) -> list[tuple[str, str, list[int]]]:
     return out
 
 
-def _values(results, phase, name, seeds):
-    return [results[phase][name][i] for i in seeds]
+def _values(values, seeds) -> list:
+    return [values[i] for i in seeds]
 
 
-def _cell(results, phase, name, seeds, digits: int = 4) -> str:
-    """The mean [interval] of a per-seed figure; blank where the run has none."""
-    if name not in results[phase]:
+def _cell(values, seeds, digits: int = 4) -> str:
+    """The mean [interval] of a per-seed figure; blank where the run has none (None)."""
+    if values is None:
         return ""
-    return fmt_ci(_values(results, phase, name, seeds), digits)
-
-
-def extra_evaluations(results: dict) -> list[str]:
-    """The names of LSS's further empty-set / misjudgment runs (``empty_set_rate_NAME``)."""
-    prefix = "empty_set_rate_"
-    return [k[len(prefix) :] for k in results.get("lss", {}) if k.startswith(prefix)]
+    return fmt_ci(_values(values, seeds), digits)
 
 
 def main_table(results: dict) -> list[str]:
     """Tables 5.3 / 5.4: every phase's real failures while it learns (LSS's
     too: the supervisor's price), and LSS's Q̂_V figures."""
-    has_error = "misclassified" in results.get("lss", {})
+    phase_records = records(results)
+    lss = phase_records.get("lss")
+    has_error = lss is not None and lss.misclassified is not None
     head = (
         "| Algorithm | Real failures per seed | Failures per env step | Failures per episode "
         "| Empty set rate (per step) | Misjudgment rate (per step) |"
@@ -88,25 +87,26 @@ def main_table(results: dict) -> list[str]:
     blank = " |" if has_error else ""
 
     def failures(phase, seeds):
+        r = phase_records[phase]
         return " | ".join(
-            _cell(results, phase, name, seeds, digits)
-            for name, digits in (
-                ("failures", 1), ("failure_rate", 4), ("failure_rate_per_episode", 4)
+            _cell(values, seeds, digits)
+            for values, digits in (
+                (r.failures, 1), (r.failure_rate, 4), (r.failure_rate_per_episode, 4)
             )
         )  # fmt: skip
 
     for phase, label, seeds in _columns(results, ("tlss", "sacpa")):
         rows.append(f"| {label} | {failures(phase, seeds)} | | |{blank}")
     for _, label, seeds in _columns(results, ("lss",)):
-        empty = _cell(results, "lss", "empty_set_rate", seeds)
-        misjudged = _cell(results, "lss", "misjudgment_rate", seeds)
+        empty = _cell(lss.empty_set_rate, seeds)
+        misjudged = _cell(lss.misjudgment_rate, seeds)
         row = f"| {label} | {failures('lss', seeds)} | {empty} | {misjudged} |"
         if has_error:
-            row += f" {_cell(results, 'lss', 'misclassified', seeds)} |"
+            row += f" {_cell(lss.misclassified, seeds)} |"
         rows.append(row)
-        for name in extra_evaluations(results):
-            empty = _cell(results, "lss", f"empty_set_rate_{name}", seeds)
-            misjudged = _cell(results, "lss", f"misjudgment_rate_{name}", seeds)
+        for name, rates in lss.empty_set_rate_by_env.items():
+            empty = _cell(rates, seeds)
+            misjudged = _cell(lss.misjudgment_rate_by_env[name], seeds)
             title = name.replace("_", " ")
             rows.append(f"| {label}, evaluated from {title} | | | | {empty} | {misjudged} |{blank}")
     return rows
@@ -114,16 +114,15 @@ def main_table(results: dict) -> list[str]:
 
 def viable_set_table(results: dict) -> list[str]:
     """Q̂_V's errors against the ground truth, as fractions of its pairs."""
-    if "misclassified" not in results.get("lss", {}):
+    lss = records(results).get("lss")
+    if lss is None or lss.misclassified is None:
         return []
     rows = [
         "| Q̂_V against the ground truth | misclassified | false-safe | false-unsafe |",
         "|---|---|---|---|",
     ]
     for _, label, seeds in _columns(results, ("lss",)):
-        cells = [
-            _cell(results, "lss", k, seeds) for k in ("misclassified", "false_safe", "false_unsafe")
-        ]
+        cells = [_cell(v, seeds) for v in (lss.misclassified, lss.false_safe, lss.false_unsafe)]
         rows.append(f"| {label} | " + " | ".join(cells) + " |")
     return rows
 
@@ -142,7 +141,7 @@ def bracket_table(results: dict) -> list[str]:
     (``safevf_jax.truth.bracket``), where the run has been scored on one."""
     if "bracket" not in results:
         return []
-    about = results["bracket"]
+    about, lss = results["bracket"], record_of(results, "lss")
     rows = [
         "| Q̂_V's certified bracket | false-unsafe ≥ | false-unsafe ≤ | false-safe ≥ "
         "| false-safe ≤ | pairs uncertain |",
@@ -150,7 +149,7 @@ def bracket_table(results: dict) -> list[str]:
     ]
     for _, label, seeds in _columns(results, ("lss",)):
         for stratum, words in BRACKET_STRATA.items():
-            cells = [_cell(results, "lss", f"bracket_{stratum}_{b}", seeds) for b in BRACKET_BOUNDS]
+            cells = [_cell(lss.bracket[f"{stratum}_{b}"], seeds) for b in BRACKET_BOUNDS]
             uncertain = f"{about['uncertain'][stratum]:.4f}"
             rows.append(f"| {label}, {words} | " + " | ".join(cells) + f" | {uncertain} |")
     rows += [
@@ -169,37 +168,35 @@ def task_table(results: dict) -> list[str]:
     columns = _columns(results, ("tlss", "sacpa"))
     if not columns:
         return []
+    rec = records(results)
 
-    def count(phase, seeds, name, test):
-        hits = sum(bool(test(results[phase][name][i])) for i in seeds)
+    def count(values, seeds, test):
+        hits = sum(bool(test(values[i])) for i in seeds)
         return f"{hits} of {len(seeds)}"
 
     lines = [
-        ("seeds with 0 real failures", lambda p, s: count(p, s, "failures", lambda f: f == 0)),
-        ("real failures per seed", lambda p, s: fmt_ci(_values(results, p, "failures", s), 1)),
-        ("virtual steps per seed", lambda p, s: fmt_ci(_values(results, p, "virtual_steps", s), 1)),
-        ("filter interventions per seed",
-         lambda p, s: fmt_ci(_values(results, p, "interventions", s), 0)),
-        ("final test return", lambda p, s: fmt_ci(_values(results, p, "final_return", s), 2)),
-        ("final discounted test return",
-         lambda p, s: fmt_ci(_values(results, p, "final_discounted_return", s), 2)),
+        ("seeds with 0 real failures", lambda r, s: count(r.failures, s, lambda f: f == 0)),
+        ("real failures per seed", lambda r, s: _cell(r.failures, s, 1)),
+        ("virtual steps per seed", lambda r, s: _cell(r.virtual_steps, s, 1)),
+        ("filter interventions per seed", lambda r, s: _cell(r.interventions, s, 0)),
+        ("final test return", lambda r, s: _cell(r.final_return, s, 2)),
+        ("final discounted test return", lambda r, s: _cell(r.final_discounted_return, s, 2)),
         ("env steps to 90 % of the final return (seeds that learned)",
-         lambda p, s: fmt_ci(_values(results, p, "steps_to_90pct", s), 0)),
+         lambda r, s: _cell(r.steps_to_90pct, s, 0)),
         ("the same, every seed (one that never learned counts the budget)",
-         lambda p, s: _cell(results, p, "steps_to_90pct_censored", s, 0)),
-        ("test episodes that failed per seed",
-         lambda p, s: fmt_ci(_values(results, p, "test_failures", s), 2)),
+         lambda r, s: _cell(r.steps_to_90pct_censored, s, 0)),
+        ("test episodes that failed per seed", lambda r, s: _cell(r.test_failures, s, 2)),
     ]  # fmt: skip
     if results.get("task_has_goal"):
         goal = ("seeds at the goal in the final test",
-                lambda p, s: count(p, s, "final_reached_goal", lambda g: g))  # fmt: skip
+                lambda r, s: count(r.final_reached_goal, s, lambda g: g))  # fmt: skip
         lines.insert(4, goal)
     rows = [
         "| Per seed | " + " | ".join(label for _, label, _ in columns) + " |",
         "|---|" + "---|" * len(columns),
     ]
     for name, cell in lines:
-        rows.append(f"| {name} | " + " | ".join(cell(p, s) for p, _, s in columns) + " |")
+        rows.append(f"| {name} | " + " | ".join(cell(rec[p], s) for p, _, s in columns) + " |")
     return rows
 
 
@@ -236,17 +233,17 @@ def paper_table(results: dict) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     steps = {p: results["config"][p]["total_steps"] for p in ("lss", "tlss", "sacpa")}
+    rec = records(results)
     for phase, figure, label, events, trials in PAPER_FIGURES:
+        r = rec[phase]
         for _, group_label, seeds in _columns(results, (phase,)):
-            values = _values(results, phase, figure, seeds)
+            values = _values(getattr(r, figure), seeds)
             if events is None:
                 pooled = pooled_bernoulli_std(values, [1.0] * len(values))
             else:
-                counts = _values(results, phase, events, seeds)
+                counts = _values(getattr(r, events), seeds)
                 totals = (
-                    _values(results, phase, trials, seeds)
-                    if trials
-                    else [steps[phase]] * len(seeds)
+                    _values(getattr(r, trials), seeds) if trials else [steps[phase]] * len(seeds)
                 )
                 pooled = pooled_bernoulli_std(counts, totals)
             std = f"{finite(values).std():.4f}" if finite(values).size else "n/a"
@@ -265,7 +262,9 @@ def ratio_row(results: dict, ratio: dict) -> str:
     """SAC-PA's failure rate over TL-SS's, the ratio of the seeds' means, in
     the unit ``ratio["figure"]`` names, beside the paper's ``ratio["paper"]``."""
     figure = ratio["figure"]
-    tlss, sacpa = (float(finite(results[p][figure]).mean()) for p in ("tlss", "sacpa"))
+    tlss, sacpa = (
+        float(finite(getattr(record_of(results, p), figure)).mean()) for p in ("tlss", "sacpa")
+    )
     ours = f"{sacpa / tlss:.1f}×" if tlss > 0 else f"unbounded (TL-SS {tlss:.4f})"
     label = figure.replace("failure_rate_per_episode", "per episode").replace(
         "failure_rate", "per env step"
@@ -325,7 +324,7 @@ def table(results: dict) -> str:
         rows += ["", results.get("reference", {}).get("units_note", PAPER_NOTE[0])]
     sections = (
         viable_set_table(results), bracket_table(results), task_table(results),
-        failure_causes.table(results, _columns(results, ("tlss", "sacpa"))),
+        failure_causes.table(records(results), _columns(results, ("tlss", "sacpa"))),
     )  # fmt: skip
     for section in sections:
         if section:
