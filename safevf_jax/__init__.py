@@ -35,8 +35,9 @@ The public API:
   ``PhysicsEnv``) names an env's problem, its step and its controllers;
   ``sample_ground_truth`` is a study's ``GroundTruth`` from it,
   ``slice_kernel`` the kernel on (θ, θ̇) slices, ``viable_set_slices`` Q̂_V
-  and the kernel on them, ``check_command`` the command line that checks the
-  kernel by simulation in the env, and ``lqr_controller`` the checks' witness
+  and the kernel on them (``supervisor_slices`` of an LSS critic and its
+  config), ``check_command`` the command line that checks the kernel by
+  simulation in the env, and ``lqr_controller`` the checks' witness
   controller, which knows nothing of V; ``validate_truth_settings`` refuses a
   bad grid or horizon; ``study_bracket`` is a study's certified bracket
   (``BRACKET_STATES`` states a stratum by default), and
@@ -69,6 +70,7 @@ _LAZY_NAMES = {
     "Target": "safevf_jax.study.targets",
     "viable_slices": "safevf_jax.study.slices",
     "viable_set_slices": "safevf_jax.study.slices",
+    "supervisor_slices": "safevf_jax.study.slices",
     "BoxProblem": "safevf_jax.truth.hj",
     "KernelTruth": "safevf_jax.truth.protocol",
     "PhysicsEnvTruth": "safevf_jax.truth.protocol",
@@ -129,6 +131,7 @@ __all__ = [
     "setting",
     "slice_kernel",
     "study_bracket",
+    "supervisor_slices",
     "validate_bracket_states",
     "validate_truth_settings",
     "viable_set_estimate",

@@ -17,16 +17,14 @@ from safevf_jax import (
     StudyConfig,
     StudyEnvs,
     StudySpec,
-    Supervisor,
-    SupervisorRule,
     Target,
     TrainConfig,
     sample_ground_truth,
     setting,
     study_bracket,
+    supervisor_slices,
     validate_bracket_states,
     validate_truth_settings,
-    viable_set_slices,
 )
 from safevf_jax.truth import cartpole as cartpole_truth
 
@@ -141,15 +139,14 @@ def lss_slices(critic, config: StudyConfig) -> dict:
     """Every seed's Q̂_V on the (θ, θ̇) slices, and the ground truth's S_V on
     them when the study has one, for metrics.npz."""
     env = CartPole()
-    rule = SupervisorRule.of(config.lss, env.observation_size, env.action_size)
-    supervisor = Supervisor(critic, None, rule)
     task_truth = cartpole_truth.truth(env.params)
     kernel = None
     if config.task.truth_points:
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
-    return viable_set_slices(
-        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT,
-        theta_limit=env.params.theta_limit, kernel=kernel,
+    axes = (SLICE_X, SLICE_THETA, SLICE_THETA_DOT)
+    return supervisor_slices(
+        critic, config.lss, env, task_truth, axes, theta_limit=env.params.theta_limit,
+        kernel=kernel,
     )  # fmt: skip
 
 

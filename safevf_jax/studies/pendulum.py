@@ -19,16 +19,14 @@ from safevf_jax import (
     StudyConfig,
     StudyEnvs,
     StudySpec,
-    Supervisor,
-    SupervisorRule,
     Target,
     TrainConfig,
     sample_ground_truth,
     setting,
     study_bracket,
+    supervisor_slices,
     validate_bracket_states,
     validate_truth_settings,
-    viable_set_slices,
 )
 from safevf_jax.truth import pendulum as pendulum_truth
 
@@ -138,16 +136,14 @@ def lss_slices(critic, config: StudyConfig) -> dict:
     """Every seed's Q̂_V on the (θ, θ̇) slices, and the ground truth's S_V on
     them when the study has one, for metrics.npz."""
     env = SafePendulum(config.task.backend)
-    rule = SupervisorRule.of(config.lss, env.observation_size, env.action_size)
-    supervisor = Supervisor(critic, None, rule)
     task_truth = pendulum_truth.truth()
     kernel = None
     if has_truth(config):
         kernel = task_truth.kernel(config.task.truth_points, config.task.truth_horizon)
-    return viable_set_slices(
-        supervisor, task_truth, SLICE_X, SLICE_THETA, SLICE_THETA_DOT, theta_limit=THETA_LIMIT,
-        kernel=kernel,
-    )  # fmt: skip
+    axes = (SLICE_X, SLICE_THETA, SLICE_THETA_DOT)
+    return supervisor_slices(
+        critic, config.lss, env, task_truth, axes, theta_limit=THETA_LIMIT, kernel=kernel
+    )
 
 
 def make_envs(config: StudyConfig) -> StudyEnvs:

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from safevf_jax.supervisor import Supervisor, SupervisorRule
 from safevf_jax.truth.sampling import slice_kernel
 
 
@@ -56,3 +57,12 @@ def viable_set_slices(
     if kernel is not None:
         slices["slice_truth"] = slice_kernel(truth, kernel, slice_x, theta, theta_dot)
     return slices
+
+
+def supervisor_slices(critic, lss, env, truth, axes, *, theta_limit, kernel=None) -> dict:
+    """``viable_set_slices`` of every seed's LSS ``critic``, read by the rule
+    of LSS's config ``lss`` on ``env``, over ``axes`` (slice_x, θ, θ̇): the
+    arrays a study's ``lss_arrays`` adds to metrics.npz."""
+    rule = SupervisorRule.of(lss, env.observation_size, env.action_size)
+    supervisor = Supervisor(critic, None, rule)
+    return viable_set_slices(supervisor, truth, *axes, theta_limit=theta_limit, kernel=kernel)
