@@ -143,7 +143,7 @@ def test_every_result_table_names_committed_runs_that_exist():
 # A method note's or benchmark's table from a run whose output was not kept
 # (a past sweep, a before-and-after of a change): it names the commit its rows
 # were recorded at. No result table of README.md or results.md may be one.
-UNKEPT = re.compile(r"\(output not kept; rows recorded at commit `([0-9a-f]{7,40})`\)")
+UNKEPT = re.compile(r"\(output not kept; rows recorded by commit `([0-9a-f]{7,40})`\)")
 
 
 def unchecked_tables(doc: Path) -> list[tuple[str, str | None]]:
@@ -174,21 +174,60 @@ def test_a_method_note_table_without_its_output_names_the_commit_of_its_rows():
     assert unnamed == []
 
 
-def test_the_commits_named_for_unkept_outputs_are_in_the_history():
+def full_history() -> bool:
     shallow = subprocess.run(
         ["git", "-C", str(ROOT), "rev-parse", "--is-shallow-repository"],
         capture_output=True,
         text=True,
     )
-    if shallow.returncode != 0 or shallow.stdout.strip() != "false":
-        pytest.skip("no full git history here")
-    commits = {c for doc in (*CITING, *BENCHMARKS) for _, c in unchecked_tables(doc) if c}
-    missing = [
-        c
-        for c in sorted(commits)
-        if subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{c}^{{commit}}"]).returncode
+    return shallow.returncode == 0 and shallow.stdout.strip() == "false"
+
+
+def doc_at(commit: str, doc: Path) -> str | None:
+    """``doc`` as it was at ``commit``; None where it was not there."""
+    shown = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{commit}:{doc.relative_to(ROOT)}"],
+        capture_output=True,
+        text=True,
+    )
+    return shown.stdout if shown.returncode == 0 else None
+
+
+def unkept_rows(doc: Path) -> list[tuple[str, list[str]]]:
+    """``(commit, rows)`` of each table of ``doc`` whose output was not kept."""
+    found, commit, text = [], None, result_text(doc)
+    for (checked, rows), (said, _) in zip(tables(text), tables_with_prose(text), strict=True):
+        named = UNKEPT.search(said)
+        commit = named.group(1) if named else (None if said else commit)
+        if checked is None and commit:
+            found.append((commit, rows))
+    return found
+
+
+def figures_missing_from(rows: list[str], text: str) -> list[str]:
+    """The figures of a table's rows that ``text`` does not state."""
+    plain = text.replace(",", "")
+    return [
+        n
+        for n in table_numbers(rows)
+        if not re.search(rf"(?<![\d.]){re.escape(n.replace(',', ''))}(?!\d)", plain)
     ]
-    assert commits and missing == []
+
+
+@pytest.mark.skipif(not full_history(), reason="no full git history here")
+def test_an_unkept_table_s_figures_are_those_its_doc_recorded_by_the_commit_it_names():
+    unkept = [
+        (doc, commit, rows) for doc in (*CITING, *BENCHMARKS) for commit, rows in unkept_rows(doc)
+    ]
+    assert len(unkept) >= 13
+    for doc, commit, rows in unkept:
+        recorded = doc_at(commit, doc)
+        assert recorded is not None, (doc.name, commit)
+        assert figures_missing_from(rows, recorded) == [], (doc.name, commit, rows[0])
+    # A figure changed since its record is caught.
+    doc, commit, rows = unkept[0]
+    changed = [*rows[:2], rows[2] + " 987.654 |", *rows[3:]]
+    assert figures_missing_from(changed, doc_at(commit, doc)) == ["987.654"]
 
 
 def test_the_parser_finds_a_source_only_for_the_table_after_it():
