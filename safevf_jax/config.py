@@ -188,11 +188,3 @@ def flat_name(name: str) -> str:
     """A field's flat name from its flat name or dotted path; ValueError if unknown."""
     part, attr = path(name)
     return next(flat for flat, dotted in PATHS.items() if dotted == f"{part}.{attr}")
-
-
-# The named choices of the fields that have them, by flat name.
-CHOICES = {
-    flat: f.metadata["check"].allowed
-    for flat, f in FIELDS.items()
-    if hasattr(f.metadata["check"], "allowed")
-}
