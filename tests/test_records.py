@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from safevf_jax.study import failure_causes
 from safevf_jax.study.records import LSSRecord, TaskRecord
 
 RUNS = Path(__file__).resolve().parents[1] / "docs/runs"
@@ -44,3 +45,18 @@ def test_every_metric_names_its_unit_and_meaning():
     for record in (LSSRecord, TaskRecord):
         for name, (unit, meaning) in record.metrics().items():
             assert unit and meaning, (record.__name__, name)
+
+
+def test_the_certified_table_shows_only_the_columns_that_were_certified():
+    # TL-SS certified, beside a SAC-PA column of the same failures uncertified.
+    results = json.loads((RUNS / "hopper-heldout-shield" / "results.json").read_text())
+    uncertified = {k: v for k, v in results["tlss"].items() if not k.startswith("certified_")}
+    records = {"tlss": TaskRecord.from_json(results["tlss"])}
+    records["sacpa"] = TaskRecord.from_json(uncertified)
+    columns = [("tlss", "TL-SS", [0, 1]), ("sacpa", "SAC-PA", [0, 1])]
+    rows = failure_causes.table(records, columns)
+    heads = [r for r in rows if r.startswith("| Window |")]
+    assert heads == [
+        "| Window | Cause | TL-SS | SAC-PA |",
+        "| Window | Certified cause | TL-SS |",
+    ]

@@ -206,12 +206,7 @@ def table(records: dict, columns) -> list[str]:
     ]
 
     def cells(of, digits) -> str:
-        """Each column's mean [interval] of the per-seed values ``of(record)``
-        (None: blank)."""
-        return " | ".join(
-            "" if (v := of(records[p])) is None else fmt_ci(np.asarray(v, float)[list(s)], digits)
-            for p, _, s in columns
-        )
+        return _cells(records, columns, of, digits)
 
     for window in WINDOWS:
         for cause in forensics.CAUSES:
@@ -232,14 +227,27 @@ def table(records: dict, columns) -> list[str]:
             medians = cells(lambda r, w=window: r.cause_q_median.get(w), 4)
             rows.append(f"| {window} | Q̂ where the cause lies (median over failures) | {medians} |")
     # Without a failure in any column there is nothing to attribute.
-    return (rows if len(rows) > 4 else []) + _certified_table(records, columns, cells)
+    return (rows if len(rows) > 4 else []) + _certified_table(records, columns)
 
 
-def _certified_table(records: dict, columns, cells) -> list[str]:
+def _cells(records: dict, columns, of, digits: int) -> str:
+    """Each column's mean [interval] of the per-seed values ``of(record)``
+    over its seeds (None: blank)."""
+    return " | ".join(
+        "" if (v := of(records[p])) is None else fmt_ci(np.asarray(v, float)[list(s)], digits)
+        for p, _, s in columns
+    )
+
+
+def _certified_table(records: dict, columns) -> list[str]:
     """The failures by certified cause (``certify_log``) of the columns that have them."""
     columns = [c for c in columns if records[c[0]].certified_failures]
     if not columns:
         return []
+
+    def cells(of, digits) -> str:
+        return _cells(records, columns, of, digits)
+
     rows = [
         "",
         "Real failures per seed by the pair that left the certified set: how the last of the "
