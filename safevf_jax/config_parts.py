@@ -56,7 +56,6 @@ def _one_of(allowed):
     def check(value) -> str | None:
         return None if value in allowed else f"allowed {', '.join(allowed)}"
 
-    check.allowed = allowed
     return check
 
 

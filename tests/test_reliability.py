@@ -331,7 +331,7 @@ BAD_INPUT = [
     (
         "critic normaliser not sized to the observation",
         lambda r, t: ["hovership", "--seeds", "2", "--set", "all.critic_obs_scale=[1.0, 2.0]"],
-        "critic_obs_scale=(1.0, 2.0): needs 1 entries",
+        "normaliser.scale=(1.0, 2.0): needs 1 entries",
     ),
     (
         "critic normaliser scale of 0",
