@@ -156,35 +156,30 @@ class TrainConfig:
                 flat |= {f"{key}.{k}": v for k, v in value.items()}
             else:
                 flat[key] = value
-        known = {k: v for k, v in flat.items() if k in FIELDS or k in PATHS.values()}
+        known = {k: v for k, v in flat.items() if k in FIELDS or k in FLAT_NAMES}
         return cls.of(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in known.items()})
 
 
-# Every field by its flat name, and each flat name's (part, field) path.
-FIELDS = {
-    f.metadata["flat"] or f.name: f
-    for part_cls in PARTS.values()
-    for f in dataclasses.fields(part_cls)
-}
-PATHS = {
-    f.metadata["flat"] or f.name: f"{part}.{f.name}"
-    for part, part_cls in PARTS.items()
-    for f in dataclasses.fields(part_cls)
-}
-assert len(FIELDS) == sum(len(dataclasses.fields(c)) for c in PARTS.values()), "flat names clash"
+# Every field by its flat name, each flat name's dotted path, and back.
+FIELDS, PATHS = {}, {}
+for _part, _part_cls in PARTS.items():
+    for _f in dataclasses.fields(_part_cls):
+        _flat = _f.metadata["flat"] or _f.name
+        assert _flat not in FIELDS, f"flat name {_flat!r} names two fields"
+        FIELDS[_flat], PATHS[_flat] = _f, f"{_part}.{_f.name}"
+FLAT_NAMES = {dotted: flat for flat, dotted in PATHS.items()}
 
 
 def path(name: str) -> tuple[str, str]:
     """A field's (part, field) from its flat name or dotted path; raises
     ValueError naming an unknown one."""
     dotted = PATHS.get(name, name)
-    part, _, attr = dotted.partition(".")
-    if part not in PARTS or attr not in {f.name for f in dataclasses.fields(PARTS[part])}:
+    if dotted not in FLAT_NAMES:
         raise ValueError(f"{name!r} is not a TrainConfig field (a flat name or PART.FIELD)")
+    part, _, attr = dotted.partition(".")
     return part, attr
 
 
 def flat_name(name: str) -> str:
     """A field's flat name from its flat name or dotted path; ValueError if unknown."""
-    part, attr = path(name)
-    return next(flat for flat, dotted in PATHS.items() if dotted == f"{part}.{attr}")
+    return FLAT_NAMES[".".join(path(name))]

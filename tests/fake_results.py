@@ -8,8 +8,7 @@ from safevf_jax.study.records import RECORDS
 def phase_entry(phase: str, n_seeds: int, **given) -> dict:
     """A ``results.json`` entry of ``phase``: ``given``, and every other metric
     its record needs 0 (False for ``diverged``) for each of ``n_seeds``."""
-    fields = dataclasses.fields(RECORDS[phase])
-    needed = [f.name for f in fields if f.default is f.default_factory]
+    needed = RECORDS[phase].required()
     return {name: [0] * n_seeds for name in needed} | {"diverged": [False] * n_seeds} | given
 
 

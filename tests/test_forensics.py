@@ -421,8 +421,9 @@ def test_the_cause_table_is_left_out_where_no_column_failed():
     state, metrics = run_filtered(cfg, PointMass(), np.inf, n_seeds=2)
     out = failure_causes.results(cfg, metrics, state.failure_log, exact=False)
     no_failures = {k: [0, 0] for k in out["failures_by_cause"]}
-    required = [f.name for f in dataclasses.fields(TaskRecord) if f.default is f.default_factory]
-    record = TaskRecord(**dict.fromkeys(required, [0, 0]), failures_by_cause=no_failures)
+    record = TaskRecord(
+        **dict.fromkeys(TaskRecord.required(), [0, 0]), failures_by_cause=no_failures
+    )
     assert failure_causes.table({"tlss": record}, [("tlss", "TL-SS", [0, 1])]) == []
     # One failure anywhere brings the table back, with that failure's row.
     one = dataclasses.replace(record, failures_by_cause=no_failures | {"random_warmup": [1, 0]})

@@ -110,14 +110,14 @@ def train_config_table(config: StudyConfig) -> str:
     sweepable, and its meaning."""
     docs = TrainConfig.docs()
     rows = [("field", "flat name", *PHASES, "sweepable", "meaning")]
-    for part, part_cls in PARTS.items():
-        rows.append((f"{part}: {part_cls.__doc__}",))
-        for name, dotted in PATHS.items():
-            if dotted.partition(".")[0] != part:
-                continue
-            values = (str(config.phase(p).get(name)) for p in PHASES)
-            row = (dotted, name, *values, "yes" if name in SWEEPABLE else "", docs[name])
-            rows.append(row)
+    part = None
+    # PATHS lists the fields part by part: a heading where the part changes.
+    for name, dotted in PATHS.items():
+        if dotted.partition(".")[0] != part:
+            part = dotted.partition(".")[0]
+            rows.append((f"{part}: {PARTS[part].__doc__}",))
+        values = (str(config.phase(p).get(name)) for p in PHASES)
+        rows.append((dotted, name, *values, "yes" if name in SWEEPABLE else "", docs[name]))
     widths = [max(len(r[i]) for r in rows if len(r) > 1) for i in range(len(PHASES) + 3)]
     lines = [
         f"TrainConfig fields of preset {config.preset!r}, changed with --set PHASE.FIELD=VALUE",

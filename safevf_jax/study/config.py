@@ -272,13 +272,13 @@ def with_sweep(config: StudyConfig, target: str, name: str, values) -> StudyConf
     phases of ``target``."""
     if target not in TARGETS:
         raise ValueError(f"phase {target!r} is not one of {', '.join(TARGETS)}")
-    if flat_name(name) not in SWEEPABLE:
+    flat = flat_name(name)
+    if flat not in SWEEPABLE:
         raise ValueError(
             f"{name!r} is not a per-seed hyperparameter; allowed {', '.join(SWEEPABLE)}"
         )
-    name = flat_name(name)
     values = tuple(float(v) for v in values)
     sweep = {p: dict(s) for p, s in config.sweep.items()}
     for phase in TARGETS[target]:
-        sweep.setdefault(phase, {})[name] = values
+        sweep.setdefault(phase, {})[flat] = values
     return config.replace(sweep=sweep)

@@ -66,12 +66,19 @@ class Record:
                     break
             else:
                 raise ValueError(f"{cls.__name__} has no metric {key!r}")
-        missing = [
-            f.name for f in fields if f.default is f.default_factory and f.name not in kwargs
-        ]
+        missing = [name for name in cls.required() if name not in kwargs]
         if missing:
             raise ValueError(f"{cls.__name__} lacks its metrics {', '.join(missing)}")
         return cls(**kwargs)
+
+    @classmethod
+    def required(cls) -> list[str]:
+        """The metrics every run has: the fields with no default."""
+        return [
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        ]
 
     @classmethod
     def metrics(cls) -> dict[str, tuple[str, str]]:
